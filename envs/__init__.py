@@ -1,0 +1,73 @@
+"""Environment registry for pbrl_jax (depends only on jax/mujoco/mjx/brax/numpy).
+
+    import envs
+    env = envs.make('arm_reach', n_substeps=4)   # -> brax.envs.base.Env
+    envs.registered()                            # ['arm_reach', 'point_mass']
+
+Every registered class exposes `default_config() -> dict` listing its
+settings (including a recommended `episode_length` for brax's
+EpisodeWrapper); `make` rejects overrides that are not keys of it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from brax.envs.base import Env
+
+from envs._common import merge_config, tolerance
+from envs.arm_reach import ArmReach
+from envs.point_mass import PointMass
+
+__all__ = [
+    "ArmReach",
+    "PointMass",
+    "default_config",
+    "make",
+    "register",
+    "registered",
+    "tolerance",
+]
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register(name: str, cls: type) -> None:
+    """Registers env class `cls` (with `default_config()` and `**overrides`
+    constructor) under `name`; re-registering a name replaces it."""
+    if not callable(getattr(cls, "default_config", None)):
+        raise TypeError(f"{cls!r} must define default_config()")
+    _REGISTRY[name] = cls
+
+
+def registered() -> list[str]:
+    """Sorted names accepted by `make`."""
+    return sorted(_REGISTRY)
+
+
+def _lookup(name: str) -> type:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"Unknown env {name!r}; valid choices: {registered()}") from None
+
+
+def default_config(name: str) -> dict:
+    """The default settings of env `name` (a fresh copy)."""
+    return dict(_lookup(name).default_config())
+
+
+def make(name: str, **overrides: Any) -> Env:
+    """Builds env `name` with `overrides` applied to its default_config().
+
+    Raises:
+      ValueError: unknown `name` (message lists the registered names) or an
+        override key not in the env's default_config() (lists the valid keys).
+    """
+    cls = _lookup(name)
+    merge_config(cls.default_config(), overrides, name)  # validate keys early
+    return cls(**overrides)
+
+
+register(ArmReach.NAME, ArmReach)
+register(PointMass.NAME, PointMass)

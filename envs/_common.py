@@ -1,0 +1,84 @@
+"""Shared helpers for the envs package: config merging and reward shaping.
+
+Only depends on jax / numpy.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def merge_config(defaults: Mapping[str, Any], overrides: Mapping[str, Any], env_name: str) -> dict:
+    """Returns a copy of `defaults` updated with `overrides`.
+
+    Raises:
+      ValueError: if `overrides` contains a key that `defaults` does not have;
+        the message lists the valid keys.
+    """
+    config = copy.deepcopy(dict(defaults))
+    unknown = sorted(set(overrides) - set(config))
+    if unknown:
+        raise ValueError(
+            f"Unknown config key(s) {unknown} for env {env_name!r}; valid keys: {sorted(config)}"
+        )
+    config.update(overrides)
+    return config
+
+
+# Value the tolerance shaping takes at exactly `margin` outside the bounds
+# (dm_control / Meta-World convention).
+DEFAULT_VALUE_AT_MARGIN = 0.1
+
+_SIGMOIDS = ("gaussian", "long_tail", "reciprocal", "linear")
+
+
+def _sigmoid(x: jax.Array, value_at_1: float, kind: str) -> jax.Array:
+    """Maps x >= 0 to (0, 1]: 1 at x = 0 and `value_at_1` at x = 1."""
+    if kind == "gaussian":
+        scale = np.sqrt(-2.0 * np.log(value_at_1))
+        return jnp.exp(-0.5 * (x * scale) ** 2)
+    if kind == "long_tail":
+        scale = np.sqrt(1.0 / value_at_1 - 1.0)
+        return 1.0 / ((x * scale) ** 2 + 1.0)
+    if kind == "reciprocal":
+        scale = 1.0 / value_at_1 - 1.0
+        return 1.0 / (jnp.abs(x) * scale + 1.0)
+    if kind == "linear":
+        scale = 1.0 - value_at_1
+        return jnp.clip(1.0 - x * scale, 0.0, 1.0)
+    raise ValueError(f"Unknown sigmoid {kind!r}; valid: {list(_SIGMOIDS)}")
+
+
+def tolerance(
+    x: jax.Array,
+    bounds: tuple[float, float] = (0.0, 0.0),
+    margin: float = 0.0,
+    sigmoid: str = "long_tail",
+    value_at_margin: float = DEFAULT_VALUE_AT_MARGIN,
+) -> jax.Array:
+    """Tolerance shaping in [0, 1] (dm_control / Meta-World style).
+
+    Returns 1 where `bounds[0] <= x <= bounds[1]`.  Outside, the value decays
+    with the distance to the nearest bound, measured in units of `margin`,
+    through `sigmoid`, reaching `value_at_margin` at one margin away.  With
+    `margin == 0` the result is the 0/1 indicator of being inside the bounds.
+    """
+    lower, upper = bounds
+    if lower > upper:
+        raise ValueError(f"Lower bound must be <= upper bound, got {bounds}.")
+    if margin < 0:
+        raise ValueError(f"margin must be non-negative, got {margin}.")
+    if not 0.0 < value_at_margin < 1.0:
+        raise ValueError(f"value_at_margin must be in (0, 1), got {value_at_margin}.")
+    x = jnp.asarray(x)
+    in_bounds = jnp.logical_and(lower <= x, x <= upper)
+    if margin == 0:
+        return in_bounds.astype(x.dtype)
+    outside = jnp.where(x < lower, lower - x, x - upper) / margin
+    return jnp.where(in_bounds, 1.0, _sigmoid(outside, value_at_margin, sigmoid))

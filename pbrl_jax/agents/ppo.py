@@ -1,0 +1,174 @@
+"""PPO: Gaussian actor and value critic (separate MLPs), GAE, clipped surrogate.
+
+Pure functions over a frozen ``PPOState``. Static: widths, epochs, minibatches. Traced (in
+``PPOHParams``): learning rate, entropy coefficient, clip ε, discount γ, GAE λ.
+
+Observations are normalised by a running mean/std (``RunningNorm``) that is part of the state.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
+
+_EPS = 1e-8
+_LOG_STD_INIT = -0.5
+
+
+@struct.dataclass
+class PPOHParams:
+    learning_rate: jax.Array | float = 3e-4
+    entropy_coef: jax.Array | float = 1e-3
+    clip_eps: jax.Array | float = 0.2
+    gamma: jax.Array | float = 0.97
+    gae_lambda: jax.Array | float = 0.95
+    value_coef: jax.Array | float = 0.5
+
+
+@struct.dataclass
+class RunningNorm:
+    """Running mean/variance of observations (parallel Welford), ``[obs_dim]``."""
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+
+    @classmethod
+    def create(cls, dim: int) -> RunningNorm:
+        return cls(jnp.zeros(dim), jnp.ones(dim), jnp.asarray(1e-4))
+
+    def update(self, x: jax.Array) -> RunningNorm:
+        x = x.reshape(-1, x.shape[-1])
+        n = x.shape[0]
+        b_mean, b_var = x.mean(0), x.var(0)
+        delta = b_mean - self.mean
+        total = self.count + n
+        mean = self.mean + delta * n / total
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        return RunningNorm(mean, m2 / total, total)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return jnp.clip((x - self.mean) / jnp.sqrt(self.var + _EPS), -10.0, 10.0)
+
+
+@struct.dataclass
+class PPOState:
+    actor: Any
+    critic: Any
+    log_std: jax.Array  # [act_dim]
+    opt_state: Any
+    obs_norm: RunningNorm
+
+
+class PPO:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (64, 64),
+                 activation: str = "tanh", epochs: int = 4, num_minibatches: int = 4,
+                 max_grad_norm: float = 0.5):
+        act = ACTIVATIONS[activation]
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.actor = MLP(hidden=tuple(hidden), out_dim=act_dim, activation=act, final_scale=0.01)
+        self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act, final_scale=1.0)
+        self.epochs, self.num_minibatches = epochs, num_minibatches
+        self.tx = optax.chain(optax.clip_by_global_norm(max_grad_norm),
+                              optax.inject_hyperparams(optax.adam)(learning_rate=3e-4, eps=1e-5))
+
+    def init(self, key: jax.Array, hp: PPOHParams) -> PPOState:
+        key_a, key_c = jax.random.split(key)
+        dummy = jnp.zeros((1, self.obs_dim))
+        params = {"actor": self.actor.init(key_a, dummy), "critic": self.critic.init(key_c, dummy),
+                  "log_std": jnp.full((self.act_dim,), _LOG_STD_INIT)}
+        opt_state = with_learning_rate(self.tx.init(params), hp.learning_rate)
+        return PPOState(actor=params["actor"], critic=params["critic"], log_std=params["log_std"],
+                        opt_state=opt_state, obs_norm=RunningNorm.create(self.obs_dim))
+
+    # --- acting --------------------------------------------------------------------------
+    def mean_action(self, state: PPOState, obs: jax.Array) -> jax.Array:
+        return self.actor.apply(state.actor, state.obs_norm(obs))
+
+    def sample(self, state: PPOState, key: jax.Array, obs: jax.Array) -> jax.Array:
+        mean = self.mean_action(state, obs)
+        return mean + jnp.exp(state.log_std) * jax.random.normal(key, mean.shape)
+
+    def value(self, state: PPOState, obs: jax.Array) -> jax.Array:
+        return self.critic.apply(state.critic, state.obs_norm(obs))[..., 0]
+
+    # --- learning ------------------------------------------------------------------------
+    def update(self, state: PPOState, hp: PPOHParams, key: jax.Array, obs: jax.Array,
+               action: jax.Array, reward: jax.Array, done: jax.Array, truncated: jax.Array,
+               last_obs: jax.Array) -> tuple[PPOState, dict[str, jax.Array]]:
+        """One PPO update on a rollout. obs ``[T, N, o]``, action ``[T, N, a]`` (as sampled,
+        before the env's clipping), reward/done/truncated ``[T, N]``, last_obs ``[N, o]`` (obs after the last
+        step, for bootstrapping). Returns the new state and mean losses."""
+        # Normalise with the statistics the rollout was collected under, then update them.
+        values = self.value(state, jnp.concatenate([obs, last_obs[None]], 0))  # [T+1, N]
+        old_logp = _log_prob(self.mean_action(state, obs), state.log_std, action)
+        adv, returns = gae(reward, values, done, truncated, hp.gamma, hp.gae_lambda)
+
+        batch = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
+                             (obs, action, old_logp, adv, returns))
+        n = batch[0].shape[0]
+        mb = n // self.num_minibatches
+
+        def loss_fn(params, mb_batch):
+            o, a, lp_old, ad, ret = mb_batch
+            ad = (ad - ad.mean()) / (ad.std() + _EPS)
+            o = state.obs_norm(o)
+            mean = self.actor.apply(params["actor"], o)
+            logp = _log_prob(mean, params["log_std"], a)
+            ratio = jnp.exp(logp - lp_old)
+            pg = -jnp.minimum(ratio * ad, jnp.clip(ratio, 1 - hp.clip_eps, 1 + hp.clip_eps) * ad).mean()
+            v = self.critic.apply(params["critic"], o)[..., 0]
+            v_loss = 0.5 * ((v - ret) ** 2).mean()
+            entropy = jnp.sum(params["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
+            loss = pg + hp.value_coef * v_loss - hp.entropy_coef * entropy
+            return loss, {"policy_loss": pg, "value_loss": v_loss, "entropy": entropy,
+                          "approx_kl": ((ratio - 1) - jnp.log(ratio)).mean()}
+
+        def minibatch_step(carry, mb_batch):
+            params, opt_state = carry
+            grads, metrics = jax.grad(loss_fn, has_aux=True)(params, mb_batch)
+            updates, opt_state = self.tx.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), metrics
+
+        def epoch(carry, key_e):
+            perm = jax.random.permutation(key_e, n)[: mb * self.num_minibatches]
+            shuffled = jax.tree.map(lambda x: x[perm].reshape((self.num_minibatches, mb) + x.shape[1:]), batch)
+            return jax.lax.scan(minibatch_step, carry, shuffled)
+
+        params = {"actor": state.actor, "critic": state.critic, "log_std": state.log_std}
+        opt_state = with_learning_rate(state.opt_state, hp.learning_rate)
+        (params, opt_state), metrics = jax.lax.scan(epoch, (params, opt_state),
+                                                    jax.random.split(key, self.epochs))
+        new = state.replace(actor=params["actor"], critic=params["critic"], log_std=params["log_std"],
+                            opt_state=opt_state, obs_norm=state.obs_norm.update(obs))
+        return new, jax.tree.map(jnp.mean, metrics)
+
+
+def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
+    z = (action - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+
+def gae(reward, values, done, truncated, gamma, lam):
+    """Generalised advantage estimation over ``[T, N]``; ``values`` is ``[T+1, N]``.
+
+    At a terminal step nothing is bootstrapped; at a time-limit truncation the step's delta is
+    dropped (as brax's PPO does), since the obs after it is already the next episode's.
+    """
+    not_done = 1.0 - done.astype(jnp.float32)
+    keep = 1.0 - truncated.astype(jnp.float32)
+    deltas = (reward + gamma * not_done * values[1:] - values[:-1]) * keep
+
+    def backward(acc, x):
+        delta, nd, kp = x
+        acc = delta + gamma * lam * nd * acc * kp
+        return acc, acc
+
+    _, adv = jax.lax.scan(backward, jnp.zeros_like(values[0]), (deltas, not_done, keep), reverse=True)
+    return adv, adv + values[:-1]

@@ -1,0 +1,227 @@
+"""PrefPPO: PPO on a learned Bradley–Terry reward, with a synthetic B-Pref teacher in the loop.
+
+``make_train(config, env)`` returns a ``Train`` whose ``train(key, hparams)`` is the whole run
+as one pure, jittable function, so ``jax.jit(jax.vmap(train))(keys, hparams)`` trains many runs
+at once. For the host loop (progress, logging) it also exposes the pieces ``init``, ``chunk``
+(``eval_every`` PPO iterations, then an evaluation) and ``evaluate``.
+
+One PPO iteration: unroll ``rollout_length`` steps of ``num_envs`` envs → cut
+``segments_per_iter`` segments into the recent-segment pool → if a feedback session is due:
+sample candidate pairs, select queries, ask the teacher, train the reward ensemble → reward the
+rollout with the ensemble mean (or the ground truth, when ``reward_source="ground_truth"``:
+same code path) → PPO update.
+
+Feedback sessions happen at iterations ``first_session + k·session_every``, k <
+ceil(budget / queries_per_session). The schedule depends only on the iteration number, which is
+never batched, so under ``vmap`` the session stays a real ``lax.cond`` (not a select that would
+run reward training every iteration).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+from flax import struct
+
+from pbrl_jax import queries, rollout, teachers
+from pbrl_jax.agents.ppo import PPO, PPOState
+from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
+from pbrl_jax.config import HParams, num_iterations, num_sessions
+from pbrl_jax.networks import with_learning_rate
+from pbrl_jax.reward_model import RewardModel, RewardModelState
+
+
+@struct.dataclass
+class TrainState:
+    key: jax.Array
+    env: rollout.EnvCarry
+    agent: PPOState
+    reward: RewardModelState
+    pool: SegmentPool
+    prefs: PreferenceBuffer
+    labels_used: jax.Array  # int32: queries asked so far (skipped ones included)
+    env_steps: jax.Array  # int32
+
+
+def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Reward-model input of a step: obs ⊕ action."""
+    return jnp.concatenate([obs, action], axis=-1)
+
+
+def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int):
+    """Cut ``num`` segments of ``horizon`` steps out of a rollout ``[T, N]``, each inside one
+    episode (no episode end before its last step). Returns x ``[K, H, d]``, gt ``[K, H]`` and
+    valid ``[K]`` (False when the chosen env had no episode-internal window)."""
+    length, num_envs = tr.done.shape
+    starts = length - horizon + 1
+    key_env, key_start = jax.random.split(key)
+    # ends_before[k] = number of episode ends among steps < k; a window [s, s+H) is valid if
+    # none of steps s .. s+H-2 ended an episode.
+    ends = jnp.concatenate([jnp.zeros((1, num_envs)), jnp.cumsum(tr.done[:-1], 0)], 0)  # [T, N]
+    crossing = ends[horizon - 1: horizon - 1 + starts] - ends[:starts]  # [starts, N]
+    ok = crossing == 0
+    env_idx = jax.random.randint(key_env, (num,), 0, num_envs)
+    logits = jnp.where(ok[:, env_idx].T, 0.0, -jnp.inf)  # [K, starts]
+    start = jax.random.categorical(key_start, logits)  # [K]; any start if none is ok
+    valid = ok[start, env_idx]
+    t_idx = start[:, None] + jnp.arange(horizon)  # [K, H]
+    x = step_features(tr.obs, tr.action)[t_idx, env_idx[:, None]]
+    return x, tr.gt_reward[t_idx, env_idx[:, None]], valid
+
+
+class Train:
+    """The PrefPPO program for one config and env (static); call ``train(key, hparams)``."""
+
+    def __init__(self, config: ml_collections.ConfigDict, env: Any):
+        self.config, self.env = config, env
+        c, fb = config, config.feedback
+        self.obs_dim, self.act_dim = env.observation_size, env.action_size
+        self.learned = c.reward_source == "learned"
+        self.agent = PPO(self.obs_dim, self.act_dim, hidden=tuple(c.ppo.hidden),
+                         activation=c.ppo.activation, epochs=c.ppo.epochs,
+                         num_minibatches=c.ppo.num_minibatches, max_grad_norm=c.ppo.max_grad_norm)
+        self.rm = RewardModel(self.obs_dim + self.act_dim, ensemble_size=c.reward_model.ensemble_size,
+                              hidden=tuple(c.reward_model.hidden), activation=c.reward_model.activation,
+                              batch_size=c.reward_model.batch_size)
+        self.num_iterations = num_iterations(c)
+        self.num_chunks = self.num_iterations // c.eval_every
+        self.num_sessions = num_sessions(c)
+        self.env_steps_per_iter = c.num_envs * c.rollout_length
+        self.num_candidates = fb.candidates_factor * fb.queries_per_session
+
+    # --- init ------------------------------------------------------------------------------
+    def init(self, key: jax.Array, hp: HParams) -> TrainState:
+        c, fb = self.config, self.config.feedback
+        key, key_env, key_agent, key_rm = jax.random.split(key, 4)
+        d = self.obs_dim + self.act_dim
+        return TrainState(
+            key=key, env=rollout.reset(self.env, key_env, c.num_envs),
+            agent=self.agent.init(key_agent, hp.ppo), reward=self.rm.init(key_rm, hp.reward_lr),
+            pool=SegmentPool.create(fb.pool_capacity, fb.segment_length, d),
+            prefs=PreferenceBuffer.create(fb.budget + fb.queries_per_session, fb.segment_length, d),
+            labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+
+    # --- feedback --------------------------------------------------------------------------
+    def feedback(self, ts: TrainState, hp: HParams, key: jax.Array, session: jax.Array):
+        """One feedback session: query, label, store, retrain the reward ensemble."""
+        fb = self.config.feedback
+        q = fb.queries_per_session
+        key_cand, key_sel, key_teach, key_fit = jax.random.split(key, 4)
+        pool = ts.pool
+        cand = queries.sample_candidates(key_cand, pool.count, self.num_candidates)  # [M, 2]
+        cand_valid = pool.valid[cand].all(-1)
+        pairs = pool.x[cand]  # [M, 2, H, d]
+        logits = self.rm.pair_logits(ts.reward.params, pairs)
+        idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, q,
+                                      uniform_now=session == 0)
+        q_pairs, q_gt = pairs[idx], pool.gt_reward[cand[idx]]  # [Q, 2, H, d], [Q, 2, H]
+        margin = jnp.sum(pool.gt_reward.sum(-1) * pool.valid) / jnp.maximum(pool.valid.sum(), 1)
+        y, labelled = teachers.label(key_teach, hp.teacher, q_gt[:, 0], q_gt[:, 1], margin)
+        remaining = self.config.feedback.budget - ts.labels_used
+        asked = q_valid & (jnp.arange(q) < remaining)  # a prefix: valid candidates rank first
+        num_asked = asked.sum().astype(jnp.int32)
+        prefs = ts.prefs.add(q_pairs, y, asked & labelled, num_asked)
+        reward, fit = self.fit_reward(ts.reward, prefs, key_fit, hp.reward_lr)
+        ts = ts.replace(prefs=prefs, reward=reward, labels_used=ts.labels_used + num_asked)
+        return ts, {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(ts)}
+
+    def fit_reward(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr):
+        """``updates_per_session`` Adam steps; each member draws its own minibatch."""
+        rm = self.rm
+        e, b = rm.ensemble_size, rm.batch_size
+        state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
+
+        def step(st, k):
+            idx = jax.random.randint(k, (e, b), 0, jnp.maximum(prefs.size, 1))
+            return rm.update(st, prefs.pairs[idx], prefs.label[idx], prefs.mask[idx].astype(jnp.float32))
+
+        keys = jax.random.split(key, self.config.reward_model.updates_per_session)
+        state, metrics = jax.lax.scan(step, state, keys)
+        return state, jax.tree.map(lambda m: m[-1], metrics)
+
+    def reward_accuracy(self, ts: TrainState) -> jax.Array:
+        """Accuracy of the ensemble mean on all labelled, non-equal preferences so far."""
+        logits = self.rm.pair_logits(ts.reward.params, ts.prefs.pairs).mean(0)
+        hard = ts.prefs.mask & (ts.prefs.label != 0.5)
+        correct = (logits > 0) == (ts.prefs.label > 0.5)
+        return jnp.sum(correct & hard) / jnp.maximum(hard.sum(), 1)
+
+    # --- one PPO iteration -----------------------------------------------------------------
+    def iteration(self, ts: TrainState, hp: HParams, it: jax.Array):
+        c, fb = self.config, self.config.feedback
+        key, key_roll, key_seg, key_fb, key_ppo = jax.random.split(ts.key, 5)
+        agent = ts.agent
+        env_carry, tr = rollout.unroll(self.env, lambda k, o: self.agent.sample(agent, k, o),
+                                       ts.env, key_roll, c.rollout_length, c.episode_length)
+        ts = ts.replace(key=key, env=env_carry, env_steps=ts.env_steps + self.env_steps_per_iter)
+        metrics = {}
+        if self.learned:
+            x, gt, valid = cut_segments(key_seg, tr, fb.segments_per_iter, fb.segment_length)
+            ts = ts.replace(pool=ts.pool.add(x, gt, valid))
+            k = it - fb.first_session
+            session = k // fb.session_every
+            due = (k >= 0) & (k % fb.session_every == 0) & (session < self.num_sessions)
+            skip = lambda ts, *_: (ts, {"reward_loss": jnp.float32(jnp.nan),
+                                        "reward_acc": jnp.float32(jnp.nan)})
+            ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
+            metrics.update(fb_metrics)
+            reward = self.rm.predict(ts.reward.params, step_features(tr.obs, tr.action))[0]
+        else:
+            reward = tr.gt_reward
+        agent, ppo_metrics = self.agent.update(agent, hp.ppo, key_ppo, tr.obs, tr.raw_action, reward,
+                                               tr.done, tr.truncated, env_carry.state.obs)
+        metrics.update(ppo_metrics)
+        metrics["train_gt_reward"] = tr.gt_reward.mean()
+        return ts.replace(agent=agent), metrics
+
+    # --- evaluation and chunks -------------------------------------------------------------
+    def evaluate(self, ts: TrainState, key: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
+        c, agent = self.config, ts.agent
+        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
+                                c.num_eval_envs, c.episode_length)
+
+    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
+        """A uniform-random policy evaluated the same way (the baseline to beat)."""
+        c, a = self.config, self.act_dim
+        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
+
+    def chunk(self, ts: TrainState, hp: HParams, it0: jax.Array):
+        """``eval_every`` iterations from iteration ``it0`` (keep it unbatched), then evaluate.
+
+        Returns the state and a flat dict of scalars: the chunk's mean training metrics (NaN-aware
+        for the feedback ones), labels used, env steps and the evaluation.
+        """
+        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
+        out = {k: jnp.nanmean(v) if k.startswith("reward_") else v.mean() for k, v in m.items()}
+        key, key_eval = jax.random.split(ts.key)
+        ts = ts.replace(key=key)
+        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
+        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
+        return ts, out
+
+    def train(self, key: jax.Array, hp: HParams):
+        """The whole run, pure: returns the final state and per-chunk metrics ``[num_chunks]``."""
+        ts = self.init(key, hp)
+        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
+        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
+
+    __call__ = train
+
+
+def make_train(config: ml_collections.ConfigDict, env: Any = None) -> Train:
+    """Validate ``config`` and build its program. ``env``: a brax ``Env`` instance; default
+    ``envs.make(config.env)``."""
+    from pbrl_jax.config import validate
+
+    validate(config)
+    if env is None:
+        import envs
+
+        env = envs.make(config.env)
+    return Train(config, env)

@@ -1,0 +1,54 @@
+"""Query selection: which pairs of recent segments to show the teacher.
+
+Candidates are ``num_candidates`` random pairs of distinct valid segments of the pool; the
+method keeps the ``num_queries`` best by its score (static-shape ``lax.top_k``):
+
+- ``uniform``: random order (no filter);
+- ``disagreement``: std across ensemble members of P(σ¹ ≻ σ⁰);
+- ``entropy``: binary entropy of the ensemble-mean P(σ¹ ≻ σ⁰).
+
+Invalid candidates score −inf, so valid queries always come first.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+METHODS = ("uniform", "disagreement", "entropy")
+
+
+def score(method: str, key: jax.Array, logits: jax.Array) -> jax.Array:
+    """Score candidates from member logits ``R¹ − R⁰`` ``[E, M]`` → ``[M]`` (higher = ask first)."""
+    if method == "uniform":
+        return jax.random.uniform(key, logits.shape[1:])
+    probs = jax.nn.sigmoid(logits)
+    if method == "disagreement":
+        return probs.std(axis=0)
+    if method == "entropy":
+        p = jnp.clip(probs.mean(axis=0), 1e-6, 1 - 1e-6)
+        return -(p * jnp.log(p) + (1 - p) * jnp.log(1 - p))
+    raise ValueError(f"unknown query method {method!r}; choose one of {METHODS}")
+
+
+def sample_candidates(key: jax.Array, count: jax.Array, num_candidates: int) -> jax.Array:
+    """Random index pairs ``[M, 2]`` into the first ``count`` pool slots, the two distinct
+    (when count ≥ 2)."""
+    key_i, key_j = jax.random.split(key)
+    count = jnp.maximum(count, 2)
+    i = jax.random.randint(key_i, (num_candidates,), 0, count)
+    j = (i + jax.random.randint(key_j, (num_candidates,), 1, count)) % count
+    return jnp.stack([i, j], axis=-1)
+
+
+def select(method: str, key: jax.Array, logits: jax.Array, valid: jax.Array, num_queries: int,
+           uniform_now: jax.Array | bool = False):
+    """Indices ``[Q]`` of the chosen candidates, best first, and whether each is valid.
+
+    ``uniform_now`` (traced bool) falls back to uniform, as B-Pref does in the first session,
+    when the ensemble is still untrained.
+    """
+    s = jnp.where(uniform_now, score("uniform", key, logits), score(method, key, logits))
+    s = jnp.where(valid, s, -jnp.inf)
+    _, idx = jax.lax.top_k(s, num_queries)
+    return idx, valid[idx]

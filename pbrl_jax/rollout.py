@@ -1,0 +1,81 @@
+"""Stepping any brax ``Env`` for training and evaluation.
+
+The trainer owns the episode logic, so any brax ``Env`` (``reset(rng)``, ``step(state, action)``)
+plugs in: a fixed time limit ``episode_length`` (done, with ``truncated`` set, at the limit) and
+auto-reset to *fresh* random states. Fresh states are drawn once per unroll (one batched reset
+per ``T`` steps, not per step), so every episode starts from a new random reset at a cost of
+1/T of a step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class EnvCarry:
+    state: object  # batched brax State, [N, ...]
+    t: jax.Array  # [N] int32 steps into the current episode
+
+
+@struct.dataclass
+class Transition:
+    """One step of N envs (``[T, N, ...]`` after an unroll)."""
+
+    obs: jax.Array  # [N, obs_dim] observation the action was taken in
+    action: jax.Array  # [N, act_dim] as executed, clipped to [-1, 1]
+    raw_action: jax.Array  # [N, act_dim] as the policy sampled it (for its log-probability)
+    gt_reward: jax.Array  # [N] ground-truth reward (teacher and evaluation only)
+    done: jax.Array  # [N] episode ended after this step (terminated or truncated)
+    truncated: jax.Array  # [N] ended by the time limit, not by the env
+    success: jax.Array  # [N] the env's success metric after this step (0 if it has none)
+
+
+def reset(env, key: jax.Array, num_envs: int) -> EnvCarry:
+    state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    return EnvCarry(state=state, t=jnp.zeros((num_envs,), jnp.int32))
+
+
+def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
+           key: jax.Array, length: int, episode_length: int) -> tuple[EnvCarry, Transition]:
+    """Run ``length`` steps of ``policy(key, obs [N, o]) -> action [N, a]``.
+
+    Returns the final carry and the stacked transitions ``[length, N, ...]``.
+    """
+    num_envs = carry.t.shape[0]
+    key_reset, key_steps = jax.random.split(key)
+    fresh = jax.vmap(env.reset)(jax.random.split(key_reset, num_envs))
+
+    def step(c: EnvCarry, key_t):
+        obs = c.state.obs
+        raw_action = policy(key_t, obs)
+        action = jnp.clip(raw_action, -1.0, 1.0)
+        nstate = jax.vmap(env.step)(c.state, action)
+        t = c.t + 1
+        truncated = t >= episode_length
+        terminated = nstate.done > 0
+        done = terminated | truncated
+        success = nstate.metrics.get("success", jnp.zeros_like(nstate.reward))
+        tr = Transition(obs=obs, action=action, raw_action=raw_action, gt_reward=nstate.reward, done=done,
+                        truncated=truncated & ~terminated, success=success)
+        next_state = jax.tree.map(lambda f, s: _where_batch(done, f, s), fresh, nstate)
+        return EnvCarry(state=next_state, t=jnp.where(done, 0, t)), tr
+
+    return jax.lax.scan(step, carry, jax.random.split(key_steps, length))
+
+
+def _where_batch(cond: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    return jnp.where(cond.reshape(cond.shape + (1,) * (a.ndim - cond.ndim)), a, b)
+
+
+def evaluate(env, policy, key: jax.Array, num_envs: int, episode_length: int) -> dict[str, jax.Array]:
+    """One episode of ``num_envs`` envs from fresh resets: mean ground-truth return and mean
+    success at the episode's last step (scalars)."""
+    key_reset, key_run = jax.random.split(key)
+    carry = reset(env, key_reset, num_envs)
+    _, tr = unroll(env, policy, carry, key_run, episode_length, episode_length)
+    return {"gt_return": tr.gt_reward.sum(0).mean(), "success": tr.success[-1].mean()}

@@ -1,0 +1,93 @@
+"""B-Pref scripted teachers as one pure function of traced ``TeacherParams``.
+
+Given the ground-truth per-step rewards of the two segments of each query, ``label`` returns
+the teacher's soft label y = P(σ¹ ≻ σ⁰) ∈ {0, 0.5, 1} and whether the query got a label. In order:
+
+1. **skip** — if max(R⁰, R¹) ≤ skip threshold (undiscounted sums), no label. The query still
+   counts against the feedback budget (the caller accounts for that).
+2. **equal** — if |R⁰ − R¹| < equal threshold (undiscounted sums), y = 0.5.
+3. **myopic γ** — step t of an H-step segment is weighted γ^(H−1−t) (the latest weighs 1).
+4. **stochastic β** — y ~ Bernoulli(sigmoid(β (R¹_γ − R⁰_γ))); β = inf (or β ≤ 0) is the
+   rational teacher: y = 1 iff R⁰_γ < R¹_γ (ties → 0).
+5. **mistake ε** — the label is flipped with probability ε (not equal labels).
+
+Thresholds: ``threshold = margin × eps_skip`` and ``margin × eps_equal``, where ``margin`` is the
+scale of a segment's return. The trainer passes margin = mean ground-truth return of the
+segments in its recent-segment pool (= B-Pref's "mean episode return × H / episode length").
+Unlike B-Pref's reference code, the factor is applied once in every session (it squares it in
+later sessions).
+
+Every field is a traced leaf, so ``jax.vmap`` over teachers needs no recompile.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class TeacherParams:
+    beta: jax.Array | float = jnp.inf  # Boltzmann rationality; inf or ≤ 0 → rational
+    gamma: jax.Array | float = 1.0  # myopic discount over the segment; 1 → not myopic
+    eps_mistake: jax.Array | float = 0.0  # probability of flipping the label
+    eps_skip: jax.Array | float = 0.0  # skip threshold as a fraction of the margin
+    eps_equal: jax.Array | float = 0.0  # equal threshold as a fraction of the margin
+
+
+# The B-Pref paper's six scripted teachers.
+PRESETS: dict[str, dict[str, float]] = {
+    "oracle": {},
+    "stochastic": {"beta": 1.0},
+    "myopic": {"gamma": 0.9},
+    "mistake": {"eps_mistake": 0.1},
+    "skip": {"eps_skip": 0.1},
+    "equal": {"eps_equal": 0.1},
+}
+
+
+def preset(name: str) -> TeacherParams:
+    if name not in PRESETS:
+        raise ValueError(f"unknown teacher preset {name!r}; choose one of {sorted(PRESETS)}")
+    return as_arrays(TeacherParams(**PRESETS[name]))
+
+
+def as_arrays(params: TeacherParams) -> TeacherParams:
+    """Every field as a float32 array (no weak types: one compile for any values)."""
+    return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), params)
+
+
+def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: jax.Array,
+          margin: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Label a batch of queries.
+
+    Args:
+      key: PRNG key.
+      params: teacher parameters (scalars).
+      rewards0, rewards1: ground-truth per-step rewards of σ⁰ and σ¹, ``[Q, H]``.
+      margin: scalar scale of a segment return (see module docstring).
+
+    Returns:
+      y ``[Q]`` float32 soft label P(σ¹ ≻ σ⁰) ∈ {0, 0.5, 1}; labelled ``[Q]`` bool (False where
+      the teacher skipped).
+    """
+    key_beta, key_mistake = jax.random.split(key)
+    horizon = rewards0.shape[-1]
+    sum0, sum1 = rewards0.sum(-1), rewards1.sum(-1)
+    labelled = jnp.maximum(sum0, sum1) > margin * params.eps_skip
+    equal = jnp.abs(sum0 - sum1) < margin * params.eps_equal
+
+    weights = params.gamma ** jnp.arange(horizon - 1, -1, -1, dtype=jnp.float32)
+    disc0, disc1 = rewards0 @ weights, rewards1 @ weights
+    rational_y = (disc0 < disc1).astype(jnp.float32)
+    stochastic = jnp.isfinite(params.beta) & (params.beta > 0)
+    beta = jnp.where(stochastic, params.beta, 1.0)
+    p1 = jax.nn.sigmoid(beta * (disc1 - disc0))
+    sampled_y = jax.random.bernoulli(key_beta, p1).astype(jnp.float32)
+    y = jnp.where(stochastic, sampled_y, rational_y)
+
+    flip = jax.random.bernoulli(key_mistake, params.eps_mistake, y.shape)
+    y = jnp.where(flip, 1.0 - y, y)
+    y = jnp.where(equal, 0.5, y)
+    return y, labelled

@@ -1,0 +1,25 @@
+"""pbrl_jax: preference-based RL where the whole loop is one compiled JAX program.
+
+    import pbrl_jax
+    config = pbrl_jax.default_config()
+    result = pbrl_jax.train(config)          # num_seeds runs at once; writes a run directory
+
+    train = pbrl_jax.make_train(config)      # or the pure function:
+    state, metrics = jax.jit(jax.vmap(train))(keys, hparams)
+"""
+
+from pbrl_jax.config import ConfigError, HParams, default_config, hparams_from_config, validate
+from pbrl_jax.prefppo import Train, make_train
+from pbrl_jax.teachers import PRESETS as TEACHER_PRESETS
+from pbrl_jax.teachers import TeacherParams
+
+
+def train(config, env=None, out_dir=None, progress=True):
+    """Host loop over ``make_train(config, env)``; see ``pbrl_jax.api.train``."""
+    from pbrl_jax.api import train as _train
+
+    return _train(config, env=env, out_dir=out_dir, progress=progress)
+
+
+__all__ = ["ConfigError", "HParams", "TEACHER_PRESETS", "TeacherParams", "Train", "default_config",
+           "hparams_from_config", "make_train", "train", "validate"]

@@ -3,8 +3,8 @@
 Given the ground-truth per-step rewards of the two segments of each query, ``label`` returns
 the teacher's soft label y = P(σ¹ ≻ σ⁰) ∈ {0, 0.5, 1} and whether the query got a label. In order:
 
-1. **skip** — if max(R⁰, R¹) ≤ skip threshold (undiscounted sums), no label. The query still
-   counts against the feedback budget (the caller accounts for that).
+1. **skip** — if eps_skip > 0 and max(R⁰, R¹) ≤ skip threshold (undiscounted sums), no label.
+   The query still counts against the feedback budget (the caller accounts for that).
 2. **equal** — if |R⁰ − R¹| < equal threshold (undiscounted sums), y = 0.5.
 3. **myopic γ** — step t of an H-step segment is weighted γ^(H−1−t) (the latest weighs 1).
 4. **stochastic β** — y ~ Bernoulli(sigmoid(β (R¹_γ − R⁰_γ))); β = inf (or β ≤ 0) is the
@@ -75,7 +75,7 @@ def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: 
     key_beta, key_mistake = jax.random.split(key)
     horizon = rewards0.shape[-1]
     sum0, sum1 = rewards0.sum(-1), rewards1.sum(-1)
-    labelled = jnp.maximum(sum0, sum1) > margin * params.eps_skip
+    labelled = (params.eps_skip <= 0) | (jnp.maximum(sum0, sum1) > margin * params.eps_skip)
     equal = jnp.abs(sum0 - sum1) < margin * params.eps_equal
 
     weights = params.gamma ** jnp.arange(horizon - 1, -1, -1, dtype=jnp.float32)

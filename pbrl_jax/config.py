@@ -49,6 +49,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.ppo.clip_eps = 0.2  # traced
     c.ppo.gamma = 0.97  # traced
     c.ppo.gae_lambda = 0.95  # traced
+    c.ppo.value_coef = 0.5  # traced
 
     c.reward_model = ml_collections.ConfigDict()
     c.reward_model.ensemble_size = 3
@@ -62,7 +63,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.feedback.budget = 400  # total labels per run (skipped queries count)
     c.feedback.queries_per_session = 40
     c.feedback.first_session = 0  # iteration of the first session
-    c.feedback.session_every = 4  # iterations between sessions
+    c.feedback.session_every = 10  # iterations between sessions
     c.feedback.segment_length = 25  # H, env steps per segment
     c.feedback.segments_per_iter = 64  # segments cut from each rollout into the pool
     c.feedback.pool_capacity = 1024  # recent segments kept for querying
@@ -83,7 +84,8 @@ def teacher_config(name: str) -> ml_collections.ConfigDict:
 
 # Config fields that are leaves of HParams, so a sweep can vary them without recompiling.
 TRACED_FIELDS = (
-    [f"ppo.{f}" for f in ("learning_rate", "entropy_coef", "clip_eps", "gamma", "gae_lambda")]
+    [f"ppo.{f}" for f in ("learning_rate", "entropy_coef", "clip_eps", "gamma", "gae_lambda",
+                                  "value_coef")]
     + ["reward_model.learning_rate"]
     + [f"teacher.{f}" for f in ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")]
 )
@@ -103,7 +105,7 @@ def hparams_from_config(c: ml_collections.ConfigDict) -> HParams:
     return HParams(
         ppo=PPOHParams(learning_rate=f32(c.ppo.learning_rate), entropy_coef=f32(c.ppo.entropy_coef),
                        clip_eps=f32(c.ppo.clip_eps), gamma=f32(c.ppo.gamma),
-                       gae_lambda=f32(c.ppo.gae_lambda)),
+                       gae_lambda=f32(c.ppo.gae_lambda), value_coef=f32(c.ppo.value_coef)),
         reward_lr=f32(c.reward_model.learning_rate),
         teacher=teachers.as_arrays(teachers.TeacherParams(**c.teacher.to_dict())),
     )

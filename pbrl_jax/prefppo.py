@@ -114,7 +114,7 @@ class Train:
         cand = queries.sample_candidates(key_cand, pool.count, self.num_candidates)  # [M, 2]
         cand_valid = pool.valid[cand].all(-1)
         pairs = pool.x[cand]  # [M, 2, H, d]
-        logits = self.rm.pair_logits(ts.reward.params, pairs)
+        logits = self.rm.pair_logits(ts.reward, pairs)
         idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, q,
                                       uniform_now=session == 0)
         q_pairs, q_gt = pairs[idx], pool.gt_reward[cand[idx]]  # [Q, 2, H, d], [Q, 2, H]
@@ -124,7 +124,8 @@ class Train:
         asked = q_valid & (jnp.arange(q) < remaining)  # a prefix: valid candidates rank first
         num_asked = asked.sum().astype(jnp.int32)
         prefs = ts.prefs.add(q_pairs, y, asked & labelled, num_asked)
-        reward, fit = self.fit_reward(ts.reward, prefs, key_fit, hp.reward_lr)
+        reward = self.rm.set_normalizer(ts.reward, pool.x, pool.valid)
+        reward, fit = self.fit_reward(reward, prefs, key_fit, hp.reward_lr)
         ts = ts.replace(prefs=prefs, reward=reward, labels_used=ts.labels_used + num_asked)
         return ts, {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(ts)}
 
@@ -144,7 +145,7 @@ class Train:
 
     def reward_accuracy(self, ts: TrainState) -> jax.Array:
         """Accuracy of the ensemble mean on all labelled, non-equal preferences so far."""
-        logits = self.rm.pair_logits(ts.reward.params, ts.prefs.pairs).mean(0)
+        logits = self.rm.pair_logits(ts.reward, ts.prefs.pairs).mean(0)
         hard = ts.prefs.mask & (ts.prefs.label != 0.5)
         correct = (logits > 0) == (ts.prefs.label > 0.5)
         return jnp.sum(correct & hard) / jnp.maximum(hard.sum(), 1)
@@ -168,7 +169,7 @@ class Train:
                                         "reward_acc": jnp.float32(jnp.nan)})
             ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
             metrics.update(fb_metrics)
-            reward = self.rm.predict(ts.reward.params, step_features(tr.obs, tr.action))[0]
+            reward = self.rm.predict(ts.reward, step_features(tr.obs, tr.action))[0]
         else:
             reward = tr.gt_reward
         agent, ppo_metrics = self.agent.update(agent, hp.ppo, key_ppo, tr.obs, tr.raw_action, reward,

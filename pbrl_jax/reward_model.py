@@ -6,6 +6,11 @@ applied with ``jax.vmap``: ``apply`` on shared inputs ``[..., d]`` returns ``[E,
 update gives every member its own minibatch (``[E, B, 2, H, d]``), as B-Pref gives each member its
 own shuffle of the data.
 
+Inputs are standardised with a mean/std that ``set_normalizer`` takes from the data (the trainer
+calls it with the recent-segment pool before each fit): raw features mix scales (joint velocities
+of ~2 next to positions of ~0.05 m), and without it the ensemble generalises far worse from a few
+hundred labels.
+
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).
 Loss = cross-entropy against a soft label y ∈ [0, 1] (y = 1: σ¹ preferred, 0.5: equal).
 """
@@ -23,9 +28,14 @@ import optax
 from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
 
+_STD_FLOOR = 1e-3  # keeps constant features (std 0) finite after standardising
+
+
 class RewardModelState(NamedTuple):
     params: Any  # member params, every leaf [E, ...]
     opt_state: Any  # optax state of the stacked params
+    x_mean: jax.Array  # [d] input normalisation (set from the segment pool each session)
+    x_std: jax.Array  # [d]
 
 
 class RewardModel:
@@ -50,29 +60,44 @@ class RewardModel:
         dummy = jnp.zeros((1, self.input_dim))
         params = jax.vmap(lambda k: self.net.init(k, dummy))(keys)
         opt_state = with_learning_rate(self.tx.init(params), learning_rate)
-        return RewardModelState(params=params, opt_state=opt_state)
+        return RewardModelState(params=params, opt_state=opt_state,
+                                x_mean=jnp.zeros(self.input_dim), x_std=jnp.ones(self.input_dim))
 
-    def apply(self, params: Any, x: jax.Array) -> jax.Array:
-        """Per-step rewards of every member. ``x [..., d]`` → ``[E, ...]``."""
-        flat = x.reshape(-1, x.shape[-1])
-        out = jax.vmap(lambda p: self.net.apply(p, flat)[..., 0])(params)
+    def set_normalizer(self, state: RewardModelState, x: jax.Array, weights: jax.Array):
+        """Standardise inputs by the weighted mean/std of ``x [N, ..., d]`` (``weights [N]``)."""
+        w = jnp.broadcast_to(weights.reshape(weights.shape + (1,) * (x.ndim - weights.ndim)),
+                             x.shape[:-1] + (1,)).astype(jnp.float32)
+        total = jnp.maximum(w.sum(), 1.0)
+        axes = tuple(range(x.ndim - 1))
+        mean = (x * w).sum(axes) / total
+        var = (((x - mean) ** 2) * w).sum(axes) / total
+        return state._replace(x_mean=mean, x_std=jnp.sqrt(var) + _STD_FLOOR)
+
+    def normalize(self, state: RewardModelState, x: jax.Array) -> jax.Array:
+        return (x - state.x_mean) / state.x_std
+
+    def apply(self, state: RewardModelState, x: jax.Array) -> jax.Array:
+        """Per-step rewards of every member. ``x [..., d]`` (raw features) → ``[E, ...]``."""
+        flat = self.normalize(state, x.reshape(-1, x.shape[-1]))
+        out = jax.vmap(lambda p: self.net.apply(p, flat)[..., 0])(state.params)
         return out.reshape((self.ensemble_size,) + x.shape[:-1])
 
-    def predict(self, params: Any, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def predict(self, state: RewardModelState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Ensemble mean and std of the per-step reward. ``x [..., d]`` → two ``[...]``."""
-        r = self.apply(params, x)
+        r = self.apply(state, x)
         return r.mean(axis=0), r.std(axis=0)
 
-    def pair_logits(self, params: Any, pairs: jax.Array) -> jax.Array:
+    def pair_logits(self, state: RewardModelState, pairs: jax.Array) -> jax.Array:
         """``R¹ − R⁰`` of every member for segment pairs ``[Q, 2, H, d]`` → ``[E, Q]``."""
-        returns = self.apply(params, pairs).sum(axis=-1)  # [E, Q, 2]
+        returns = self.apply(state, pairs).sum(axis=-1)  # [E, Q, 2]
         return returns[..., 1] - returns[..., 0]
 
     def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array):
         """Bradley–Terry loss of every member on its own batch.
 
-        pairs ``[E, B, 2, H, d]``, labels ``[E, B]`` (soft, P(σ¹ ≻ σ⁰)), weights ``[E, B]``
-        (0 for padding). Returns (sum over members of the weighted mean loss, metrics).
+        pairs ``[E, B, 2, H, d]`` (normalised features), labels ``[E, B]`` (soft, P(σ¹ ≻ σ⁰)),
+        weights ``[E, B]`` (0 for padding). Returns (sum over members of the weighted mean
+        loss, metrics).
         """
         chex.assert_rank(pairs, 5)
         returns = jax.vmap(lambda p, x: self.net.apply(p, x)[..., 0].sum(-1))(params, pairs)  # [E, B, 2]
@@ -86,9 +111,12 @@ class RewardModel:
         return per_member.sum(), {"reward_loss": per_member.mean(), "reward_batch_acc": acc}
 
     def update(self, state: RewardModelState, pairs, labels, weights):
-        grads, metrics = jax.grad(self.loss, has_aux=True)(state.params, pairs, labels, weights)
+        """One Adam step on raw-feature pairs ``[E, B, 2, H, d]``."""
+        grads, metrics = jax.grad(self.loss, has_aux=True)(
+            state.params, self.normalize(state, pairs), labels, weights)
         updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
-        return RewardModelState(optax.apply_updates(state.params, updates), opt_state), metrics
+        return state._replace(params=optax.apply_updates(state.params, updates),
+                              opt_state=opt_state), metrics
 
 
 def bradley_terry_loss(logits: jax.Array, labels: jax.Array) -> jax.Array:

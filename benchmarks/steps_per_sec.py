@@ -1,0 +1,147 @@
+"""Steps/s of raw physics, GT-reward PPO and PrefPPO, in one process on one device.
+
+    python benchmarks/steps_per_sec.py                       # CPU-sized defaults
+    python benchmarks/steps_per_sec.py --num-envs 4096 16384 --config configs/arm_reach_prefppo_gpu.py
+
+For each batch size: ``raw`` = ``jax.vmap(env.step)`` under ``lax.scan`` with random actions;
+``gt_ppo`` and ``prefppo`` = the trainer's PPO iterations (rollout, segment cutting, feedback
+sessions at the configured rate, reward inference, PPO update) with the ground-truth or the
+learned reward — the same code path. Every timing excludes compilation (one warm-up call) and
+is the best of ``--repeats`` calls. Prints a table and writes a JSON list of records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+import pbrl_jax  # noqa: E402
+from pbrl_jax.cli import load_config  # noqa: E402
+from pbrl_jax.config import hparams_from_config  # noqa: E402
+
+
+def best_time(fn, args, repeats: int) -> tuple[float, float]:
+    """(compile + first run seconds, best of ``repeats`` timed runs)."""
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return first, min(times)
+
+
+def bench_raw(env, num_envs: int, steps: int, repeats: int) -> dict:
+    act = env.action_size
+
+    @jax.jit
+    def run(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+        def step(s, k):
+            a = jax.random.uniform(k, (num_envs, act), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.reward.mean()
+
+        return jax.lax.scan(step, state, jax.random.split(key, steps))[1]
+
+    first, best = best_time(run, (jax.random.PRNGKey(0),), repeats)
+    return {"mode": "raw", "env_steps": num_envs * steps, "wall_s": best, "compile_s": first - best}
+
+
+def bench_train(config, num_seeds: int, iters: int, repeats: int) -> dict:
+    program = pbrl_jax.make_train(config)
+    hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_seeds,) + x.shape), hparams_from_config(config))
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    state = jax.jit(jax.vmap(program.init))(keys, hp)
+
+    def iterate(ts, hp, it0):
+        its = it0 + jnp.arange(iters, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: program.iteration(s, hp, it), ts, its)
+        return ts.env_steps, m["policy_loss"].mean()
+
+    run = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+    first, best = best_time(run, (state, hp, jnp.int32(0)), repeats)
+    fb = config.feedback
+    sessions = sum(1 for it in range(iters) if it >= fb.first_session and
+                   (it - fb.first_session) % fb.session_every == 0 and
+                   (it - fb.first_session) // fb.session_every < program.num_sessions)
+    mode = "prefppo" if config.reward_source == "learned" else "gt_ppo"
+    rec = {"mode": mode, "env_steps": num_seeds * iters * program.env_steps_per_iter, "wall_s": best,
+           "compile_s": first - best, "iterations": iters}
+    if mode == "prefppo":
+        rec.update(feedback_sessions_in_window=sessions, queries_per_session=fb.queries_per_session,
+                   reward_updates_per_session=config.reward_model.updates_per_session,
+                   ensemble_size=config.reward_model.ensemble_size,
+                   reward_hidden=list(config.reward_model.hidden))
+    return rec
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--config", default=None, help="config file (default: built-in CPU config)")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[64, 256])
+    p.add_argument("--num-seeds", type=int, default=1)
+    p.add_argument("--iters", type=int, default=None,
+                   help="PPO iterations per timed call (default: 2 × session_every, so the "
+                        "feedback cost is amortised at the configured rate)")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/<device>.json)")
+    args = p.parse_args(argv)
+
+    base = load_config(args.config)
+    device = jax.devices()[0]
+    device_name = device.device_kind
+    records = []
+    for n in args.num_envs:
+        cfg = type(base)(base.to_dict())  # an unlocked copy
+        cfg.num_envs = n
+        iters = args.iters or 2 * cfg.feedback.session_every
+        env = envs.make(cfg.env)
+        common = {"device": device_name, "platform": device.platform, "jax_version": jax.__version__,
+                  "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length}
+        raw = bench_raw(env, n, iters * cfg.rollout_length, args.repeats)
+        records.append({**common, "num_seeds": 1, **raw})
+        for source in ("ground_truth", "learned"):
+            cfg.reward_source = source
+            records.append({**common, "num_seeds": args.num_seeds,
+                            **bench_train(cfg, args.num_seeds, iters, args.repeats)})
+        for r in records[-3:]:
+            r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
+        raw_rate = records[-3]["env_steps_per_s"] / 1  # one seed of n envs
+        gt_rate = records[-2]["env_steps_per_s"]
+        records[-1]["ratio_to_raw"] = records[-1]["env_steps_per_s"] / (raw_rate * args.num_seeds)
+        records[-1]["ratio_to_gt_ppo"] = records[-1]["env_steps_per_s"] / gt_rate
+        records[-2]["ratio_to_raw"] = gt_rate / (raw_rate * args.num_seeds)
+    command = "python benchmarks/steps_per_sec.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    for r in records:
+        r["command"] = command
+
+    print(f"\n{device_name} ({device.platform}), jax {jax.__version__}")
+    print(f"{'mode':8} {'envs':>6} {'seeds':>5} {'env steps/s':>13} {'vs raw':>7} {'vs gt_ppo':>9} {'compile s':>9}")
+    for r in records:
+        print(f"{r['mode']:8} {r['num_envs']:6d} {r['num_seeds']:5d} {r['env_steps_per_s']:13,.0f} "
+              f"{r.get('ratio_to_raw', float('nan')):7.2f} {r.get('ratio_to_gt_ppo', float('nan')):9.2f} "
+              f"{r['compile_s']:9.1f}")
+    out = args.out or os.path.join("benchmarks", "results",
+                                   f"steps_per_sec_{device_name.replace(' ', '_')}.json")
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(records, f, indent=2)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

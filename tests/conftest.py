@@ -1,0 +1,73 @@
+"""Shared, session-scoped compiled programs: XLA compiles dominate the suite's time on CPU."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+import pbrl_jax
+from pbrl_jax.config import hparams_from_config
+
+jax.config.update("jax_platforms", "cpu")
+
+
+def tiny_config():
+    """PrefPPO on point_mass with every size small (a few seconds to compile)."""
+    c = pbrl_jax.default_config()
+    c.env = "point_mass"
+    c.num_seeds = 2
+    c.num_envs = 8
+    c.episode_length = 20
+    c.rollout_length = 20
+    c.total_env_steps = 8 * 20 * 8  # 8 iterations
+    c.eval_every = 4
+    c.num_eval_envs = 4
+    c.ppo.hidden = (16, 16)
+    c.ppo.num_minibatches = 2
+    c.ppo.epochs = 2
+    c.reward_model.hidden = (16, 16)
+    c.reward_model.batch_size = 8
+    c.reward_model.updates_per_session = 5
+    c.feedback.budget = 12  # not a multiple of the session size: the last session is partial
+    c.feedback.queries_per_session = 5
+    c.feedback.session_every = 2
+    c.feedback.segment_length = 10
+    c.feedback.segments_per_iter = 8
+    c.feedback.pool_capacity = 32
+    c.feedback.candidates_factor = 4
+    return c
+
+
+def stack(tree, n):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), tree)
+
+
+class Tiny:
+    """The tiny program with its jitted pieces, built once per session."""
+
+    def __init__(self):
+        self.config = tiny_config()
+        self.program = pbrl_jax.make_train(self.config)
+        self.hparams = hparams_from_config(self.config)
+        self.trace_count = 0
+
+        def counted_train(key, hp):
+            self.trace_count += 1
+            return self.program.train(key, hp)
+
+        self.train = jax.jit(counted_train)
+        self.train_vmapped = jax.jit(jax.vmap(self.program.train))
+
+    @functools.cached_property
+    def two_seed_run(self):
+        """(keys, hparams, final state, metrics) of the vmapped train over 2 seeds."""
+        keys = jax.random.split(jax.random.PRNGKey(0), 2)
+        hps = stack(self.hparams, 2)
+        state, metrics = self.train_vmapped(keys, hps)
+        return keys, hps, state, metrics
+
+
+@pytest.fixture(scope="session")
+def tiny():
+    return Tiny()

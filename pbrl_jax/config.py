@@ -63,7 +63,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.feedback.budget = 400  # total labels per run (skipped queries count)
     c.feedback.queries_per_session = 40
     c.feedback.first_session = 0  # iteration of the first session
-    c.feedback.session_every = 10  # iterations between sessions
+    c.feedback.session_every = 5  # iterations between sessions
     c.feedback.segment_length = 25  # H, env steps per segment
     c.feedback.segments_per_iter = 64  # segments cut from each rollout into the pool
     c.feedback.pool_capacity = 1024  # recent segments kept for querying
@@ -77,9 +77,11 @@ def default_config() -> ml_collections.ConfigDict:
 
 def teacher_config(name: str) -> ml_collections.ConfigDict:
     """A B-Pref preset as config fields (all traced)."""
-    p = teachers.preset(name)
-    return ml_collections.ConfigDict({f: float(getattr(p, f)) for f in
-                                      ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")})
+    teachers.preset(name)  # raises for an unknown name, listing the presets
+    defaults = teachers.TeacherParams()
+    fields = ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")
+    return ml_collections.ConfigDict(
+        {f: float(teachers.PRESETS[name].get(f, getattr(defaults, f))) for f in fields})
 
 
 # Config fields that are leaves of HParams, so a sweep can vary them without recompiling.

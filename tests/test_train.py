@@ -61,7 +61,7 @@ def _session_state(tiny, labels_used):
 
 def test_skipped_queries_consume_budget_and_match_reference(tiny):
     feedback = jax.jit(tiny.program.feedback)
-    eps_skip = 1.0  # threshold = mean segment return: about half the segments fall below it
+    eps_skip = 1.4  # threshold = 1.4 × mean segment return (c ~ U[0,1]): P(max of two ≤ it) ≈ 0.5
     hp = tiny.hparams.replace(teacher=teachers.as_arrays(teachers.TeacherParams(eps_skip=eps_skip)))
     ts, c, h = _session_state(tiny, labels_used=0)
     out, _ = feedback(ts, hp, jax.random.PRNGKey(1), jnp.int32(1))

@@ -53,7 +53,7 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
     fig, axes = plt.subplots(1, len(columns), figsize=(5 * len(columns), 3.6))
     axes = np.atleast_1d(axes)
     g = df.groupby("env_steps")
-    for ax, col in zip(axes, columns):
+    for ax, col in zip(axes, columns, strict=True):
         mean, std = g[col].mean(), g[col].std().fillna(0.0)
         x = mean.index.to_numpy()
         ax.plot(x, mean.to_numpy(), label=f"policy (mean of {df['seed'].nunique()} seeds)")

@@ -8,7 +8,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-
 _HIDDEN_INIT = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")
 
 

@@ -27,7 +27,6 @@ import optax
 
 from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
-
 _STD_FLOOR = 1e-3  # keeps constant features (std 0) finite after standardising
 
 

@@ -43,7 +43,7 @@ def test_loss_matches_numpy_on_segment_sums(rm):
     loss, _ = model.loss(state.params, pairs, labels, weights)
     expected = 0.0
     for e in range(3):
-        member = jax.tree.map(lambda p: p[e], state.params)
+        member = jax.tree.map(lambda p, e=e: p[e], state.params)
         r = np.asarray(model.net.apply(member, pairs[e]))[..., 0].sum(-1)  # [B, 2]
         p1 = 1 / (1 + np.exp(-(r[:, 1] - r[:, 0])))
         y = np.asarray(labels[e])

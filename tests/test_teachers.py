@@ -17,7 +17,7 @@ def reference(r0, r1, margin, beta=math.inf, gamma=1.0, eps_skip=0.0, eps_equal=
     """B-Pref's get_label for a deterministic teacher (no mistake, rational), in plain Python.
     Returns (y, labelled) lists."""
     ys, labelled = [], []
-    for a, b in zip(r0, r1):
+    for a, b in zip(r0, r1, strict=True):
         s0, s1 = sum(a), sum(b)
         keep = not (eps_skip > 0 and max(s0, s1) <= margin * eps_skip)
         h = len(a)

@@ -5,7 +5,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from conftest import stack
 from pbrl_jax import rollout, teachers
 from pbrl_jax.agents.ppo import RunningNorm, gae
 from pbrl_jax.prefppo import cut_segments
@@ -160,3 +159,26 @@ def test_vmap_over_teachers_in_one_program(tiny):
     _, metrics = tiny.train_vmapped(keys, hps)
     _, ref = tiny.two_seed_run[2:]  # seed-0 oracle run from the shared fixture
     np.testing.assert_allclose(metrics["eval_gt_return"][0], ref["eval_gt_return"][0], rtol=1e-4)
+
+
+def test_tiny_prefppo_run_learns_from_preferences_only():
+    """PrefPPO on point_mass with 200 oracle labels: the policy, trained only on the learned
+    reward, ends well above a random policy on the ground-truth return."""
+    import pbrl_jax
+    from pbrl_jax.config import apply_overrides, hparams_from_config
+
+    c = apply_overrides(pbrl_jax.default_config(), [
+        "env=point_mass", "num_envs=32", "episode_length=50", "rollout_length=50",
+        "total_env_steps=96000", "eval_every=20", "num_eval_envs=32", "ppo.hidden=(32,32)",
+        "reward_model.hidden=(64,64)", "reward_model.updates_per_session=50",
+        "feedback.budget=200", "feedback.queries_per_session=20", "feedback.session_every=3",
+        "feedback.segments_per_iter=32", "feedback.pool_capacity=256"])
+    program = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    key = jax.random.PRNGKey(0)
+    state, metrics = jax.jit(program.train)(key, hp)
+    random_return = float(jax.jit(program.evaluate_random)(key)["gt_return"])
+    final = float(metrics["eval_gt_return"][-1])
+    assert int(state.labels_used) == 200
+    print(f"final {final:.1f} vs random {random_return:.1f}")
+    assert final - random_return > 0.3 * abs(random_return), (final, random_return)

@@ -63,7 +63,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.feedback.budget = 400  # total labels per run (skipped queries count)
     c.feedback.queries_per_session = 40
     c.feedback.first_session = 0  # iteration of the first session
-    c.feedback.session_every = 5  # iterations between sessions
+    c.feedback.session_every = 15  # iterations between sessions (spread over the run)
     c.feedback.segment_length = 25  # H, env steps per segment
     c.feedback.segments_per_iter = 64  # segments cut from each rollout into the pool
     c.feedback.pool_capacity = 1024  # recent segments kept for querying

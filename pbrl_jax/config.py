@@ -143,6 +143,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
         v = _get(c, name)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or v <= 0:
             problems.append(f"{name} must be a positive number, got {v!r}")
+        elif not name.endswith("learning_rate") and not isinstance(v, int):
+            problems.append(f"{name} must be an integer, got {v!r}")
+    if not isinstance(c.feedback.first_session, int) or c.feedback.first_session < 0:
+        problems.append(f"feedback.first_session must be an integer ≥ 0, got {c.feedback.first_session!r}")
     if isinstance(c.env, str) and c.env not in envs.registered():
         problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
     if c.reward_source not in REWARD_SOURCES:
@@ -174,6 +178,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
         if fb.segment_length > c.rollout_length:
             problems.append(f"feedback.segment_length ({fb.segment_length}) is longer than "
                             f"rollout_length ({c.rollout_length}): segments are cut from one rollout")
+        if c.rollout_length > c.episode_length:
+            problems.append(f"rollout_length ({c.rollout_length}) is longer than episode_length "
+                            f"({c.episode_length}): an env would restart twice in one rollout "
+                            "from the same fresh reset state")
         if fb.pool_capacity < 2:
             problems.append("feedback.pool_capacity must hold at least 2 segments")
         if (c.num_envs * c.rollout_length) % c.ppo.num_minibatches:

@@ -3,7 +3,7 @@
 Given the ground-truth per-step rewards of the two segments of each query, ``label`` returns
 the teacher's soft label y = P(σ¹ ≻ σ⁰) ∈ {0, 0.5, 1} and whether the query got a label. In order:
 
-1. **skip** — if eps_skip > 0 and max(R⁰, R¹) ≤ skip threshold (undiscounted sums), no label.
+1. **skip** — if the skip threshold is > 0 and max(R⁰, R¹) ≤ it (undiscounted sums), no label.
    The query still counts against the feedback budget (the caller accounts for that).
 2. **equal** — if |R⁰ − R¹| < equal threshold (undiscounted sums), y = 0.5.
 3. **myopic γ** — step t of an H-step segment is weighted γ^(H−1−t) (the latest weighs 1).
@@ -11,11 +11,13 @@ the teacher's soft label y = P(σ¹ ≻ σ⁰) ∈ {0, 0.5, 1} and whether the q
    rational teacher: y = 1 iff R⁰_γ < R¹_γ (ties → 0).
 5. **mistake ε** — the label is flipped with probability ε (not equal labels).
 
-Thresholds: ``threshold = margin × eps_skip`` and ``margin × eps_equal``, where ``margin`` is the
+Thresholds: ``skip = margin × eps_skip`` and ``equal = |margin| × eps_equal``, where ``margin`` is the
 scale of a segment's return. The trainer passes margin = mean ground-truth return of the
 segments in its recent-segment pool (= B-Pref's "mean episode return × H / episode length").
 Unlike B-Pref's reference code, the factor is applied once in every session (it squares it in
-later sessions).
+later sessions). As in B-Pref, a non-positive skip threshold (negative returns) skips nothing;
+unlike B-Pref, the equal threshold uses |margin|, so the equal teacher still says "equal" in
+environments whose rewards are negative (B-Pref's silently becomes the oracle there).
 
 Every field is a traced leaf, so ``jax.vmap`` over teachers needs no recompile.
 """
@@ -75,8 +77,9 @@ def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: 
     key_beta, key_mistake = jax.random.split(key)
     horizon = rewards0.shape[-1]
     sum0, sum1 = rewards0.sum(-1), rewards1.sum(-1)
-    labelled = (params.eps_skip <= 0) | (jnp.maximum(sum0, sum1) > margin * params.eps_skip)
-    equal = jnp.abs(sum0 - sum1) < margin * params.eps_equal
+    skip_threshold = margin * params.eps_skip
+    labelled = (skip_threshold <= 0) | (jnp.maximum(sum0, sum1) > skip_threshold)
+    equal = jnp.abs(sum0 - sum1) < jnp.abs(margin) * params.eps_equal
 
     weights = params.gamma ** jnp.arange(horizon - 1, -1, -1, dtype=jnp.float32)
     disc0, disc1 = rewards0 @ weights, rewards1 @ weights

@@ -31,6 +31,8 @@ def bad(**changes):
     ({"feedback__query_method": "kcenter"}, "feedback.query_method must be one of"),
     ({"reward_source": "gt"}, "reward_source must be one of"),
     ({"feedback__budget": 4000}, "sessions"),
+    ({"rollout_length": 150}, "rollout_length (150) is longer than episode_length (100)"),
+    ({"feedback__first_session": -1}, "feedback.first_session must be an integer ≥ 0"),
 ])
 def test_bad_config_is_rejected_fast(changes, needle):
     t = time.time()

@@ -19,12 +19,12 @@ def reference(r0, r1, margin, beta=math.inf, gamma=1.0, eps_skip=0.0, eps_equal=
     ys, labelled = [], []
     for a, b in zip(r0, r1, strict=True):
         s0, s1 = sum(a), sum(b)
-        keep = not (eps_skip > 0 and max(s0, s1) <= margin * eps_skip)
+        keep = not (margin * eps_skip > 0 and max(s0, s1) <= margin * eps_skip)
         h = len(a)
         d0 = sum(gamma ** (h - 1 - t) * a[t] for t in range(h))
         d1 = sum(gamma ** (h - 1 - t) * b[t] for t in range(h))
         y = 1.0 if d0 < d1 else 0.0
-        if abs(s0 - s1) < margin * eps_equal:
+        if abs(s0 - s1) < abs(margin) * eps_equal:
             y = 0.5
         ys.append(y)
         labelled.append(keep)
@@ -37,9 +37,9 @@ R1 = [[2.0, 2.0, 2.0, 2.0], [0.1, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 2.5], [0.5, 0.
 MARGIN = 4.0
 
 
-def run(params, key=0):
-    y, lab = label(jax.random.PRNGKey(key), teachers.as_arrays(params), jnp.array(R0),
-                   jnp.array(R1), jnp.float32(MARGIN))
+def run(params, key=0, r0=R0, r1=R1, margin=MARGIN):
+    y, lab = label(jax.random.PRNGKey(key), teachers.as_arrays(params), jnp.array(r0),
+                   jnp.array(r1), jnp.float32(margin))
     return np.asarray(y).tolist(), np.asarray(lab).tolist()
 
 
@@ -53,6 +53,18 @@ def run(params, key=0):
 ])
 def test_deterministic_teachers_match_reference(kwargs):
     assert run(TeacherParams(**kwargs)) == reference(R0, R1, MARGIN, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"eps_skip": 0.1}, {"eps_equal": 0.1}, {"eps_equal": 0.3}])
+def test_negative_returns(kwargs):
+    """All-negative rewards (margin < 0): skip skips nothing, equal still compares |ΔR|."""
+    neg0 = [[-r for r in row] for row in R0]
+    neg1 = [[-r for r in row] for row in R1]
+    y, lab = run(TeacherParams(**kwargs), r0=neg0, r1=neg1, margin=-MARGIN)
+    assert (y, lab) == reference(neg0, neg1, -MARGIN, **kwargs)
+    assert all(lab)
+    if kwargs.get("eps_equal"):
+        assert 0.5 in y
 
 
 def test_hand_computed_cases():

@@ -9,7 +9,8 @@
 """
 
 from pbrl_jax.config import ConfigError, HParams, default_config, hparams_from_config, validate
-from pbrl_jax.prefppo import Train, make_train
+from pbrl_jax.learners import make_train
+from pbrl_jax.prefppo import Train
 from pbrl_jax.teachers import PRESETS as TEACHER_PRESETS
 from pbrl_jax.teachers import TeacherParams
 

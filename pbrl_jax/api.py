@@ -17,7 +17,7 @@ import pandas as pd
 
 from pbrl_jax import logging as plog
 from pbrl_jax.config import hparams_from_config
-from pbrl_jax.prefppo import make_train
+from pbrl_jax.learners import make_train
 
 
 @dataclasses.dataclass

@@ -85,12 +85,20 @@ def teacher_config(name: str) -> ml_collections.ConfigDict:
 
 
 # Config fields that are leaves of HParams, so a sweep can vary them without recompiling.
-TRACED_FIELDS = (
+PPO_TRACED_FIELDS = (
     [f"ppo.{f}" for f in ("learning_rate", "entropy_coef", "clip_eps", "gamma", "gae_lambda",
                                   "value_coef")]
     + ["reward_model.learning_rate"]
     + [f"teacher.{f}" for f in ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")]
 )
+
+
+TRACED_FIELDS = PPO_TRACED_FIELDS  # the default learner's
+
+
+def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
+    """Dotted config keys a sweep may vary for ``c``'s learner (leaves of its hparams)."""
+    return tuple(PPO_TRACED_FIELDS)
 
 
 @struct.dataclass

@@ -1,6 +1,6 @@
 """PrefPPO: PPO on a learned Bradley–Terry reward, with a synthetic B-Pref teacher in the loop.
 
-``make_train(config, env)`` returns a ``Train`` whose ``train(key, hparams)`` is the whole run
+``learners.make_train(config, env)`` returns a ``Train`` whose ``train(key, hparams)`` is the whole run
 as one pure, jittable function, so ``jax.jit(jax.vmap(train))(keys, hparams)`` trains many runs
 at once. For the host loop (progress, logging) it also exposes the pieces ``init``, ``chunk``
 (``eval_every`` PPO iterations, then an evaluation) and ``evaluate``.
@@ -213,16 +213,3 @@ class Train:
         return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
 
     __call__ = train
-
-
-def make_train(config: ml_collections.ConfigDict, env: Any = None) -> Train:
-    """Validate ``config`` and build its program. ``env``: a brax ``Env`` instance; default
-    ``envs.make(config.env)``."""
-    from pbrl_jax.config import validate
-
-    validate(config)
-    if env is None:
-        import envs
-
-        env = envs.make(config.env)
-    return Train(config, env)

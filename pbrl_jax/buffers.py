@@ -69,3 +69,82 @@ class PreferenceBuffer:
             label=jax.lax.dynamic_update_slice(self.label, label.astype(self.label.dtype), start[:1]),
             mask=jax.lax.dynamic_update_slice(self.mask, mask, start[:1]),
             size=self.size + num_asked)
+
+
+@struct.dataclass
+class ReplayBuffer:
+    """Transitions of N envs, time-major per env: row t holds step t of every env, so an
+    H-step trajectory segment is a contiguous run of rows in one env's column.
+
+    obs/next_obs ``[C, N, o]``, action ``[C, N, a]``, gt_reward ``[C, N]`` (ground truth: for the
+    teacher and evaluation only — never a training reward), done ``[C, N]`` (an episode ended
+    after this step), terminated ``[C, N]`` (ended by the env, not the time limit); ptr: next
+    row to write, count: rows written (≤ C). There is deliberately no stored learned reward:
+    training batches are rewarded by the current reward model when they are sampled.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    next_obs: jax.Array
+    gt_reward: jax.Array
+    done: jax.Array
+    terminated: jax.Array
+    ptr: jax.Array
+    count: jax.Array
+
+    @classmethod
+    def create(cls, rows: int, num_envs: int, obs_dim: int, act_dim: int) -> ReplayBuffer:
+        z = lambda *s, dtype=jnp.float32: jnp.zeros((rows, num_envs) + s, dtype)
+        return cls(obs=z(obs_dim), action=z(act_dim), next_obs=z(obs_dim), gt_reward=z(),
+                   done=z(dtype=bool), terminated=z(dtype=bool), ptr=jnp.zeros((), jnp.int32),
+                   count=jnp.zeros((), jnp.int32))
+
+    @property
+    def rows(self) -> int:
+        return self.obs.shape[0]
+
+    def add(self, obs, action, next_obs, gt_reward, done, terminated) -> ReplayBuffer:
+        """Write a block of T rows (T steps of every env: ``[T, N, ...]``, T ≤ C), overwriting
+        the oldest."""
+        t = obs.shape[0]
+        idx = (self.ptr + jnp.arange(t)) % self.rows
+        put = lambda buf, v: buf.at[idx].set(v.astype(buf.dtype))
+        return self.replace(obs=put(self.obs, obs), action=put(self.action, action),
+                            next_obs=put(self.next_obs, next_obs), gt_reward=put(self.gt_reward, gt_reward),
+                            done=put(self.done, done), terminated=put(self.terminated, terminated),
+                            ptr=(self.ptr + t) % self.rows, count=jnp.minimum(self.count + t, self.rows))
+
+    def sample_index(self, key: jax.Array, batch: int) -> tuple[jax.Array, jax.Array]:
+        """Uniform (row ``[B]``, env ``[B]``) indices over the written rows."""
+        key_row, key_env = jax.random.split(key)
+        row = jax.random.randint(key_row, (batch,), 0, jnp.maximum(self.count, 1))
+        return row, jax.random.randint(key_env, (batch,), 0, self.obs.shape[1])
+
+    def segments(self, key: jax.Array, num: int, horizon: int, window: int):
+        """``num`` segments of ``horizon`` consecutive steps of one env, each inside one episode,
+        from the newest ``window`` rows (the recent-episode window queries come from).
+
+        Returns features x ``[K, H, o + a]`` (obs ⊕ action), gt ``[K, H]`` and valid ``[K]``
+        (False when the drawn env had no episode-internal window among the written rows).
+        """
+        starts = window - horizon + 1  # window positions, in age order of the segment's last row
+        num_envs = self.obs.shape[1]
+        # rows by age: age 0 = newest. A segment ending at age g covers ages g+H−1 … g.
+        ages = jnp.arange(window)
+        rows = (self.ptr - 1 - ages) % self.rows  # [W]
+        written = ages < self.count
+        done = self.done[rows] & written[:, None]  # [W, N], age order
+        # Segment ending at age g is valid if ages g .. g+H−1 are written and none of ages
+        # g+1 .. g+H−1 (every step but its last) ended an episode.
+        ends = jnp.concatenate([jnp.zeros((1, num_envs)), jnp.cumsum(done, 0)], 0)  # ends among ages < k
+        crossing = ends[horizon: horizon + starts] - ends[1: 1 + starts]  # ages g+1 .. g+H−1
+        ok = (crossing == 0) & written[horizon - 1: horizon - 1 + starts, None]  # [starts, N]
+        key_env, key_start = jax.random.split(key)
+        env_idx = jax.random.randint(key_env, (num,), 0, num_envs)
+        logits = jnp.where(ok[:, env_idx].T, 0.0, -jnp.inf)  # [K, starts]
+        last = jax.random.categorical(key_start, logits)  # [K]
+        valid = ok[last, env_idx]
+        seg_rows = rows[last[:, None] + horizon - 1 - jnp.arange(horizon)]  # [K, H], time order
+        e = env_idx[:, None]
+        x = jnp.concatenate([self.obs[seg_rows, e], self.action[seg_rows, e]], axis=-1)
+        return x, self.gt_reward[seg_rows, e], valid

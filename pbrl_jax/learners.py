@@ -1,5 +1,5 @@
 """One entry point for every learner: ``make_train(config, env)`` validates the config and builds
-the program of ``config.learner`` (``"ppo"`` → PrefPPO). Every program has the same interface:
+the program of ``config.learner`` (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE). Every program has the same interface:
 ``init(key, hp)``, ``chunk(state, hp, it0)`` (``eval_every`` iterations then an evaluation; ``it0``
 unbatched), ``evaluate``, ``evaluate_random``, ``train(key, hp)``, ``num_chunks``; its traced
 hparams come from ``config.hparams_from_config(config)``."""
@@ -21,6 +21,8 @@ def make_train(config: ml_collections.ConfigDict, env: Any = None):
         import envs
 
         env = envs.make(config.env)
-    from pbrl_jax.prefppo import Train
-
+    if config.learner == "sac":
+        from pbrl_jax.pebble import Train
+    else:
+        from pbrl_jax.prefppo import Train
     return Train(config, env)

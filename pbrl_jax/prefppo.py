@@ -26,11 +26,11 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax import queries, rollout, teachers
+from pbrl_jax import rollout
 from pbrl_jax.agents.ppo import PPO, PPOState
 from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
 from pbrl_jax.config import HParams, num_iterations, num_sessions
-from pbrl_jax.networks import with_learning_rate
+from pbrl_jax.feedback import Feedback, FeedbackState, Segments
 from pbrl_jax.reward_model import RewardModel, RewardModelState
 
 
@@ -90,7 +90,7 @@ class Train:
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
-        self.num_candidates = fb.candidates_factor * fb.queries_per_session
+        self.fb = Feedback(self.rm, fb, c.reward_model.updates_per_session)
 
     # --- init ------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: HParams) -> TrainState:
@@ -101,54 +101,17 @@ class Train:
             key=key, env=rollout.reset(self.env, key_env, c.num_envs),
             agent=self.agent.init(key_agent, hp.ppo), reward=self.rm.init(key_rm, hp.reward_lr),
             pool=SegmentPool.create(fb.pool_capacity, fb.segment_length, d),
-            prefs=PreferenceBuffer.create(fb.budget + fb.queries_per_session, fb.segment_length, d),
+            prefs=self.fb.create_prefs(d),
             labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
     # --- feedback --------------------------------------------------------------------------
     def feedback(self, ts: TrainState, hp: HParams, key: jax.Array, session: jax.Array):
-        """One feedback session: query, label, store, retrain the reward ensemble."""
-        fb = self.config.feedback
-        q = fb.queries_per_session
-        key_cand, key_sel, key_teach, key_fit = jax.random.split(key, 4)
+        """One feedback session on the recent-segment pool (``feedback.Feedback.session``)."""
         pool = ts.pool
-        cand = queries.sample_candidates(key_cand, pool.count, self.num_candidates)  # [M, 2]
-        cand_valid = pool.valid[cand].all(-1)
-        pairs = pool.x[cand]  # [M, 2, H, d]
-        logits = self.rm.pair_logits(ts.reward, pairs)
-        idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, q,
-                                      uniform_now=session == 0)
-        q_pairs, q_gt = pairs[idx], pool.gt_reward[cand[idx]]  # [Q, 2, H, d], [Q, 2, H]
-        margin = jnp.sum(pool.gt_reward.sum(-1) * pool.valid) / jnp.maximum(pool.valid.sum(), 1)
-        y, labelled = teachers.label(key_teach, hp.teacher, q_gt[:, 0], q_gt[:, 1], margin)
-        remaining = self.config.feedback.budget - ts.labels_used
-        asked = q_valid & (jnp.arange(q) < remaining)  # a prefix: valid candidates rank first
-        num_asked = asked.sum().astype(jnp.int32)
-        prefs = ts.prefs.add(q_pairs, y, asked & labelled, num_asked)
-        reward = self.rm.set_normalizer(ts.reward, pool.x, pool.valid)
-        reward, fit = self.fit_reward(reward, prefs, key_fit, hp.reward_lr)
-        ts = ts.replace(prefs=prefs, reward=reward, labels_used=ts.labels_used + num_asked)
-        return ts, {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(ts)}
-
-    def fit_reward(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr):
-        """``updates_per_session`` Adam steps; each member draws its own minibatch."""
-        rm = self.rm
-        e, b = rm.ensemble_size, rm.batch_size
-        state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
-
-        def step(st, k):
-            idx = jax.random.randint(k, (e, b), 0, jnp.maximum(prefs.size, 1))
-            return rm.update(st, prefs.pairs[idx], prefs.label[idx], prefs.mask[idx].astype(jnp.float32))
-
-        keys = jax.random.split(key, self.config.reward_model.updates_per_session)
-        state, metrics = jax.lax.scan(step, state, keys)
-        return state, jax.tree.map(lambda m: m[-1], metrics)
-
-    def reward_accuracy(self, ts: TrainState) -> jax.Array:
-        """Accuracy of the ensemble mean on all labelled, non-equal preferences so far."""
-        logits = self.rm.pair_logits(ts.reward, ts.prefs.pairs).mean(0)
-        hard = ts.prefs.mask & (ts.prefs.label != 0.5)
-        correct = (logits > 0) == (ts.prefs.label > 0.5)
-        return jnp.sum(correct & hard) / jnp.maximum(hard.sum(), 1)
+        segs = Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
+        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
+        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
+        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
 
     # --- one PPO iteration -----------------------------------------------------------------
     def iteration(self, ts: TrainState, hp: HParams, it: jax.Array):
@@ -162,11 +125,8 @@ class Train:
         if self.learned:
             x, gt, valid = cut_segments(key_seg, tr, fb.segments_per_iter, fb.segment_length)
             ts = ts.replace(pool=ts.pool.add(x, gt, valid))
-            k = it - fb.first_session
-            session = k // fb.session_every
-            due = (k >= 0) & (k % fb.session_every == 0) & (session < self.num_sessions)
-            skip = lambda ts, *_: (ts, {"reward_loss": jnp.float32(jnp.nan),
-                                        "reward_acc": jnp.float32(jnp.nan)})
+            due, session = self.fb.due(it, fb.first_session, fb.session_every, self.num_sessions)
+            skip = lambda ts, *_: (ts, Feedback.skipped_metrics())
             ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
             metrics.update(fb_metrics)
             reward = self.rm.predict(ts.reward, step_features(tr.obs, tr.action))[0]

@@ -27,6 +27,7 @@ class Transition:
     """One step of N envs (``[T, N, ...]`` after an unroll)."""
 
     obs: jax.Array  # [N, obs_dim] observation the action was taken in
+    next_obs: jax.Array  # [N, obs_dim] observation after the step (before any reset)
     action: jax.Array  # [N, act_dim] as executed, clipped to [-1, 1]
     raw_action: jax.Array  # [N, act_dim] as the policy sampled it (for its log-probability)
     gt_reward: jax.Array  # [N] ground-truth reward (teacher and evaluation only)
@@ -36,8 +37,7 @@ class Transition:
 
 
 def reset(env, key: jax.Array, num_envs: int) -> EnvCarry:
-    state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
-    return EnvCarry(state=state, t=jnp.zeros((num_envs,), jnp.int32))
+    return EnvCarry(state=fresh_states(env, key, num_envs), t=jnp.zeros((num_envs,), jnp.int32))
 
 
 def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
@@ -46,26 +46,34 @@ def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvC
 
     Returns the final carry and the stacked transitions ``[length, N, ...]``.
     """
-    num_envs = carry.t.shape[0]
     key_reset, key_steps = jax.random.split(key)
-    fresh = jax.vmap(env.reset)(jax.random.split(key_reset, num_envs))
+    fresh = fresh_states(env, key_reset, carry.t.shape[0])
 
     def step(c: EnvCarry, key_t):
-        obs = c.state.obs
-        raw_action = policy(key_t, obs)
-        action = jnp.clip(raw_action, -1.0, 1.0)
-        nstate = jax.vmap(env.step)(c.state, action)
-        t = c.t + 1
-        truncated = t >= episode_length
-        terminated = nstate.done > 0
-        done = terminated | truncated
-        success = nstate.metrics.get("success", jnp.zeros_like(nstate.reward))
-        tr = Transition(obs=obs, action=action, raw_action=raw_action, gt_reward=nstate.reward, done=done,
-                        truncated=truncated & ~terminated, success=success)
-        next_state = jax.tree.map(lambda f, s: _where_batch(done, f, s), fresh, nstate)
-        return EnvCarry(state=next_state, t=jnp.where(done, 0, t)), tr
+        return env_step(env, c, policy(key_t, c.state.obs), fresh, episode_length)
 
     return jax.lax.scan(step, carry, jax.random.split(key_steps, length))
+
+
+def fresh_states(env, key: jax.Array, num_envs: int):
+    """A batch of reset states to restart ended episodes from (draw once per unroll)."""
+    return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+
+def env_step(env, c: EnvCarry, raw_action: jax.Array, fresh, episode_length: int):
+    """One step of every env with ``raw_action [N, a]`` (clipped to [-1, 1]); ended episodes
+    (terminated, or at ``episode_length``) restart from ``fresh``. Returns (carry, Transition)."""
+    action = jnp.clip(raw_action, -1.0, 1.0)
+    nstate = jax.vmap(env.step)(c.state, action)
+    t = c.t + 1
+    truncated = t >= episode_length
+    terminated = nstate.done > 0
+    done = terminated | truncated
+    success = nstate.metrics.get("success", jnp.zeros_like(nstate.reward))
+    tr = Transition(obs=c.state.obs, next_obs=nstate.obs, action=action, raw_action=raw_action,
+                    gt_reward=nstate.reward, done=done, truncated=truncated & ~terminated, success=success)
+    next_state = jax.tree.map(lambda f, s: _where_batch(done, f, s), fresh, nstate)
+    return EnvCarry(state=next_state, t=jnp.where(done, 0, t)), tr
 
 
 def _where_batch(cond: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

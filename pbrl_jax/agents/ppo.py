@@ -138,7 +138,8 @@ class PPO:
 
         def epoch(carry, key_e):
             perm = jax.random.permutation(key_e, n)[: mb * self.num_minibatches]
-            shuffled = jax.tree.map(lambda x: x[perm].reshape((self.num_minibatches, mb) + x.shape[1:]), batch)
+            shape = (self.num_minibatches, mb)
+            shuffled = jax.tree.map(lambda x: x[perm].reshape(shape + x.shape[1:]), batch)
             return jax.lax.scan(minibatch_step, carry, shuffled)
 
         params = {"actor": state.actor, "critic": state.critic, "log_std": state.log_std}

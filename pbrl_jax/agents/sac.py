@@ -1,0 +1,159 @@
+"""SAC: tanh-Gaussian actor, twin Q critics with Polyak-averaged targets, learned temperature.
+
+Pure functions over a frozen ``SACState``. Static: widths, activation, log-std range, target
+entropy (−|A|). Traced (``SACHParams``): learning rates, initial temperature, τ, γ.
+
+The twin critics are one MLP's parameters stacked on a leading axis of 2 and applied with
+``jax.vmap`` (one call returns ``[2, B]``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
+
+_NUM_CRITICS = 2
+
+
+@struct.dataclass
+class SACHParams:
+    actor_lr: jax.Array | float = 3e-4
+    critic_lr: jax.Array | float = 3e-4
+    alpha_lr: jax.Array | float = 3e-4
+    init_temperature: jax.Array | float = 0.1  # initial α (PEBBLE: 0.1)
+    tau: jax.Array | float = 0.005  # Polyak step of the target critics per update
+    gamma: jax.Array | float = 0.99
+
+
+@struct.dataclass
+class SACState:
+    actor: Any
+    critic: Any  # twin params, every leaf [2, ...]
+    target_critic: Any
+    log_alpha: jax.Array  # scalar
+    actor_opt: Any
+    critic_opt: Any
+    alpha_opt: Any
+
+
+class Batch(NamedTuple):
+    """B transitions. obs/next_obs ``[B, o]``, action ``[B, a]`` (in [-1, 1]), reward ``[B]``,
+    discount ``[B]`` (0 where the episode terminated, 1 otherwise — truncation bootstraps)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    discount: jax.Array
+
+
+class SAC:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (256, 256),
+                 activation: str = "relu", log_std_min: float = -5.0, log_std_max: float = 2.0):
+        act = ACTIVATIONS[activation]
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.actor = MLP(hidden=tuple(hidden), out_dim=2 * act_dim, activation=act)
+        self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+        self.target_entropy = -float(act_dim)
+        self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)
+
+    # --- init ------------------------------------------------------------------------------
+    def init_critic(self, key: jax.Array, lr: jax.Array):
+        """Fresh twin critics, their targets (= copies) and optimiser state."""
+        dummy = jnp.zeros((1, self.obs_dim + self.act_dim))
+        params = jax.vmap(lambda k: self.critic.init(k, dummy))(jax.random.split(key, _NUM_CRITICS))
+        return params, params, with_learning_rate(self.tx.init(params), lr)
+
+    def init(self, key: jax.Array, hp: SACHParams) -> SACState:
+        key_actor, key_critic = jax.random.split(key)
+        actor = self.actor.init(key_actor, jnp.zeros((1, self.obs_dim)))
+        critic, target, critic_opt = self.init_critic(key_critic, hp.critic_lr)
+        log_alpha = jnp.log(jnp.asarray(hp.init_temperature, jnp.float32))
+        return SACState(actor=actor, critic=critic, target_critic=target, log_alpha=log_alpha,
+                        actor_opt=with_learning_rate(self.tx.init(actor), hp.actor_lr),
+                        critic_opt=critic_opt,
+                        alpha_opt=with_learning_rate(self.tx.init(log_alpha), hp.alpha_lr))
+
+    def reset_critic(self, state: SACState, key: jax.Array, hp: SACHParams) -> SACState:
+        """Re-initialise critics, targets and critic optimiser (PEBBLE, after pre-training)."""
+        critic, target, opt = self.init_critic(key, hp.critic_lr)
+        return state.replace(critic=critic, target_critic=target, critic_opt=opt)
+
+    # --- acting ----------------------------------------------------------------------------
+    def _dist(self, actor_params, obs):
+        out = self.actor.apply(actor_params, obs)
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        # Smooth squash of log σ into [min, max] (as PEBBLE's SAC).
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(log_std) + 1)
+        return mean, log_std
+
+    def sample_with_log_prob(self, actor_params, key: jax.Array, obs: jax.Array):
+        """Reparameterised tanh-Gaussian sample ``[..., a]`` in (-1, 1) and its log-density ``[...]``."""
+        mean, log_std = self._dist(actor_params, obs)
+        noise = jax.random.normal(key, mean.shape)
+        u = mean + jnp.exp(log_std) * noise
+        log_prob = (-0.5 * noise**2 - log_std - 0.5 * jnp.log(2 * jnp.pi)).sum(-1)
+        # log |d tanh(u)/du| = 2 (log 2 − u − softplus(−2u)), numerically stable.
+        log_prob -= (2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))).sum(-1)
+        return jnp.tanh(u), log_prob
+
+    def sample(self, state: SACState, key: jax.Array, obs: jax.Array) -> jax.Array:
+        return self.sample_with_log_prob(state.actor, key, obs)[0]
+
+    def mean_action(self, state: SACState, obs: jax.Array) -> jax.Array:
+        return jnp.tanh(self._dist(state.actor, obs)[0])
+
+    def q_values(self, critic_params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Both critics' Q ``[2, B]`` for ``obs [B, o]``, ``action [B, a]``."""
+        x = jnp.concatenate([obs, action], axis=-1)
+        return jax.vmap(lambda p: self.critic.apply(p, x)[..., 0])(critic_params)
+
+    # --- losses ----------------------------------------------------------------------------
+    def critic_loss(self, critic_params, state: SACState, hp: SACHParams, batch: Batch, key):
+        next_action, next_log_prob = self.sample_with_log_prob(state.actor, key, batch.next_obs)
+        next_q = self.q_values(state.target_critic, batch.next_obs, next_action).min(0)
+        alpha = jnp.exp(state.log_alpha)
+        target = batch.reward + hp.gamma * batch.discount * (next_q - alpha * next_log_prob)
+        q = self.q_values(critic_params, batch.obs, batch.action)
+        loss = ((q - jax.lax.stop_gradient(target)) ** 2).mean(-1).sum()
+        return loss, {"critic_loss": loss, "q_mean": q.mean()}
+
+    def actor_loss(self, actor_params, state: SACState, batch: Batch, key):
+        action, log_prob = self.sample_with_log_prob(actor_params, key, batch.obs)
+        q = self.q_values(state.critic, batch.obs, action).min(0)
+        alpha = jnp.exp(state.log_alpha)
+        loss = (alpha * log_prob - q).mean()
+        return loss, {"actor_loss": loss, "entropy": -log_prob.mean()}
+
+    def alpha_loss(self, log_alpha, entropy: jax.Array):
+        return jnp.exp(log_alpha) * (entropy - self.target_entropy)
+
+    # --- one gradient update ---------------------------------------------------------------
+    def update(self, state: SACState, hp: SACHParams, batch: Batch, key: jax.Array):
+        """One critic, actor and temperature step, then a Polyak step of the targets."""
+        key_critic, key_actor = jax.random.split(key)
+        grads, m_critic = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, hp, batch, key_critic)
+        updates, critic_opt = self.tx.update(grads, state.critic_opt, state.critic)
+        critic = optax.apply_updates(state.critic, updates)
+        state = state.replace(critic=critic, critic_opt=critic_opt)
+
+        grads, m_actor = jax.grad(self.actor_loss, has_aux=True)(state.actor, state, batch, key_actor)
+        updates, actor_opt = self.tx.update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+
+        entropy = jax.lax.stop_gradient(m_actor["entropy"])
+        grad_alpha = jax.grad(self.alpha_loss)(state.log_alpha, entropy)
+        updates, alpha_opt = self.tx.update(grad_alpha, state.alpha_opt, state.log_alpha)
+        log_alpha = optax.apply_updates(state.log_alpha, updates)
+
+        target = optax.incremental_update(critic, state.target_critic, hp.tau)
+        state = state.replace(actor=actor, actor_opt=actor_opt, log_alpha=log_alpha,
+                              alpha_opt=alpha_opt, target_critic=target)
+        return state, {**m_critic, **m_actor, "alpha": jnp.exp(log_alpha)}

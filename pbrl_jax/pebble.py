@@ -1,0 +1,210 @@
+"""PEBBLE: SAC on a learned Bradley–Terry reward, with unsupervised pre-training (Lee et al. 2021).
+
+``learners.make_train(config)`` with ``config.learner = "sac"`` returns a ``Train`` with the same
+interface as PrefPPO's: ``train(key, hparams)`` is the whole run as one pure, jittable,
+vmappable function; ``init`` / ``chunk`` / ``evaluate`` serve the host loop.
+
+One iteration: unroll ``rollout_length`` steps of ``num_envs`` envs (uniform random actions
+during the first ``random_steps``) into the replay buffer → a feedback session if one is due
+(segments drawn from the newest ``query_window`` buffer rows) → at the end of pre-training, a
+critic reset → ``round(utd × rollout_length)`` SAC updates (none during the random phase).
+
+Rewards of SAC batches are computed when the batch is sampled, from the *current* reward:
+the k-NN state-entropy bonus during pre-training, then the reward ensemble's mean (or the
+ground truth with ``reward_source = "ground_truth"``: the GT-SAC baseline on the same code
+path). The buffer stores no learned reward, so nothing is stale after a reward update — this
+replaces PEBBLE's relabelling pass.
+
+Phase switches and sessions depend only on the iteration number, which is never batched, so
+under ``vmap`` they stay real ``lax.cond``s.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+from flax import struct
+
+from pbrl_jax import exploration, rollout
+from pbrl_jax.agents.sac import SAC, Batch, SACState
+from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
+from pbrl_jax.config import PEBBLEHParams, num_iterations, num_sessions, pebble_phases, updates_per_iter
+from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.prefppo import step_features
+from pbrl_jax.reward_model import RewardModel, RewardModelState
+
+
+@struct.dataclass
+class TrainState:
+    key: jax.Array
+    env: rollout.EnvCarry
+    agent: SACState
+    reward: RewardModelState
+    buffer: ReplayBuffer
+    prefs: PreferenceBuffer
+    entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
+    labels_used: jax.Array  # int32
+    env_steps: jax.Array  # int32
+
+
+class Train:
+    """The PEBBLE program for one config and env (static); call ``train(key, hparams)``."""
+
+    def __init__(self, config: ml_collections.ConfigDict, env: Any):
+        self.config, self.env = config, env
+        c, fb = config, config.feedback
+        self.obs_dim, self.act_dim = env.observation_size, env.action_size
+        self.learned = c.reward_source == "learned"
+        self.agent = SAC(self.obs_dim, self.act_dim, hidden=tuple(c.sac.hidden), activation=c.sac.activation,
+                         log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max)
+        self.rm = RewardModel(self.obs_dim + self.act_dim, ensemble_size=c.reward_model.ensemble_size,
+                              hidden=tuple(c.reward_model.hidden), activation=c.reward_model.activation,
+                              batch_size=c.reward_model.batch_size)
+        self.fb = Feedback(self.rm, fb, c.reward_model.updates_per_session)
+        self.num_iterations = num_iterations(c)
+        self.num_chunks = self.num_iterations // c.eval_every
+        self.num_sessions = num_sessions(c)
+        self.env_steps_per_iter = c.num_envs * c.rollout_length
+        self.updates_per_iter = updates_per_iter(c)
+        self.random_iters, self.pretrain_end = pebble_phases(c)
+        self.buffer_rows = c.sac.buffer_capacity // c.num_envs
+
+    # --- init ------------------------------------------------------------------------------
+    def init(self, key: jax.Array, hp: PEBBLEHParams) -> TrainState:
+        c = self.config
+        key, key_env, key_agent, key_rm = jax.random.split(key, 4)
+        return TrainState(
+            key=key, env=rollout.reset(self.env, key_env, c.num_envs),
+            agent=self.agent.init(key_agent, hp.sac), reward=self.rm.init(key_rm, hp.reward_lr),
+            buffer=ReplayBuffer.create(self.buffer_rows, c.num_envs, self.obs_dim, self.act_dim),
+            prefs=self.fb.create_prefs(self.obs_dim + self.act_dim),
+            entropy_stats=exploration.RunningMeanStd.create(),
+            labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+
+    # --- rewards at sample time -------------------------------------------------------------
+    def sample_batch(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array,
+                     entropy_stats: exploration.RunningMeanStd):
+        """A SAC batch rewarded by the current reward of this iteration's phase.
+
+        Returns (``Batch``, updated entropy stats). Pre-training (``it`` before the end of
+        pre-training): entropy_scale × k-NN distance of next_obs / running std; afterwards the
+        ensemble mean on (obs, action), or the stored ground truth for the GT baseline.
+        """
+        c, buf = self.config, ts.buffer
+        key_idx, key_ref = jax.random.split(key)
+        row, env = buf.sample_index(key_idx, c.sac.batch_size)
+        obs, action, next_obs = buf.obs[row, env], buf.action[row, env], buf.next_obs[row, env]
+
+        def intrinsic(stats):
+            ref_row, ref_env = buf.sample_index(key_ref, c.pebble.knn_samples)
+            bonus = exploration.knn_distance(next_obs, buf.next_obs[ref_row, ref_env], c.pebble.knn_k)
+            stats = stats.update(bonus)
+            return hp.entropy_scale * bonus / jnp.maximum(stats.std, 1e-8), stats
+
+        def extrinsic(stats):
+            if self.learned:
+                return self.rm.predict(ts.reward, step_features(obs, action))[0], stats
+            return buf.gt_reward[row, env], stats
+
+        reward, entropy_stats = jax.lax.cond(it < self.pretrain_end, intrinsic, extrinsic, entropy_stats)
+        discount = 1.0 - buf.terminated[row, env].astype(jnp.float32)
+        return Batch(obs=obs, action=action, reward=reward, next_obs=next_obs, discount=discount), entropy_stats
+
+    def sac_updates(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array):
+        """``updates_per_iter`` SAC updates; returns the state and the last update's metrics."""
+
+        def step(carry, k):
+            agent, stats = carry
+            key_batch, key_update = jax.random.split(k)
+            batch, stats = self.sample_batch(ts.replace(agent=agent), hp, key_batch, it, stats)
+            agent, m = self.agent.update(agent, hp.sac, batch, key_update)
+            return (agent, stats), {**m, "batch_reward": batch.reward.mean()}
+
+        keys = jax.random.split(key, self.updates_per_iter)
+        (agent, stats), m = jax.lax.scan(step, (ts.agent, ts.entropy_stats), keys)
+        return ts.replace(agent=agent, entropy_stats=stats), jax.tree.map(lambda v: v.mean(), m)
+
+    # --- feedback --------------------------------------------------------------------------
+    def recent_segments(self, ts: TrainState, key: jax.Array) -> Segments:
+        """Two segments per candidate pair, from the newest ``query_window`` buffer rows."""
+        fb = self.config.feedback
+        num = 2 * self.fb.num_candidates
+        x, gt, valid = ts.buffer.segments(key, num, fb.segment_length, fb.query_window)
+        return Segments(x=x, gt=gt, valid=valid, count=jnp.int32(num))
+
+    def feedback(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, session: jax.Array):
+        key_seg, key_session = jax.random.split(key)
+        segs = self.recent_segments(ts, key_seg)
+        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
+        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key_session, session)
+        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+
+    # --- one iteration ---------------------------------------------------------------------
+    def iteration(self, ts: TrainState, hp: PEBBLEHParams, it: jax.Array):
+        c, fb = self.config, self.config.feedback
+        key, key_roll, key_fb, key_reset, key_upd = jax.random.split(ts.key, 5)
+        agent, a = ts.agent, self.act_dim
+        exploring = it < self.random_iters
+
+        def policy(k, obs):
+            uniform = jax.random.uniform(k, obs.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+            return jnp.where(exploring, uniform, self.agent.sample(agent, k, obs))
+
+        env_carry, tr = rollout.unroll(self.env, policy, ts.env, key_roll, c.rollout_length, c.episode_length)
+        terminated = tr.done & ~tr.truncated
+        buffer = ts.buffer.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, terminated)
+        ts = ts.replace(key=key, env=env_carry, buffer=buffer,
+                        env_steps=ts.env_steps + self.env_steps_per_iter)
+        metrics = {}
+        if self.learned:
+            due, session = self.fb.due(it, self.pretrain_end, fb.session_every, self.num_sessions)
+            skip = lambda ts, *_: (ts, Feedback.skipped_metrics())
+            ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
+            metrics.update(fb_metrics)
+        if c.pebble.reset_critic and self.pretrain_end > self.random_iters:
+            reset = lambda ts: ts.replace(agent=self.agent.reset_critic(ts.agent, key_reset, hp.sac))
+            ts = jax.lax.cond(it == self.pretrain_end, reset, lambda ts: ts, ts)
+
+        def no_updates(ts, *_):
+            shapes = jax.eval_shape(lambda: self.sac_updates(ts, hp, key_upd, it)[1])
+            return ts, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
+
+        ts, sac_metrics = jax.lax.cond(exploring, no_updates, self.sac_updates, ts, hp, key_upd, it)
+        metrics.update(sac_metrics)
+        metrics["train_gt_reward"] = tr.gt_reward.mean()
+        return ts, metrics
+
+    # --- evaluation and chunks -------------------------------------------------------------
+    def evaluate(self, ts: TrainState, key: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
+        c, agent = self.config, ts.agent
+        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
+                                c.num_eval_envs, c.episode_length)
+
+    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
+        c, a = self.config, self.act_dim
+        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
+
+    def chunk(self, ts: TrainState, hp: PEBBLEHParams, it0: jax.Array):
+        """``eval_every`` iterations from ``it0`` (unbatched), then evaluate; flat scalar metrics
+        (NaN-aware means: sessions and updates do not happen every iteration)."""
+        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
+        out = {k: jnp.nanmean(v) for k, v in m.items()}
+        key, key_eval = jax.random.split(ts.key)
+        ts = ts.replace(key=key)
+        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
+        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
+        return ts, out
+
+    def train(self, key: jax.Array, hp: PEBBLEHParams):
+        """The whole run, pure: the final state and per-chunk metrics ``[num_chunks]``."""
+        ts = self.init(key, hp)
+        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
+        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
+
+    __call__ = train

@@ -1,0 +1,399 @@
+"""Batched sweeps: teachers × seeds × hyperparameters as ONE compiled program, its run axis
+sharded over every device JAX can see.
+
+    results = pbrl_jax.sweep(config, seeds=8, grid={"teacher": ["oracle", "mistake"],
+                                                    "reward_model.learning_rate": [3e-4, 1e-3]})
+    results.summary()            # B-Pref table: one row per grid point, mean ± std and 95% CI
+    results.plot("curves.png")   # learning curves per grid point
+    results.save("runs/sweep")   # CSV + JSON; Results.load("runs/sweep")
+
+**Grid.** Every axis is a traced field of the config's learner (``config.traced_fields(config)``),
+so the whole grid shares one compile; a static field (shapes, loop lengths, method choices) is
+refused. The special axis ``"teacher"`` takes B-Pref preset names (``teachers.PRESETS``); it is
+applied first, so ``teacher.*`` axes override single fields of the preset. Runs are
+``product(grid) × seeds`` in that order: run ``r`` is grid point ``r // seeds``, seed ``r % seeds``.
+
+**Keys.** Seed ``s`` of every grid point uses key ``jax.random.split(PRNGKey(config.seed), seeds)[s]``
+— the key ``pbrl_jax.train`` gives seed ``s`` with ``num_seeds=seeds`` — split as ``train``
+splits it (init / first evaluation / random-policy baseline). So a sweep row is reproduced by a
+single ``pbrl_jax.train`` of that grid point's config. (With JAX's default
+``jax_threefry_partitionable=True``, ``split(k, n)[s]`` does not depend on ``n``, so any
+``num_seeds > s`` reproduces it.) ``pbrl_jax.train`` is this machinery with an empty grid.
+
+**Devices.** The ``R`` runs are padded to a multiple of the device count (padded runs repeat
+real runs ``0, 1, …`` and are dropped from the results) and laid over a 1-D
+``Mesh(jax.devices(), ("runs",))`` with ``NamedSharding(mesh, P("runs"))``; each program is
+``shard_map`` of the vmapped learner, so every device trains its block of runs with no
+communication. One jitted call per chunk of ``eval_every`` iterations; between chunks the host
+draws one progress bar for the whole sweep.
+
+**Multi-host.** Start the same command on every host and call ``jax.distributed.initialize()``
+first (``pbrl sweep --distributed``; on SLURM / TPU pods it finds the coordinator itself, else
+pass ``coordinator_address``, ``num_processes``, ``process_id``). ``jax.devices()`` then lists
+every host's devices and the mesh spans them all; inputs are built with
+``jax.make_array_from_callback`` (each process places only its own shards), metrics are gathered
+with ``multihost_utils.process_allgather`` and only process 0 writes files.
+
+**Memory guard.** Before compiling, the vmapped train state (``jax.eval_shape``, no FLOPs) must
+fit one device's ``memory_stats()["bytes_limit"]``; after compiling (ahead of time, so nothing is
+allocated yet), XLA's ``memory_analysis()`` of each program — arguments + outputs − donated
+aliases + temporaries, per device — must fit too. Otherwise ``ConfigError`` gives the estimate
+and the limit. Devices without ``memory_stats`` (CPU) are not checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import itertools
+import math
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pandas as pd
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from pbrl_jax import learners, teachers
+from pbrl_jax.config import ConfigError, flat_keys, hparams_from_config, traced_fields, validate
+from pbrl_jax.results import Results
+
+TEACHER_AXIS = "teacher"  # grid axis of B-Pref preset names
+RUN_AXIS = "runs"  # mesh axis the runs are laid over
+
+
+def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
+          grid: dict[str, list] | None = None, env: Any = None, out_dir: str | None = None,
+          progress: bool = True) -> Results:
+    """Train ``product(grid) × seeds`` runs of ``config`` in one compiled program.
+
+    Args:
+      config: base config; grid values override its fields.
+      seeds: seeds per grid point (default ``config.num_seeds``).
+      grid: ``{dotted traced field or "teacher": [values]}``; empty or None: one grid point.
+      env: optional brax ``Env`` instance instead of ``envs.make(config.env)``.
+      out_dir: if given, ``metrics.csv`` is rewritten there after every chunk and the results
+        (``Results.save``) at the end.
+      progress: draw one progress bar for the whole sweep.
+
+    Returns:
+      ``Results``: tidy metrics (one row per run per evaluation), per-run table, summary, plots.
+    """
+    t_start = time.time()
+    seeds = config.num_seeds if seeds is None else seeds
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
+    axes, points = expand_grid(config, grid or {})
+    program = learners.make_train(config, env)  # validates the base config
+    runs = pd.DataFrame([{"run": g * seeds + s, **_point_labels(p), "seed": s}
+                         for g, p in enumerate(points) for s in range(seeds)])
+    hps = [hparams_from_config(point_config(config, p)) for p in points for _ in range(seeds)]
+    keys = np.tile(np.asarray(seed_keys(config, seeds)), (len(points), 1))
+
+    labels = runs.drop(columns=["run"])
+    writer = _CsvWriter(out_dir, labels) if out_dir and jax.process_index() == 0 else None
+    batch = run_batch(program, stack_hparams(hps), keys, progress=progress,
+                      desc=f"sweep {len(runs)} runs", on_chunk=writer, t_start=t_start)
+    runs = pd.concat([runs, pd.DataFrame(batch.random)], axis=1)
+    metrics = pd.concat([labels.iloc[batch.rows["run"]].reset_index(drop=True), batch.rows], axis=1)
+    metrics = metrics[["run"] + [c for c in metrics.columns if c != "run"]]
+    results = Results(metrics=metrics, runs=runs, grid=axes, config=config.to_dict(),
+                      info=batch.info, state=batch.state)
+    if out_dir and jax.process_index() == 0:
+        results.save(out_dir)
+    return results
+
+
+# --- the grid --------------------------------------------------------------------------------
+def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any]):
+    """Check the axes of ``grid`` and expand it.
+
+    Returns ``(axes, points)``: ``axes`` maps each key to its list of (coerced) values, ``points``
+    lists one ``{key: value}`` per grid point, ``itertools.product`` order over ``axes``.
+    Raises ``ConfigError`` for unknown keys (with the closest names), static fields (listing the
+    sweepable ones), bad values, and grid points that fail ``validate``.
+    """
+    sweepable = list(traced_fields(config))
+    choices = [TEACHER_AXIS] + sweepable
+    problems, axes = [], {}
+    for key, values in grid.items():
+        if isinstance(values, (str, int, float)):
+            values = [values]
+        values = list(values)
+        if key not in choices:
+            if key in flat_keys(config):
+                problems.append(
+                    f"grid key {key!r} is a static config field (it fixes shapes or the compiled "
+                    f"program), so it cannot be swept in one compile; sweepable fields: "
+                    f"{', '.join(choices)}")
+            else:
+                close = difflib.get_close_matches(key, choices + flat_keys(config), n=3)
+                hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+                problems.append(f"unknown grid key {key!r}{hint} (sweepable fields: "
+                                f"{', '.join(choices)})")
+            continue
+        if not values:
+            problems.append(f"grid key {key!r} has no values")
+            continue
+        if key == TEACHER_AXIS:
+            bad = [v for v in values if v not in teachers.PRESETS]
+            if bad:
+                problems.append(f"grid key 'teacher' takes B-Pref preset names "
+                                f"{sorted(teachers.PRESETS)}, got {bad}")
+                continue
+        else:
+            bad = [v for v in values if not isinstance(v, (int, float)) or isinstance(v, bool)]
+            if bad:
+                problems.append(f"grid key {key!r} takes numbers, got {bad}")
+                continue
+            values = [float(v) for v in values]
+        if len(set(values)) != len(values):
+            problems.append(f"grid key {key!r} repeats a value: {values}")
+            continue
+        axes[key] = values
+    if problems:
+        raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
+    points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+    for p in points:
+        try:
+            validate(point_config(config, p))
+        except ConfigError as e:
+            problems.append(f"grid point {p}: {str(e).removeprefix('invalid config:').strip()}")
+    if problems:
+        raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
+    return axes, points
+
+
+def point_config(config: ml_collections.ConfigDict, point: dict[str, Any]) -> ml_collections.ConfigDict:
+    """A copy of ``config`` with one grid point's values: the teacher preset first, then fields."""
+    from pbrl_jax.config import teacher_config
+
+    c = ml_collections.ConfigDict(config.to_dict())
+    if TEACHER_AXIS in point:
+        c.teacher = teacher_config(point[TEACHER_AXIS])
+    for key, value in point.items():
+        if key != TEACHER_AXIS:
+            parent, leaf = key.rsplit(".", 1)
+            node = c
+            for part in parent.split("."):
+                node = node[part]
+            node[leaf] = value
+    return c
+
+
+def _point_labels(point: dict[str, Any]) -> dict[str, Any]:
+    return dict(point)
+
+
+# --- keys and inputs ----------------------------------------------------------------------------
+def seed_keys(config: ml_collections.ConfigDict, seeds: int) -> jax.Array:
+    """``[seeds, 2]`` run keys: key ``s`` is the one ``pbrl_jax.train`` gives seed ``s``."""
+    return jax.random.split(jax.random.PRNGKey(config.seed), seeds)
+
+
+def stack_hparams(hps: list) -> Any:
+    """Stack per-run hparams pytrees along a new leading run axis (host numpy)."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *hps)
+
+
+def _pad(x: np.ndarray, n: int) -> np.ndarray:
+    """Pad the leading axis to ``n`` by repeating rows ``0, 1, …`` (they are dropped later)."""
+    return x[np.arange(n) % len(x)]
+
+
+def _global(x: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """A global array from a host array every process holds in full (multi-host safe)."""
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def _fetch(tree):
+    """Device → host numpy of a run-sharded pytree, gathered from every process."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
+
+
+# --- the host loop --------------------------------------------------------------------------
+@dataclasses.dataclass
+class Batch:
+    rows: pd.DataFrame  # one row per (real) run per evaluation: run, chunk, iteration, wall_s, metrics
+    random: dict[str, np.ndarray]  # random-policy baseline per run: random_gt_return, random_success
+    state: Any  # final train state, leading axis = run (padded runs dropped on one process)
+    info: dict[str, Any]  # device, timings, throughput, memory estimate
+
+
+def run_batch(program, hps: Any, keys: np.ndarray, progress: bool = True, desc: str = "train",
+              on_chunk=None, t_start: float | None = None) -> Batch:
+    """Train ``R`` runs of ``program`` (hparams ``hps`` and raw keys ``keys``, leading axis ``R``)
+    in chunks, sharded over all devices. ``on_chunk(rows)`` is called with the metrics rows so far
+    after each chunk (the host may write them). Host code; not jittable."""
+    t_start = time.time() if t_start is None else t_start
+    config = program.config
+    num_runs = len(keys)
+    devices = jax.devices()
+    num_padded = math.ceil(num_runs / len(devices)) * len(devices)
+    mesh = Mesh(np.array(devices), (RUN_AXIS,))
+    runs_sharding, replicated = NamedSharding(mesh, P(RUN_AXIS)), NamedSharding(mesh, P())
+
+    # Same per-run key use as ever: init, first evaluation, random-policy baseline.
+    sub = np.asarray(jax.vmap(lambda k: jax.random.split(k, 3))(jnp.asarray(keys)))
+    key_init, key_eval0, key_random = (_global(_pad(sub[:, i], num_padded), runs_sharding)
+                                       for i in range(3))
+    hp = jax.tree.map(lambda x: _global(_pad(x, num_padded), runs_sharding), hps)
+
+    def sharded(f, in_specs, donate=()):
+        mapped = jax.shard_map(jax.vmap(f, in_axes=tuple(0 if s == P(RUN_AXIS) else None
+                                                         for s in in_specs)),
+                               mesh=mesh, in_specs=in_specs, out_specs=P(RUN_AXIS))
+        return jax.jit(mapped, out_shardings=runs_sharding, donate_argnums=donate)
+
+    runs = P(RUN_AXIS)
+    init = sharded(program.init, (runs, runs))
+    evaluate = sharded(program.evaluate, (runs, runs))
+    chunk = sharded(program.chunk, (runs, runs, P()), donate=(0,))
+    evaluate_random = sharded(program.evaluate_random, (runs,))
+
+    # Memory guard, part 1 (before any compile): the train state alone must fit.
+    state_shape = jax.eval_shape(init, key_init, hp)
+    state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state_shape)) // len(devices)
+    limit = device_memory_limit()
+    _check_memory({"train state (before compiling)": state_bytes}, limit, num_padded, len(devices))
+
+    t_compile = time.time()
+    it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated)
+    compiled = {
+        "init": init.lower(key_init, hp).compile(),
+        "evaluate": evaluate.lower(state_shape, key_eval0).compile(),
+        "chunk": chunk.lower(state_shape, hp, it0).compile(),
+        "evaluate_random": evaluate_random.lower(key_random).compile(),
+    }
+    estimates = {name: _compiled_bytes(c) for name, c in compiled.items()}
+    _check_memory({f"{k} program": v for k, v in estimates.items() if v is not None}, limit,
+                  num_padded, len(devices))
+    compile_s = time.time() - t_compile
+
+    random_eval = _fetch(compiled["evaluate_random"](key_random))
+    state = compiled["init"](key_init, hp)
+    first = _fetch(compiled["evaluate"](state, key_eval0))
+    rows = [_rows({"env_steps": np.zeros(num_padded), "labels_used": np.zeros(num_padded),
+                   **{f"eval_{k}": v for k, v in first.items()}}, num_runs, 0, 0, time.time() - t_start)]
+    bar = _progress(program.num_chunks, progress, desc)
+    t_train = time.time()
+    for i in range(program.num_chunks):
+        it0 = i * config.eval_every
+        state, m = compiled["chunk"](state, hp, np.int32(it0))
+        m = _fetch(m)
+        rows.append(_rows(m, num_runs, i + 1, it0 + config.eval_every, time.time() - t_start))
+        if on_chunk is not None:
+            on_chunk(pd.concat(rows, ignore_index=True))
+        if bar is not None:
+            real = {k: v[:num_runs] for k, v in m.items()}
+            bar.set_postfix(labels=f"{np.mean(real['labels_used']):.0f}",
+                            steps=int(real["env_steps"][0]),
+                            gt_return=f"{np.mean(real['eval_gt_return']):.1f}",
+                            success=f"{np.mean(real['eval_success']):.2f}")
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    train_s = time.time() - t_train
+    if num_padded > num_runs and jax.process_count() == 1:
+        state = jax.tree.map(lambda x: x[:num_runs], state)
+
+    env_steps = int(rows[-1]["env_steps"].iloc[0])
+    info = {
+        "device": devices[0].device_kind, "platform": devices[0].platform,
+        "num_devices": len(devices), "num_processes": jax.process_count(),
+        "jax_version": jax.__version__, "num_runs": num_runs, "num_padded_runs": num_padded,
+        "num_envs_per_run": config.num_envs, "env_steps_per_run": env_steps,
+        "compile_s": round(compile_s, 2), "train_s": round(train_s, 2),
+        "wall_s": round(time.time() - t_start, 2),
+        "runs_per_s": num_runs / max(time.time() - t_start, 1e-9),
+        "env_steps_per_s": num_runs * env_steps / max(train_s, 1e-9),  # aggregate, compile excluded
+        "state_bytes_per_device": int(state_bytes),
+        "program_bytes_per_device": {k: v for k, v in estimates.items() if v is not None},
+        "bytes_limit_per_device": limit,
+    }
+    random = {f"random_{k}": np.asarray(v)[:num_runs] for k, v in random_eval.items()}
+    return Batch(rows=pd.concat(rows, ignore_index=True), random=random, state=state, info=info)
+
+
+def _rows(metrics: dict[str, np.ndarray], num_runs: int, chunk: int, iteration: int,
+          wall_s: float) -> pd.DataFrame:
+    """One row per real run from a chunk's metrics (each ``[padded runs]``)."""
+    df = pd.DataFrame({k: np.asarray(v)[:num_runs].astype(np.float64) for k, v in metrics.items()})
+    head = pd.DataFrame({"run": np.arange(num_runs), "chunk": chunk, "iteration": iteration,
+                         "wall_s": round(wall_s, 3)})
+    return pd.concat([head, df], axis=1)
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="chunk", dynamic_ncols=True)
+
+
+class _CsvWriter:
+    """Rewrites ``out_dir/metrics.csv`` after each chunk, so a killed sweep leaves its curves."""
+
+    def __init__(self, out_dir: str, labels: pd.DataFrame):
+        import os
+
+        os.makedirs(out_dir, exist_ok=True)
+        self.path, self.labels = os.path.join(out_dir, "metrics.csv"), labels
+
+    def __call__(self, rows: pd.DataFrame) -> None:
+        lab = self.labels.iloc[rows["run"]].reset_index(drop=True)
+        pd.concat([rows[["run"]], lab, rows.drop(columns=["run"])], axis=1).to_csv(self.path, index=False)
+
+
+# --- memory guard -----------------------------------------------------------------------------
+def device_memory_limit() -> int | None:
+    """Smallest ``bytes_limit`` over this process's devices; None where unknown (CPU)."""
+    limits = []
+    for d in jax.local_devices():
+        try:
+            stats = d.memory_stats()
+        except Exception:  # some backends raise instead of returning None
+            stats = None
+        if stats and stats.get("bytes_limit"):
+            limits.append(int(stats["bytes_limit"]))
+    return min(limits) if limits else None
+
+
+def _compiled_bytes(compiled) -> int | None:
+    """Per-device bytes a compiled program needs: arguments + outputs − aliases + temporaries."""
+    try:
+        m = compiled.memory_analysis()
+    except Exception:
+        return None
+    if m is None:
+        return None
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes - m.alias_size_in_bytes
+               + m.temp_size_in_bytes + m.generated_code_size_in_bytes)
+
+
+def _check_memory(estimates: dict[str, int], limit: int | None, num_runs: int, num_devices: int):
+    if limit is None or not estimates:
+        return
+    name, need = max(estimates.items(), key=lambda kv: kv[1])
+    if need > limit:
+        per_device = math.ceil(num_runs / num_devices)
+        raise ConfigError(
+            f"the sweep does not fit in device memory: its {name} needs ~{_gib(need)} per device "
+            f"({per_device} runs per device, {num_runs} runs over {num_devices} devices) but the "
+            f"device limit (memory_stats()['bytes_limit']) is {_gib(limit)}; use fewer runs per "
+            "device (fewer seeds or grid points, or more devices) or a smaller run (num_envs, "
+            "feedback.pool_capacity, rollout_length)")
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.2f} GiB" if n >= 2**27 else f"{n / 2**20:.1f} MiB"

@@ -271,7 +271,6 @@ _INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebbl
 def validate(c: ml_collections.ConfigDict) -> None:
     """Check a config before anything is traced; raise ``ConfigError`` listing all problems."""
     import envs  # the registry; local import keeps config importable without MuJoCo
-
     from pbrl_jax.networks import ACTIVATIONS
 
     if c.get("learner") not in LEARNERS:

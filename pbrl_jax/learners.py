@@ -1,5 +1,6 @@
-"""One entry point for every learner: ``make_train(config, env)`` validates the config and builds
-the program of ``config.learner`` (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE). Every program has the same interface:
+"""One entry point for every learner: ``make_train(config, env)`` validates the config and
+builds the program of ``config.learner`` (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE). Every
+program has the same interface:
 ``init(key, hp)``, ``chunk(state, hp, it0)`` (``eval_every`` iterations then an evaluation; ``it0``
 unbatched), ``evaluate``, ``evaluate_random``, ``train(key, hp)``, ``num_chunks``; its traced
 hparams come from ``config.hparams_from_config(config)``."""

@@ -111,7 +111,8 @@ class Train:
 
         reward, entropy_stats = jax.lax.cond(it < self.pretrain_end, intrinsic, extrinsic, entropy_stats)
         discount = 1.0 - buf.terminated[row, env].astype(jnp.float32)
-        return Batch(obs=obs, action=action, reward=reward, next_obs=next_obs, discount=discount), entropy_stats
+        batch = Batch(obs=obs, action=action, reward=reward, next_obs=next_obs, discount=discount)
+        return batch, entropy_stats
 
     def sac_updates(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array):
         """``updates_per_iter`` SAC updates; returns the state and the last update's metrics."""

@@ -89,7 +89,7 @@ def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
     axes, points = expand_grid(config, grid or {})
     program = learners.make_train(config, env)  # validates the base config
-    runs = pd.DataFrame([{"run": g * seeds + s, **_point_labels(p), "seed": s}
+    runs = pd.DataFrame([{"run": g * seeds + s, **p, "seed": s}
                          for g, p in enumerate(points) for s in range(seeds)])
     hps = [hparams_from_config(point_config(config, p)) for p in points for _ in range(seeds)]
     keys = np.tile(np.asarray(seed_keys(config, seeds)), (len(points), 1))
@@ -185,10 +185,6 @@ def point_config(config: ml_collections.ConfigDict, point: dict[str, Any]) -> ml
     return c
 
 
-def _point_labels(point: dict[str, Any]) -> dict[str, Any]:
-    return dict(point)
-
-
 # --- keys and inputs ----------------------------------------------------------------------------
 def seed_keys(config: ml_collections.ConfigDict, seeds: int) -> jax.Array:
     """``[seeds, 2]`` run keys: key ``s`` is the one ``pbrl_jax.train`` gives seed ``s``."""
@@ -248,17 +244,25 @@ def run_batch(program, hps: Any, keys: np.ndarray, progress: bool = True, desc: 
                                        for i in range(3))
     hp = jax.tree.map(lambda x: _global(_pad(x, num_padded), runs_sharding), hps)
 
-    def sharded(f, in_specs, donate=()):
-        mapped = jax.shard_map(jax.vmap(f, in_axes=tuple(0 if s == P(RUN_AXIS) else None
-                                                         for s in in_specs)),
-                               mesh=mesh, in_specs=in_specs, out_specs=P(RUN_AXIS))
-        return jax.jit(mapped, out_shardings=runs_sharding, donate_argnums=donate)
+    def sharded(f, num_batched: int, donate=()):
+        """jit(shard_map(vmap(f))): the first ``num_batched`` args carry the run axis, the rest
+        (``chunk``'s ``it0``) are unbatched and replicated; outputs carry the run axis."""
+        def local(*args):  # one device's block of runs
+            return jax.vmap(lambda *b: f(*b, *args[num_batched:]))(*args[:num_batched])
 
-    runs = P(RUN_AXIS)
-    init = sharded(program.init, (runs, runs))
-    evaluate = sharded(program.evaluate, (runs, runs))
-    chunk = sharded(program.chunk, (runs, runs, P()), donate=(0,))
-    evaluate_random = sharded(program.evaluate_random, (runs,))
+        def wrapped(*args):
+            specs = (P(RUN_AXIS),) * num_batched + (P(),) * (len(args) - num_batched)
+            # check_vma=False: the learner has no collectives, and the varying-axis check trips
+            # over scan carries that start from constants (e.g. env reset states).
+            return jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=P(RUN_AXIS),
+                                 check_vma=False)(*args)
+
+        return jax.jit(wrapped, out_shardings=runs_sharding, donate_argnums=donate)
+
+    init = sharded(program.init, 2)
+    evaluate = sharded(program.evaluate, 2)
+    chunk = sharded(program.chunk, 2, donate=(0,))
+    evaluate_random = sharded(program.evaluate_random, 1)
 
     # Memory guard, part 1 (before any compile): the train state alone must fit.
     state_shape = jax.eval_shape(init, key_init, hp)
@@ -396,4 +400,6 @@ def _check_memory(estimates: dict[str, int], limit: int | None, num_runs: int, n
 
 
 def _gib(n: int) -> str:
-    return f"{n / 2**30:.2f} GiB" if n >= 2**27 else f"{n / 2**20:.1f} MiB"
+    if n >= 2**27:
+        return f"{n / 2**30:.2f} GiB"
+    return f"{n / 2**20:.1f} MiB" if n >= 2**20 else f"{n} bytes"

@@ -39,6 +39,35 @@ def tiny_config():
     return c
 
 
+def tiny_pebble_config():
+    """PEBBLE on point_mass, small enough to learn in a few seconds after compiling."""
+    c = pbrl_jax.default_config("sac")
+    c.env = "point_mass"
+    c.num_seeds = 1
+    c.num_envs = 8
+    c.episode_length = 50
+    c.rollout_length = 10
+    c.total_env_steps = 24_000  # 300 iterations
+    c.eval_every = 50
+    c.num_eval_envs = 16
+    c.sac.hidden = (64, 64)
+    c.sac.batch_size = 128
+    c.sac.buffer_capacity = 16_000
+    c.pebble.random_steps = 400
+    c.pebble.pretrain_steps = 1_600
+    c.pebble.knn_samples = 256
+    c.reward_model.hidden = (32, 32)
+    c.reward_model.batch_size = 16
+    c.reward_model.updates_per_session = 50
+    c.feedback.budget = 50  # 20 + 20 + 10: the last session is partial
+    c.feedback.queries_per_session = 20
+    c.feedback.session_every = 25
+    c.feedback.segment_length = 10
+    c.feedback.query_window = 100
+    c.feedback.candidates_factor = 5
+    return c
+
+
 def stack(tree, n):
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), tree)
 

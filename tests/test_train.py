@@ -94,7 +94,7 @@ def test_cut_segments_stay_inside_episodes():
     done[:, 0] = False  # one env with no episode end at all
     done[:, 1] = True  # one env where every step ends an episode: no valid window
     obs = jnp.asarray(rng.normal(size=(t_len, n, 2)), jnp.float32)
-    tr = rollout.Transition(obs=obs, action=obs[..., :1], raw_action=obs[..., :1],
+    tr = rollout.Transition(obs=obs, next_obs=obs, action=obs[..., :1], raw_action=obs[..., :1],
                             gt_reward=jnp.asarray(rng.normal(size=(t_len, n)), jnp.float32),
                             done=jnp.asarray(done), truncated=jnp.asarray(done),
                             success=jnp.zeros((t_len, n)))

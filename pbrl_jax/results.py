@@ -1,0 +1,175 @@
+"""``Results`` of a sweep: a tidy long table (one row per run per evaluation), the B-Pref-style
+summary (one row per grid point), learning-curve plots, and save/load. Host code only."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pbrl_jax import logging as plog
+
+# Two-sided 95% Student-t critical values t_{0.975, df} for df = 1 … 30, then a few larger df;
+# a df between two entries uses the smaller df's (larger, conservative) value.
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
+         9: 2.262, 10: 2.228, 11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120,
+         17: 2.110, 18: 2.101, 19: 2.093, 20: 2.086, 21: 2.080, 22: 2.074, 23: 2.069, 24: 2.064,
+         25: 2.060, 26: 2.056, 27: 2.052, 28: 2.048, 29: 2.045, 30: 2.042, 40: 2.021, 60: 2.000,
+         120: 1.980}
+_Z975 = 1.960  # the normal limit (df → ∞)
+
+
+def t975(df: int) -> float:
+    """Two-sided 95% Student-t critical value for ``df`` degrees of freedom (NaN for df < 1)."""
+    if df < 1:
+        return math.nan
+    if df > max(_T975):
+        return _Z975
+    return _T975[max(k for k in _T975 if k <= df)]
+
+
+# Metrics summarised per grid point: (column in the metrics table, name in the summary).
+SUMMARY_METRICS = (("eval_gt_return", "gt_return"), ("eval_success", "success"))
+
+
+@dataclasses.dataclass
+class Results:
+    """What ``pbrl_jax.sweep`` returns.
+
+    metrics: one row per run per evaluation (chunk 0 = before training): ``run``, one column per
+      grid key (``teacher`` holds the preset name), ``seed``, ``chunk``, ``iteration``,
+      ``env_steps`` and ``labels_used`` (per run), ``eval_gt_return``, ``eval_success``,
+      ``reward_acc`` (NaN in chunks without a feedback session), the learner's training metrics,
+      ``wall_s``.
+    runs: one row per run: ``run``, grid values, ``seed``, ``random_gt_return``, ``random_success``
+      (a uniform-random policy under the run's evaluation key).
+    grid: ``{key: values}`` in product order (empty: one grid point).
+    config: the base config as a dict.
+    info: device, JAX version, timings, throughput, memory estimate.
+    state: the final train state, leading axis = run (not saved).
+    """
+
+    metrics: pd.DataFrame
+    runs: pd.DataFrame
+    grid: dict[str, list]
+    config: dict[str, Any]
+    info: dict[str, Any]
+    state: Any = None
+
+    @property
+    def grid_columns(self) -> list[str]:
+        return list(self.grid)
+
+    @property
+    def final(self) -> pd.DataFrame:
+        """The last evaluation of every run, with the run's last reward-model accuracy."""
+        df = self.metrics
+        final = df[df["chunk"] == df["chunk"].max()].set_index("run")
+        if "reward_acc" in df:
+            last_acc = df.dropna(subset=["reward_acc"]).groupby("run")["reward_acc"].last()
+            final = final.assign(reward_acc=last_acc.reindex(final.index))
+        return final.reset_index()
+
+    def summary(self) -> pd.DataFrame:
+        """Final performance per grid point (B-Pref style): ``seeds``, ``env_steps``,
+        ``labels_used``; for GT return and success the mean, sample std (ddof=1) and the
+        half-width of the 95% Student-t confidence interval of the mean; the last reward-model
+        accuracy; the random-policy return. One row per grid point, in grid order."""
+        final = self.final.merge(self.runs[["run", "random_gt_return"]], on="run")
+        cols = self.grid_columns
+        groups = final.groupby(cols, sort=False) if cols else [((), final)]
+        rows = []
+        for key, g in groups:
+            key = key if isinstance(key, tuple) else (key,)
+            n = len(g)
+            row = dict(zip(cols, key, strict=True))
+            row.update(seeds=n, env_steps=int(g["env_steps"].iloc[0]),
+                       labels_used=float(g["labels_used"].mean()))
+            for col, name in SUMMARY_METRICS:
+                row[f"{name}_mean"] = float(g[col].mean())
+                row[f"{name}_std"] = float(g[col].std(ddof=1)) if n > 1 else math.nan
+                row[f"{name}_ci95"] = ci95(g[col].to_numpy())
+            if "reward_acc" in g:
+                row["reward_acc"] = float(g["reward_acc"].mean())
+            row["random_gt_return"] = float(g["random_gt_return"].mean())
+            rows.append(row)
+        return pd.DataFrame(rows)
+
+    def to_markdown(self) -> str:
+        """The summary as a markdown table: mean ± std [95% CI] per grid point."""
+        s = self.summary()
+        table = s[self.grid_columns].astype(str) if self.grid_columns else pd.DataFrame(index=s.index)
+        table = table.assign(seeds=s["seeds"].astype(str))
+        for _, name in SUMMARY_METRICS:
+            m, sd, ci = s[f"{name}_mean"], s[f"{name}_std"], s[f"{name}_ci95"]
+            table[f"{name.replace('_', ' ')} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd)]
+            table[f"{name.replace('_', ' ')} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci)]
+        table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
+        if "reward_acc" in s:
+            table["reward acc"] = s["reward_acc"].map(lambda v: f"{v:.2f}")
+        table["random return"] = s["random_gt_return"].map(lambda v: f"{v:.3g}")
+        return plog.markdown_table(table)
+
+    def plot(self, path: str, title: str | None = None) -> None:
+        """Learning curves (GT return and success vs env steps per run), one line per grid point
+        with a ± std band across seeds; saved as PNG."""
+        cfg = self.config
+        env = cfg.get("env") if isinstance(cfg.get("env"), str) else "custom env"
+        if title is None:
+            seeds = int(self.runs["seed"].nunique())
+            title = (f"{env} {cfg.get('learner', '')}: {len(self.runs) // max(seeds, 1)} grid points "
+                     f"× {seeds} seeds")
+        plog.plot_grid_curves(self.metrics, path, self.grid_columns,
+                              random_return=float(self.runs["random_gt_return"].mean()), title=title)
+
+    # --- persistence ------------------------------------------------------------------------
+    def save(self, out_dir: str) -> str:
+        """Write ``metrics.csv`` (+ ``metrics.parquet`` if pyarrow is installed), ``runs.csv``,
+        ``summary.csv``, ``summary.md``, ``grid.json``, ``config.json``, ``info.json``."""
+        os.makedirs(out_dir, exist_ok=True)
+        self.metrics.to_csv(os.path.join(out_dir, "metrics.csv"), index=False)
+        if _has_pyarrow():
+            self.metrics.to_parquet(os.path.join(out_dir, "metrics.parquet"), index=False)
+        self.runs.to_csv(os.path.join(out_dir, "runs.csv"), index=False)
+        self.summary().to_csv(os.path.join(out_dir, "summary.csv"), index=False)
+        with open(os.path.join(out_dir, "summary.md"), "w") as f:
+            f.write(self.to_markdown() + "\n")
+        plog.write_json(os.path.join(out_dir, "grid.json"), self.grid)
+        plog.write_json(os.path.join(out_dir, "config.json"), self.config)
+        plog.write_json(os.path.join(out_dir, "info.json"), self.info)
+        return out_dir
+
+    @classmethod
+    def load(cls, out_dir: str) -> Results:
+        """Read what ``save`` wrote (parquet when present and readable, else CSV)."""
+        parquet = os.path.join(out_dir, "metrics.parquet")
+        if os.path.exists(parquet) and _has_pyarrow():
+            metrics = pd.read_parquet(parquet)
+        else:
+            metrics = pd.read_csv(os.path.join(out_dir, "metrics.csv"))
+        def read(name):
+            with open(os.path.join(out_dir, name)) as f:
+                return json.load(f)
+
+        return cls(metrics=metrics, runs=pd.read_csv(os.path.join(out_dir, "runs.csv")),
+                   grid=read("grid.json"), config=read("config.json"), info=read("info.json"))
+
+
+def _has_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def ci95(values: np.ndarray) -> float:
+    """Half-width of the 95% Student-t confidence interval of the mean of ``values``."""
+    values = np.asarray(values, np.float64)
+    n = len(values)
+    return t975(n - 1) * float(np.std(values, ddof=1)) / math.sqrt(n) if n > 1 else math.nan

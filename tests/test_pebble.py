@@ -1,0 +1,260 @@
+"""PEBBLE: SAC pieces against closed forms, the replay buffer and k-NN bonus against plain
+numpy, rewards computed at sample time from the current model, exact label accounting, bad
+configs, and a tiny run on point_mass that must learn."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tiny_pebble_config
+
+import pbrl_jax
+from pbrl_jax import exploration
+from pbrl_jax.agents.sac import SAC, SACHParams
+from pbrl_jax.buffers import ReplayBuffer
+from pbrl_jax.config import ConfigError, apply_overrides, hparams_from_config
+from pbrl_jax.prefppo import step_features
+
+
+class TinyPebble:
+    def __init__(self):
+        self.config = tiny_pebble_config()
+        self.program = pbrl_jax.make_train(self.config)
+        self.hparams = hparams_from_config(self.config)
+        self.trace_count = 0
+
+        def counted(key, hp):
+            self.trace_count += 1
+            return self.program.train(key, hp)
+
+        self.train = jax.jit(counted)
+
+    @functools.cached_property
+    def run(self):
+        return self.train(jax.random.PRNGKey(0), self.hparams)
+
+
+@pytest.fixture(scope="module")
+def tiny_pebble():
+    return TinyPebble()
+
+
+# --- SAC -------------------------------------------------------------------------------------
+def test_tanh_gaussian_log_prob_matches_change_of_variables():
+    sac = SAC(3, 2, hidden=(8,))
+    hp = SACHParams()
+    state = sac.init(jax.random.PRNGKey(0), hp)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, 3))
+    key = jax.random.PRNGKey(2)
+    action, log_prob = sac.sample_with_log_prob(state.actor, key, obs)
+    mean, log_std = sac._dist(state.actor, obs)
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    u, mean, std = (np.asarray(v, np.float64) for v in (u, mean, jnp.exp(log_std)))
+    gauss = (-0.5 * ((u - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)).sum(-1)
+    expected = gauss - np.log(1 - np.tanh(u) ** 2).sum(-1)
+    np.testing.assert_allclose(np.asarray(action), np.tanh(u), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(log_prob), expected, rtol=1e-4, atol=1e-4)
+    assert np.all(np.abs(np.asarray(sac.mean_action(state, obs))) < 1)
+
+
+def test_sac_update_polyak_targets_and_temperature():
+    sac = SAC(3, 2, hidden=(8,))
+    hp = SACHParams(tau=0.25)
+    state = sac.init(jax.random.PRNGKey(0), hp)
+    np.testing.assert_allclose(float(jnp.exp(state.log_alpha)), 0.1, rtol=1e-6)
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    from pbrl_jax.agents.sac import Batch
+
+    batch = Batch(obs=jax.random.normal(k[0], (32, 3)), action=jnp.tanh(jax.random.normal(k[1], (32, 2))),
+                  reward=jax.random.normal(k[2], (32,)), next_obs=jax.random.normal(k[0], (32, 3)),
+                  discount=jnp.ones(32))
+    new, metrics = jax.jit(sac.update)(state, hp, batch, jax.random.PRNGKey(3))
+    # targets move a quarter of the way to the updated critics
+    expected = jax.tree.map(lambda c, t: 0.25 * c + 0.75 * t, new.critic, state.target_critic)
+    for a, b in zip(jax.tree.leaves(new.target_critic), jax.tree.leaves(expected), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    # twin critics differ (independent inits) and both moved
+    kernels = state.critic["params"]["layers_0"]["Dense_0"]["kernel"]
+    assert not np.allclose(kernels[0], kernels[1])
+    # temperature: Adam's first step moves log α by −lr·sign(entropy − target)
+    step = float(new.log_alpha - state.log_alpha)
+    sign = np.sign(float(metrics["entropy"]) - sac.target_entropy)
+    np.testing.assert_allclose(step, -sign * 3e-4, rtol=1e-3)
+    assert np.isfinite(float(metrics["critic_loss"])) and np.isfinite(float(metrics["actor_loss"]))
+
+
+def test_reset_critic_reinitialises_critic_and_targets_only():
+    sac = SAC(3, 2, hidden=(8,))
+    hp = SACHParams()
+    state = sac.init(jax.random.PRNGKey(0), hp)
+    state = state.replace(critic=jax.tree.map(lambda x: x + 1.0, state.critic))
+    reset = sac.reset_critic(state, jax.random.PRNGKey(5), hp)
+    for a, b in zip(jax.tree.leaves(reset.critic), jax.tree.leaves(reset.target_critic), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.allclose(jax.tree.leaves(reset.critic)[0], jax.tree.leaves(state.critic)[0])
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), reset.actor, state.actor))
+
+
+# --- replay buffer and k-NN bonus --------------------------------------------------------------
+def _filled_buffer(rows=12, envs=3, steps=17, seed=0):
+    """Buffer whose obs feature 0 holds the global step and feature 1 the env index; returns
+    the buffer and the done matrix [steps, envs] written."""
+    rng = np.random.default_rng(seed)
+    done = rng.random((steps, envs)) < 0.15
+    buf = ReplayBuffer.create(rows, envs, 2, 1)
+    obs = np.stack(np.broadcast_arrays(np.arange(steps)[:, None], np.arange(envs)[None, :]), -1)
+    obs = obs.astype(np.float32)
+    for t0 in range(0, steps, 5):  # blocks of 5 rows, the last partial, with wrap-around
+        sl = slice(t0, min(t0 + 5, steps))
+        buf = buf.add(obs[sl], np.zeros_like(obs[sl, :, :1]), obs[sl] + 1, obs[sl, :, 0] * 10,
+                      done[sl], done[sl])
+    return buf, done, obs
+
+
+def test_replay_buffer_ring_matches_numpy():
+    buf, done, obs = _filled_buffer()
+    steps, rows = obs.shape[0], buf.rows
+    assert int(buf.count) == rows and int(buf.ptr) == steps % rows
+    for t in range(steps - rows, steps):  # the newest `rows` steps live at row t % rows
+        np.testing.assert_array_equal(np.asarray(buf.obs[t % rows]), obs[t])
+        np.testing.assert_array_equal(np.asarray(buf.done[t % rows]), done[t])
+    row, env = buf.sample_index(jax.random.PRNGKey(0), 500)
+    assert int(row.max()) < rows and int(env.max()) < 3
+
+
+def test_buffer_segments_stay_inside_one_episode_and_the_window():
+    buf, done, obs = _filled_buffer(rows=12, envs=3, steps=17)
+    horizon, window = 4, 10
+    segments = jax.jit(buf.segments, static_argnums=(1, 2, 3))
+    x, gt, valid = segments(jax.random.PRNGKey(1), 200, horizon, window)
+    x, gt, valid = map(np.asarray, (x, gt, valid))
+    steps = obs.shape[0]
+    # reference: the set of valid (env, first step) windows, by brute force
+    allowed = {(n, s) for n in range(3) for s in range(steps - window, steps - horizon + 1)
+               if not done[s: s + horizon - 1, n].any()}
+    assert valid.any()
+    for k in range(len(valid)):
+        t, n = x[k, :, 0].astype(int), int(x[k, 0, 1])
+        if valid[k]:
+            assert (n, t[0]) in allowed
+            np.testing.assert_array_equal(t, t[0] + np.arange(horizon))  # time order, contiguous
+            np.testing.assert_array_equal(gt[k], t * 10.0)
+    # an env with at least one valid window is always given a valid segment
+    envs_with_window = {n for n, _ in allowed}
+    assert all(valid[k] for k in range(len(valid)) if int(x[k, 0, 1]) in envs_with_window)
+
+
+def test_knn_distance_matches_brute_force():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(7, 4)).astype(np.float32)
+    ref = rng.normal(size=(50, 4)).astype(np.float32)
+    ref[3] = x[2]  # a duplicate counts as a neighbour at distance 0
+    dist = np.sqrt(((x[:, None] - ref[None]) ** 2).sum(-1))
+    for k in (1, 5):
+        np.testing.assert_allclose(np.asarray(exploration.knn_distance(x, ref, k)),
+                                   np.sort(dist, 1)[:, k - 1], rtol=1e-4, atol=1e-4)
+    assert float(exploration.knn_distance(x, ref, 1)[2]) < 1e-3
+
+
+def test_running_mean_std_matches_numpy():
+    rng = np.random.default_rng(0)
+    chunks = [rng.normal(2.0, 3.0, size=n) for n in (5, 17, 40)]
+    stats = exploration.RunningMeanStd.create()
+    for c in chunks:
+        stats = stats.update(jnp.asarray(c, jnp.float32))
+    allx = np.concatenate(chunks)
+    np.testing.assert_allclose(float(stats.mean), allx.mean(), rtol=1e-3)
+    np.testing.assert_allclose(float(stats.std), allx.std(), rtol=1e-3)
+
+
+# --- the program --------------------------------------------------------------------------------
+def _state_with_data(tiny_pebble):
+    """A state after a few random-phase iterations (a filled buffer, an untrained model)."""
+    p, hp = tiny_pebble.program, tiny_pebble.hparams
+    ts = p.init(jax.random.PRNGKey(0), hp)
+    it = jax.jit(p.iteration)
+    for i in range(p.random_iters):
+        ts, _ = it(ts, hp, jnp.int32(i))
+    return ts
+
+
+def test_batch_rewards_come_from_the_current_model(tiny_pebble):
+    """After a reward update every sampled batch reward equals the *new* ensemble mean on that
+    batch's (obs, action); before the end of pre-training it is the normalised k-NN bonus."""
+    p, hp = tiny_pebble.program, tiny_pebble.hparams
+    ts = _state_with_data(tiny_pebble)
+    sample = jax.jit(p.sample_batch)
+    key = jax.random.PRNGKey(3)
+    after = jnp.int32(p.pretrain_end)
+    batch0, _ = sample(ts, hp, key, after, ts.entropy_stats)
+    ts1, _ = jax.jit(p.feedback)(ts, hp, jax.random.PRNGKey(4), jnp.int32(0))  # fits the model
+    batch1, _ = sample(ts1, hp, key, after, ts1.entropy_stats)
+    np.testing.assert_array_equal(batch0.obs, batch1.obs)  # the same transitions…
+    for b, st in ((batch0, ts.reward), (batch1, ts1.reward)):  # …rewarded by the model of the moment
+        expected = p.rm.predict(st, step_features(b.obs, b.action))[0]
+        np.testing.assert_allclose(b.reward, expected, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(batch0.reward, batch1.reward)
+    # pre-training: bonus = scale × k-NN distance / running std (stats include this batch)
+    hp2 = hp.replace(entropy_scale=jnp.float32(2.0))
+    batch, stats = sample(ts, hp2, key, jnp.int32(p.random_iters), ts.entropy_stats)
+    ratio = np.asarray(batch.reward) * float(stats.std) / 2.0
+    assert np.all(ratio > 0) and int(stats.count) > 0
+    _, key_ref = jax.random.split(key)
+    ref_row, ref_env = ts.buffer.sample_index(key_ref, p.config.pebble.knn_samples)
+    ref = ts.buffer.next_obs[ref_row, ref_env]
+    raw = exploration.knn_distance(batch.next_obs, ref, p.config.pebble.knn_k)
+    np.testing.assert_allclose(ratio, np.asarray(raw), rtol=1e-4, atol=1e-5)
+
+
+def test_tiny_pebble_learns_and_spends_exactly_the_budget(tiny_pebble):
+    ts, m = tiny_pebble.run
+    p = tiny_pebble.program
+    random = jax.jit(p.evaluate_random)(jax.random.PRNGKey(9))["gt_return"]
+    first, final = float(m["eval_gt_return"][0]), float(m["eval_gt_return"][-1])
+    # point_mass rewards are −distance (random ≈ −45 over 50 steps): demand a third of the gap to 0
+    assert final > float(random) + abs(float(random)) / 3, (final, float(random), first)
+    assert int(ts.labels_used) == tiny_pebble.config.feedback.budget
+    assert int(ts.prefs.size) == tiny_pebble.config.feedback.budget
+    assert np.all(np.diff(np.asarray(m["labels_used"])) >= 0)
+    assert np.isfinite(np.asarray(m["critic_loss"][1:])).all()
+
+
+def test_second_pebble_train_does_not_recompile(tiny_pebble):
+    _ = tiny_pebble.run
+    count = tiny_pebble.trace_count
+    hp = tiny_pebble.hparams
+    hp = hp.replace(entropy_scale=jnp.float32(0.5), sac=hp.sac.replace(actor_lr=jnp.float32(1e-3)))
+    tiny_pebble.train(jax.random.PRNGKey(1), hp)
+    assert tiny_pebble.trace_count == count and tiny_pebble.train._cache_size() == 1
+
+
+def test_feedback_and_phase_switches_are_conds_under_vmap(tiny_pebble):
+    """The iteration number is unbatched: sessions, the critic reset and the random phase must
+    stay ``cond``s in the vmapped program (a ``select`` would run them every iteration)."""
+    p = tiny_pebble.program
+    hp = jax.tree.map(lambda x: jnp.stack([x, x]), tiny_pebble.hparams)
+    ts = jax.eval_shape(jax.vmap(p.init), jax.random.split(jax.random.PRNGKey(0), 2), hp)
+    jaxpr = jax.make_jaxpr(jax.vmap(p.iteration, in_axes=(0, 0, None)))(ts, hp, jnp.int32(0))
+    top = [e.primitive.name for e in jaxpr.jaxpr.eqns]
+    assert top.count("cond") >= 3, top
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"sac.buffer_capacity": 80}, "fewer than feedback.query_window"),
+    ({"feedback.query_window": 5}, "shorter than one segment"),
+    ({"sac.utd": 0.0}, "sac.utd must be a positive number"),
+    ({"sac.utd": 0.01}, "rounds to 0 gradient updates"),
+    ({"pebble.knn_k": 256}, "pebble.knn_k (256) must be smaller than pebble.knn_samples (256)"),
+    ({"pebble.pretrain_steps": 30_000}, "is not shorter than the run"),
+    ({"sac.gamma": 1.5}, "sac.gamma must be in [0, 1]"),
+    ({"pebble.random_steps": -1}, "pebble.random_steps must be ≥ 0"),
+    ({"feedback.budget": 5000}, "sessions"),
+])
+def test_bad_pebble_configs_fail_before_compiling(changes, message):
+    c = tiny_pebble_config()
+    c = apply_overrides(c, [f"{k}={v!r}" for k, v in changes.items()])
+    with pytest.raises(ConfigError) as err:
+        pbrl_jax.make_train(c)
+    assert message in str(err.value)

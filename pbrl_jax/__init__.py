@@ -3,6 +3,8 @@
     import pbrl_jax
     config = pbrl_jax.default_config()
     result = pbrl_jax.train(config)          # num_seeds runs at once; writes a run directory
+    results = pbrl_jax.sweep(config, seeds=8, grid={"teacher": ["oracle", "mistake"]})
+    results.summary()                        # B-Pref table: one row per grid point
 
     train = pbrl_jax.make_train(config)      # or the pure function:
     state, metrics = jax.jit(jax.vmap(train))(keys, hparams)
@@ -11,6 +13,8 @@
 from pbrl_jax.config import ConfigError, HParams, default_config, hparams_from_config, validate
 from pbrl_jax.learners import make_train
 from pbrl_jax.prefppo import Train
+from pbrl_jax.results import Results
+from pbrl_jax.sweep import sweep  # the function shadows the module name: import from the module
 from pbrl_jax.teachers import PRESETS as TEACHER_PRESETS
 from pbrl_jax.teachers import TeacherParams
 
@@ -22,5 +26,5 @@ def train(config, env=None, out_dir=None, progress=True):
     return _train(config, env=env, out_dir=out_dir, progress=progress)
 
 
-__all__ = ["ConfigError", "HParams", "TEACHER_PRESETS", "TeacherParams", "Train", "default_config",
-           "hparams_from_config", "make_train", "train", "validate"]
+__all__ = ["ConfigError", "HParams", "Results", "TEACHER_PRESETS", "TeacherParams", "Train",
+           "default_config", "hparams_from_config", "make_train", "sweep", "train", "validate"]

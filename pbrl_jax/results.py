@@ -107,8 +107,9 @@ class Results:
         table = table.assign(seeds=s["seeds"].astype(str))
         for _, name in SUMMARY_METRICS:
             m, sd, ci = s[f"{name}_mean"], s[f"{name}_std"], s[f"{name}_ci95"]
-            table[f"{name.replace('_', ' ')} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd)]
-            table[f"{name.replace('_', ' ')} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci)]
+            label = name.replace("_", " ")
+            table[f"{label} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd, strict=True)]
+            table[f"{label} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
         table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
         if "reward_acc" in s:
             table["reward acc"] = s["reward_acc"].map(lambda v: f"{v:.2f}")

@@ -43,9 +43,11 @@ and the limit. Devices without ``memory_stats`` (CPU) are not checked.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import difflib
 import itertools
+import json
 import math
 import time
 from typing import Any
@@ -88,7 +90,6 @@ def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
     axes, points = expand_grid(config, grid or {})
-    program = learners.make_train(config, env)  # validates the base config
     runs = pd.DataFrame([{"run": g * seeds + s, **p, "seed": s}
                          for g, p in enumerate(points) for s in range(seeds)])
     hps = [hparams_from_config(point_config(config, p)) for p in points for _ in range(seeds)]
@@ -96,7 +97,7 @@ def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
 
     labels = runs.drop(columns=["run"])
     writer = _CsvWriter(out_dir, labels) if out_dir and jax.process_index() == 0 else None
-    batch = run_batch(program, stack_hparams(hps), keys, progress=progress,
+    batch = run_batch(config, env, stack_hparams(hps), keys, progress=progress,
                       desc=f"sweep {len(runs)} runs", on_chunk=writer, t_start=t_start)
     runs = pd.concat([runs, pd.DataFrame(batch.random)], axis=1)
     metrics = pd.concat([labels.iloc[batch.rows["run"]].reset_index(drop=True), batch.rows], axis=1)
@@ -216,33 +217,58 @@ def _fetch(tree):
     return jax.device_get(tree)
 
 
-# --- the host loop --------------------------------------------------------------------------
+# --- compiled programs -------------------------------------------------------------------------
 @dataclasses.dataclass
-class Batch:
-    rows: pd.DataFrame  # one row per (real) run per evaluation: run, chunk, iteration, wall_s, metrics
-    random: dict[str, np.ndarray]  # random-policy baseline per run: random_gt_return, random_success
-    state: Any  # final train state, leading axis = run (padded runs dropped on one process)
-    info: dict[str, Any]  # device, timings, throughput, memory estimate
+class Compiled:
+    """The four sharded, compiled programs of one static config at one padded run count."""
+
+    program: Any  # the learner's program (``learners.make_train``)
+    mesh: Mesh
+    init: Any  # (key_init [R], hp [R]) -> state [R]
+    evaluate: Any  # (state [R], key [R]) -> eval metrics [R]
+    chunk: Any  # (state [R] (donated), hp [R], it0 scalar int32) -> (state [R], metrics [R])
+    evaluate_random: Any  # (key [R]) -> random-policy eval metrics [R]
+    state_bytes: int  # per device, of the train state (eval_shape)
+    program_bytes: dict[str, int]  # per device, XLA's memory_analysis of each program
+    compile_s: float
 
 
-def run_batch(program, hps: Any, keys: np.ndarray, progress: bool = True, desc: str = "train",
-              on_chunk=None, t_start: float | None = None) -> Batch:
-    """Train ``R`` runs of ``program`` (hparams ``hps`` and raw keys ``keys``, leading axis ``R``)
-    in chunks, sharded over all devices. ``on_chunk(rows)`` is called with the metrics rows so far
-    after each chunk (the host may write them). Host code; not jittable."""
-    t_start = time.time() if t_start is None else t_start
-    config = program.config
-    num_runs = len(keys)
+_CACHE: collections.OrderedDict = collections.OrderedDict()
+CACHE_SIZE = 4  # compiled static configs kept in this process (least recently used dropped)
+
+
+def clear_cache() -> None:
+    """Forget every compiled program (the next sweep or train compiles afresh)."""
+    _CACHE.clear()
+
+
+def _static_key(config: ml_collections.ConfigDict, env: Any, num_padded: int) -> tuple:
+    """What fixes a compile: the config minus its traced fields (they enter as hparams) and
+    minus seed / num_seeds / out (keys and counts enter as inputs), the env, the run count and
+    the devices. Traced fields must reach the program only through hparams (their contract)."""
+    d = config.to_dict()
+    for dotted in list(traced_fields(config)) + ["seed", "num_seeds", "out"]:
+        node, parts = d, dotted.split(".")
+        for part in parts[:-1]:
+            node = node.get(part, {})
+        node.pop(parts[-1], None)
+    env_key = ("name", config.env) if env is None else ("instance", id(env))
+    return (json.dumps(d, sort_keys=True, default=repr), env_key, num_padded,
+            tuple(d.id for d in jax.devices()))
+
+
+def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys: jax.Array,
+                      num_padded: int) -> Compiled:
+    """The compiled programs for ``config`` at ``num_padded`` runs, from the cache or compiled
+    ahead of time (nothing allocated) after the memory guard's first check."""
+    key = _static_key(config, env, num_padded)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key][0]
+    program = learners.make_train(config, env)
     devices = jax.devices()
-    num_padded = math.ceil(num_runs / len(devices)) * len(devices)
     mesh = Mesh(np.array(devices), (RUN_AXIS,))
-    runs_sharding, replicated = NamedSharding(mesh, P(RUN_AXIS)), NamedSharding(mesh, P())
-
-    # Same per-run key use as ever: init, first evaluation, random-policy baseline.
-    sub = np.asarray(jax.vmap(lambda k: jax.random.split(k, 3))(jnp.asarray(keys)))
-    key_init, key_eval0, key_random = (_global(_pad(sub[:, i], num_padded), runs_sharding)
-                                       for i in range(3))
-    hp = jax.tree.map(lambda x: _global(_pad(x, num_padded), runs_sharding), hps)
+    runs_sharding = NamedSharding(mesh, P(RUN_AXIS))
 
     def sharded(f, num_batched: int, donate=()):
         """jit(shard_map(vmap(f))): the first ``num_batched`` args carry the run axis, the rest
@@ -265,34 +291,71 @@ def run_batch(program, hps: Any, keys: np.ndarray, progress: bool = True, desc: 
     evaluate_random = sharded(program.evaluate_random, 1)
 
     # Memory guard, part 1 (before any compile): the train state alone must fit.
-    state_shape = jax.eval_shape(init, key_init, hp)
+    state_shape = jax.eval_shape(init, keys, hp)
     state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state_shape)) // len(devices)
-    limit = device_memory_limit()
-    _check_memory({"train state (before compiling)": state_bytes}, limit, num_padded, len(devices))
+    check_memory({"train state (before compiling)": state_bytes}, num_padded)
+
+    t0 = time.time()
+    it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=NamedSharding(mesh, P()))
+    compiled = {"init": init.lower(keys, hp).compile(),
+                "evaluate": evaluate.lower(state_shape, keys).compile(),
+                "chunk": chunk.lower(state_shape, hp, it0).compile(),
+                "evaluate_random": evaluate_random.lower(keys).compile()}
+    estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
+    out = Compiled(program=program, mesh=mesh, state_bytes=int(state_bytes), program_bytes=estimates,
+                   compile_s=time.time() - t0, **compiled)
+    _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return out
+
+
+# --- the host loop --------------------------------------------------------------------------
+@dataclasses.dataclass
+class Batch:
+    rows: pd.DataFrame  # one row per (real) run per evaluation: run, chunk, iteration, wall_s, metrics
+    random: dict[str, np.ndarray]  # random-policy baseline per run: random_gt_return, random_success
+    state: Any  # final train state, leading axis = run (padded runs dropped on one process)
+    info: dict[str, Any]  # device, timings, throughput, memory estimate
+
+
+def run_batch(config: ml_collections.ConfigDict, env: Any, hps: Any, keys: np.ndarray,
+              progress: bool = True, desc: str = "train", on_chunk=None,
+              t_start: float | None = None) -> Batch:
+    """Train ``R`` runs of ``config`` (hparams ``hps`` and raw keys ``keys``, leading axis ``R``,
+    host arrays) in chunks, sharded over all devices. ``on_chunk(rows)`` gets the metrics rows
+    so far after each chunk (the host may write them). Host code; not jittable."""
+    t_start = time.time() if t_start is None else t_start
+    validate(config)
+    num_runs, devices = len(keys), jax.devices()
+    num_padded = math.ceil(num_runs / len(devices)) * len(devices)
+    mesh = Mesh(np.array(devices), (RUN_AXIS,))
+    runs_sharding = NamedSharding(mesh, P(RUN_AXIS))
+
+    # Same per-run key use as ever: init, first evaluation, random-policy baseline.
+    sub = np.asarray(jax.vmap(lambda k: jax.random.split(k, 3))(jnp.asarray(keys)))
+    key_init, key_eval0, key_random = (_global(_pad(sub[:, i], num_padded), runs_sharding)
+                                       for i in range(3))
+    hp = jax.tree.map(lambda x: _global(_pad(np.asarray(x), num_padded), runs_sharding), hps)
 
     t_compile = time.time()
-    it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated)
-    compiled = {
-        "init": init.lower(key_init, hp).compile(),
-        "evaluate": evaluate.lower(state_shape, key_eval0).compile(),
-        "chunk": chunk.lower(state_shape, hp, it0).compile(),
-        "evaluate_random": evaluate_random.lower(key_random).compile(),
-    }
-    estimates = {name: _compiled_bytes(c) for name, c in compiled.items()}
-    _check_memory({f"{k} program": v for k, v in estimates.items() if v is not None}, limit,
-                  num_padded, len(devices))
+    cp = compiled_programs(config, env, hp, key_init, num_padded)
     compile_s = time.time() - t_compile
+    # Memory guard, part 2 (compiled, nothing allocated yet): every program must fit.
+    check_memory({"train state": cp.state_bytes,
+                  **{f"{k} program": v for k, v in cp.program_bytes.items()}}, num_padded)
+    program = cp.program
 
-    random_eval = _fetch(compiled["evaluate_random"](key_random))
-    state = compiled["init"](key_init, hp)
-    first = _fetch(compiled["evaluate"](state, key_eval0))
+    random_eval = _fetch(cp.evaluate_random(key_random))
+    state = cp.init(key_init, hp)
+    first = _fetch(cp.evaluate(state, key_eval0))
     rows = [_rows({"env_steps": np.zeros(num_padded), "labels_used": np.zeros(num_padded),
                    **{f"eval_{k}": v for k, v in first.items()}}, num_runs, 0, 0, time.time() - t_start)]
     bar = _progress(program.num_chunks, progress, desc)
     t_train = time.time()
     for i in range(program.num_chunks):
         it0 = i * config.eval_every
-        state, m = compiled["chunk"](state, hp, np.int32(it0))
+        state, m = cp.chunk(state, hp, np.int32(it0))
         m = _fetch(m)
         rows.append(_rows(m, num_runs, i + 1, it0 + config.eval_every, time.time() - t_start))
         if on_chunk is not None:
@@ -311,18 +374,18 @@ def run_batch(program, hps: Any, keys: np.ndarray, progress: bool = True, desc: 
         state = jax.tree.map(lambda x: x[:num_runs], state)
 
     env_steps = int(rows[-1]["env_steps"].iloc[0])
+    wall_s = time.time() - t_start
     info = {
         "device": devices[0].device_kind, "platform": devices[0].platform,
         "num_devices": len(devices), "num_processes": jax.process_count(),
         "jax_version": jax.__version__, "num_runs": num_runs, "num_padded_runs": num_padded,
         "num_envs_per_run": config.num_envs, "env_steps_per_run": env_steps,
-        "compile_s": round(compile_s, 2), "train_s": round(train_s, 2),
-        "wall_s": round(time.time() - t_start, 2),
-        "runs_per_s": num_runs / max(time.time() - t_start, 1e-9),
+        "compile_s": round(compile_s, 2),  # ~0 when the compiled programs came from the cache
+        "train_s": round(train_s, 2), "wall_s": round(wall_s, 2),
+        "runs_per_s": num_runs / wall_s,
         "env_steps_per_s": num_runs * env_steps / max(train_s, 1e-9),  # aggregate, compile excluded
-        "state_bytes_per_device": int(state_bytes),
-        "program_bytes_per_device": {k: v for k, v in estimates.items() if v is not None},
-        "bytes_limit_per_device": limit,
+        "state_bytes_per_device": cp.state_bytes, "program_bytes_per_device": cp.program_bytes,
+        "bytes_limit_per_device": device_memory_limit(),
     }
     random = {f"random_{k}": np.asarray(v)[:num_runs] for k, v in random_eval.items()}
     return Batch(rows=pd.concat(rows, ignore_index=True), random=random, state=state, info=info)
@@ -385,7 +448,9 @@ def _compiled_bytes(compiled) -> int | None:
                + m.temp_size_in_bytes + m.generated_code_size_in_bytes)
 
 
-def _check_memory(estimates: dict[str, int], limit: int | None, num_runs: int, num_devices: int):
+def check_memory(estimates: dict[str, int], num_runs: int) -> None:
+    """Raise ``ConfigError`` if the largest per-device estimate exceeds the device limit."""
+    limit, num_devices = device_memory_limit(), len(jax.devices())
     if limit is None or not estimates:
         return
     name, need = max(estimates.items(), key=lambda kv: kv[1])

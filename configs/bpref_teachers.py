@@ -1,0 +1,51 @@
+"""The B-Pref teacher table on one GPU: PrefPPO on arm_reach, the six scripted teachers × 8 seeds
+= 48 runs in ONE compiled program (`pbrl sweep --config configs/bpref_teachers.py`, or
+`bash benchmarks/sweep_gpu.sh`).
+
+Base: configs/arm_reach_prefppo_gpu.py (reference-sized reward ensemble 3 × 256, 1,000 labels in
+20 sessions of 50, disagreement sampling), shrunk per run so the whole table fits well under
+10 minutes on one H100:
+
+- 1,024 envs per run (48 × 1,024 = 49,152 envs stepping at once; the GPU config has 4 × 4,096);
+- 80 PPO iterations of 1,024 × 50 = 4,096,000 env steps per run, 197M for the table;
+  sessions every 4 iterations, the last (20th) at iteration 76;
+- 16 minibatches of 3,200 steps (4 epochs), 128 evaluation episodes every 10 iterations.
+
+Expected cost (an estimate, not yet measured): 1–2 min compile, then ~2–4 min if the 48 runs
+together step ≥ 1M env steps/s. Memory: the segment pools (8,192 × 25 steps per run) dominate the
+state, 1.4 GB for all 48 runs (eval_shape); the sweep's memory guard checks the compiled programs against the
+device limit before anything runs. If the machine is slower than expected, shrink with
+`--set total_env_steps=2048000 feedback.session_every=2` (40 iterations, same 20 sessions).
+
+Teacher fields are traced, so the teacher axis costs no recompile; GRID and SEEDS below are the
+defaults of `pbrl sweep` for this file.
+"""
+
+import importlib.util
+import os
+
+GRID = {"teacher": ["oracle", "stochastic", "myopic", "mistake", "skip", "equal"]}
+SEEDS = 8
+
+
+def _gpu_base():
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_prefppo_gpu.py")
+    spec = importlib.util.spec_from_file_location("arm_reach_prefppo_gpu", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config()
+
+
+def get_config():
+    c = _gpu_base()  # locked: fields can change, none can be added
+    c.num_seeds = SEEDS  # what `pbrl train` would use; the sweep takes SEEDS per grid point
+    c.num_envs = 1024
+    c.rollout_length = 50
+    c.total_env_steps = 4_096_000  # 80 iterations of 1,024 × 50
+    c.eval_every = 10
+    c.num_eval_envs = 128
+    c.ppo.num_minibatches = 16
+    c.feedback.budget = 1000
+    c.feedback.queries_per_session = 50
+    c.feedback.session_every = 4  # sessions at iterations 0, 4, …, 76
+    return c

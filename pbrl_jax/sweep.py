@@ -163,7 +163,8 @@ def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any]):
         try:
             validate(point_config(config, p))
         except ConfigError as e:
-            problems.append(f"grid point {p}: {str(e).removeprefix('invalid config:').strip()}")
+            reasons = str(e).removeprefix("invalid config:").strip().removeprefix("- ")
+            problems.append(f"grid point {p}: {reasons.replace(chr(10) + '  - ', '; ')}")
     if problems:
         raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
     return axes, points

@@ -1,0 +1,238 @@
+"""Batched sweeps: a sweep row equals the single run with the same key, one compile serves the
+whole grid (and later sweeps of the same static config), several devices give the same numbers
+as one, bad grids and over-sized sweeps are refused before compiling, and the results table
+round-trips. One compiled tiny program is shared by every test here (module fixture + the
+sweep's program cache)."""
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import stack
+
+import pbrl_jax
+from pbrl_jax import prefppo, teachers
+from pbrl_jax.cli import main
+from pbrl_jax.config import ConfigError
+from pbrl_jax.results import Results, t975
+
+sweep_lib = importlib.import_module("pbrl_jax.sweep")  # pbrl_jax.sweep is the function
+TEACHERS = ["oracle", "mistake"]
+SEEDS = 2
+COMPARED = ["env_steps", "labels_used", "eval_gt_return", "eval_success", "reward_acc",
+            "policy_loss", "value_loss"]
+TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(TESTS_DIR)
+
+
+class ChunkTraces:
+    """Counts traces of the learner's ``chunk`` (one per compile of the chunk program)."""
+
+    def __init__(self, mp):
+        self.count, original = 0, prefppo.Train.chunk
+
+        def counted(program, *args):
+            self.count += 1
+            return original(program, *args)
+
+        mp.setattr(prefppo.Train, "chunk", counted)
+
+
+@pytest.fixture(scope="module")
+def swept(tiny):
+    """2 teachers × 2 seeds of the tiny config, compiled afresh; (results, chunk traces)."""
+    sweep_lib.clear_cache()
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        results = pbrl_jax.sweep(tiny.config, seeds=SEEDS, grid={"teacher": TEACHERS},
+                                 progress=False)
+    return results, traces.count
+
+
+def _rows(results, teacher, seed):
+    df = results.metrics
+    return df[(df["teacher"] == teacher) & (df["seed"] == seed)].sort_values("chunk")
+
+
+def test_sweep_rows_equal_single_runs(tiny, swept):
+    """Run (teacher t, seed s) of the sweep == the pure program.train on seed s's key with
+    teacher t (4 separate runs, same numbers)."""
+    results, _ = swept
+    assert len(results.runs) == len(TEACHERS) * SEEDS
+    keys = sweep_lib.seed_keys(tiny.config, SEEDS)
+    key_init = jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys)  # as train splits a seed key
+    for teacher in TEACHERS:
+        hps = stack(tiny.hparams.replace(teacher=teachers.preset(teacher)), SEEDS)
+        _, ref = tiny.train_vmapped(key_init, hps)  # [seed, chunk]
+        for s in range(SEEDS):
+            rows = _rows(results, teacher, s)
+            assert list(rows["chunk"]) == list(range(tiny.program.num_chunks + 1))
+            for col in COMPARED:
+                np.testing.assert_allclose(rows[col].to_numpy()[1:], np.asarray(ref[col][s]),
+                                           rtol=1e-5, atol=1e-6, err_msg=f"{teacher} seed {s} {col}")
+
+
+def test_a_sweep_row_is_reproduced_by_train(tiny, swept, tmp_path):
+    """``pbrl_jax.train`` of the mistake config: its seeds 0, 1 are the sweep's mistake rows —
+    also with num_seeds=4 (the key of seed s does not depend on the seed count). Same static
+    config and run count as the sweep, so it reuses the compiled programs."""
+    results, _ = swept
+    config = pbrl_jax.default_config()
+    config.update(tiny.config.to_dict())
+    config.teacher = pbrl_jax.config.teacher_config("mistake")
+    config.num_seeds = 4
+    run = pbrl_jax.train(config, out_dir=str(tmp_path / "run"), progress=False)
+    assert run.summary["compile_s"] < 5.0, "the sweep's compiled programs were not reused"
+    for s in range(SEEDS):
+        single = run.metrics[run.metrics["seed"] == s].sort_values("chunk")
+        for col in COMPARED:
+            np.testing.assert_allclose(single[col].to_numpy(), _rows(results, "mistake", s)[col].to_numpy(),
+                                       rtol=1e-6, atol=1e-7, err_msg=f"seed {s} {col}")
+
+
+def test_one_compile_for_the_grid_and_for_later_grids(tiny, swept):
+    results, traces = swept
+    assert traces == 1  # 2 teachers × 2 seeds: the chunk program was traced once
+    with pytest.MonkeyPatch.context() as mp:
+        later = ChunkTraces(mp)
+        other = pbrl_jax.sweep(tiny.config, seeds=SEEDS, progress=False,
+                               grid={"reward_model.learning_rate": [3e-4, 1e-3]})
+    assert later.count == 0 and other.info["compile_s"] < 5.0
+    assert list(other.summary()["reward_model.learning_rate"]) == [3e-4, 1e-3]
+    # same keys, same teacher (oracle), same reward lr → the same run as the sweep's oracle row
+    base = other.metrics[other.metrics["reward_model.learning_rate"] == 3e-4]
+    np.testing.assert_allclose(base.sort_values(["seed", "chunk"])["eval_gt_return"],
+                               results.metrics[results.metrics["teacher"] == "oracle"]
+                               .sort_values(["seed", "chunk"])["eval_gt_return"], rtol=1e-6)
+
+
+SUBPROCESS = """
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+sys.path.insert(0, {tests!r})
+import jax
+from conftest import tiny_config
+import pbrl_jax
+assert len(jax.devices()) == 3, jax.devices()
+r = pbrl_jax.sweep(tiny_config(), seeds={seeds}, grid={{"teacher": {teachers!r}}}, progress=False)
+r.save({out!r})
+"""
+
+
+def test_three_devices_match_one(swept, tmp_path):
+    """4 runs over 3 forced CPU devices (padded to 6) give the 1-device numbers."""
+    results, _ = swept
+    out = str(tmp_path / "multi")
+    code = SUBPROCESS.format(tests=TESTS_DIR, seeds=SEEDS, teachers=TEACHERS, out=out)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    multi = Results.load(out)
+    assert multi.info["num_devices"] == 3 and multi.info["num_padded_runs"] == 6
+    assert len(multi.runs) == 4
+    pd.testing.assert_frame_equal(multi.runs, results.runs, check_dtype=False)
+    for col in COMPARED:
+        np.testing.assert_allclose(multi.metrics[col], results.metrics[col], rtol=1e-4, atol=1e-5,
+                                   err_msg=col)
+
+
+def test_bad_grids_are_refused_before_compiling(tiny):
+    with pytest.raises(ConfigError, match="'num_envs' is a static config field") as e:
+        pbrl_jax.sweep(tiny.config, grid={"num_envs": [8, 16]})
+    assert "teacher.eps_mistake" in str(e.value) and "reward_model.learning_rate" in str(e.value)
+    with pytest.raises(ConfigError, match="did you mean 'teacher.eps_mistake'"):
+        pbrl_jax.sweep(tiny.config, grid={"teacher.eps_mistak": [0.0, 0.1]})
+    with pytest.raises(ConfigError, match="preset names"):
+        pbrl_jax.sweep(tiny.config, grid={"teacher": ["oracle", "liar"]})
+    with pytest.raises(ConfigError, match=r"teacher.eps_mistake must be in \[0, 1\]"):
+        pbrl_jax.sweep(tiny.config, grid={"teacher.eps_mistake": [0.1, 1.5]})
+
+
+def test_summary_plot_save_load(swept, tmp_path):
+    results, _ = swept
+    s = results.summary()
+    assert list(s["teacher"]) == TEACHERS and list(s["seeds"]) == [SEEDS, SEEDS]
+    final = results.final
+    for teacher, row in zip(TEACHERS, s.itertuples(), strict=True):
+        g = final[final["teacher"] == teacher]["eval_gt_return"].to_numpy()
+        assert row.gt_return_mean == pytest.approx(g.mean())
+        assert row.gt_return_std == pytest.approx(g.std(ddof=1))
+        assert row.gt_return_ci95 == pytest.approx(t975(SEEDS - 1) * g.std(ddof=1) / np.sqrt(SEEDS))
+        assert row.labels_used == 12 and row.env_steps == 8 * 20 * 8
+    assert t975(1) == 12.706 and t975(35) == t975(30) and t975(10_000) == 1.96
+    table = results.to_markdown()
+    assert table.startswith("| teacher | seeds |") and "mistake" in table
+    path = tmp_path / "curves.png"
+    results.plot(str(path))
+    assert path.stat().st_size > 1000
+    results.save(str(tmp_path / "res"))
+    loaded = Results.load(str(tmp_path / "res"))
+    pd.testing.assert_frame_equal(loaded.metrics, results.metrics, check_dtype=False)
+    pd.testing.assert_frame_equal(loaded.summary(), s, check_dtype=False)
+    assert loaded.grid == {"teacher": TEACHERS} and loaded.config["env"] == "point_mass"
+    assert (tmp_path / "res" / "summary.md").read_text().strip() == table
+
+
+def test_memory_guard_refuses_oversized_sweeps(tiny, swept, monkeypatch):
+    results, _ = swept
+    state, chunk = results.info["state_bytes_per_device"], results.info["program_bytes_per_device"]["chunk"]
+    assert chunk > state > 0
+    # a limit below the train state: refused before compiling (another static config, not cached)
+    monkeypatch.setattr(sweep_lib, "device_memory_limit", lambda: state // 2)
+    small = pbrl_jax.default_config()
+    small.update(tiny.config.to_dict())
+    small.num_eval_envs = 8
+    with pytest.raises(ConfigError, match=r"train state \(before compiling\) needs") as e:
+        pbrl_jax.sweep(small, seeds=SEEDS, grid={"teacher": TEACHERS}, progress=False)
+    assert f"{state // 2} bytes" in str(e.value)
+    # a limit the state fits but the compiled chunk program does not
+    monkeypatch.setattr(sweep_lib, "device_memory_limit", lambda: state + 1)
+    with pytest.raises(ConfigError, match="chunk program needs .* per device"):
+        pbrl_jax.sweep(tiny.config, seeds=SEEDS, grid={"teacher": TEACHERS}, progress=False)
+
+
+CONFIG_FILE = """
+import sys
+sys.path.insert(0, {tests!r})
+from conftest import tiny_config
+
+GRID = {{"teacher": {teachers!r}}}
+SEEDS = {seeds}
+
+
+def get_config():
+    return tiny_config()
+"""
+
+
+def test_cli_sweep(swept, tmp_path, capsys):
+    results, _ = swept
+    cfg = tmp_path / "tiny_sweep.py"
+    cfg.write_text(CONFIG_FILE.format(tests=TESTS_DIR, teachers=TEACHERS, seeds=SEEDS))
+    out = tmp_path / "sweep"
+    # GRID and SEEDS of the file are the defaults; --set overrides a field (to its own value)
+    assert main(["sweep", "--config", str(cfg), "--no-progress", "--out", str(out),
+                 "--set", "feedback.budget=12"]) == 0
+    stdout = capsys.readouterr().out
+    assert "| teacher | seeds |" in stdout and "| mistake |" in stdout and "4 runs" in stdout
+    for name in ("metrics.csv", "runs.csv", "summary.csv", "summary.md", "config.json", "grid.json",
+                 "info.json", "curves.png"):
+        assert (out / name).exists(), name
+    assert json.loads((out / "grid.json").read_text()) == {"teacher": TEACHERS}
+    df = pd.read_csv(out / "metrics.csv")
+    np.testing.assert_allclose(df["eval_gt_return"], results.metrics["eval_gt_return"], rtol=1e-6)
+    # explicit --grid / --seeds, numbers parsed; then a static axis: exit 2 with the message
+    assert main(["sweep", "--config", str(cfg), "--no-progress", "--out", str(tmp_path / "g"),
+                 "--seeds", "2", "--grid", "teacher.eps_mistake=0,0.3"]) == 0
+    summary = pd.read_csv(tmp_path / "g" / "summary.csv")
+    assert list(summary["teacher.eps_mistake"]) == [0.0, 0.3]
+    capsys.readouterr()
+    assert main(["sweep", "--config", str(cfg), "--grid", "num_envs=8,16"]) == 2
+    assert "static config field" in capsys.readouterr().err

@@ -2,7 +2,9 @@
 
     import envs
     env = envs.make('arm_reach', n_substeps=4)   # -> brax.envs.base.Env
-    envs.registered()                            # ['arm_reach', 'point_mass']
+    envs.registered()                            # ['arm_button_press', ..., 'point_mass']
+    frames = envs.render(env, states)            # uint8 [T, H, W, 3] (host, mujoco.Renderer)
+    envs.save_video(frames, 'episode.gif', fps=25)
 
 Every registered class exposes `default_config() -> dict` listing its
 settings (including a recommended `episode_length` for brax's
@@ -16,16 +18,32 @@ from typing import Any
 from brax.envs.base import Env
 
 from envs._common import merge_config, tolerance
+from envs.arm_button_press import ArmButtonPress
+from envs.arm_door_open import ArmDoorOpen
+from envs.arm_drawer_open import ArmDrawerOpen
+from envs.arm_manip import ArmManipEnv
+from envs.arm_pick_place import ArmPickPlace
+from envs.arm_push import ArmPush
 from envs.arm_reach import ArmReach
 from envs.point_mass import PointMass
+from envs.render import render, save_video
 
 __all__ = [
+    "ARM_TASKS",
+    "ArmButtonPress",
+    "ArmDoorOpen",
+    "ArmDrawerOpen",
+    "ArmManipEnv",
+    "ArmPickPlace",
+    "ArmPush",
     "ArmReach",
     "PointMass",
     "default_config",
     "make",
     "register",
     "registered",
+    "render",
+    "save_video",
     "tolerance",
 ]
 
@@ -69,5 +87,10 @@ def make(name: str, **overrides: Any) -> Env:
     return cls(**overrides)
 
 
+# The manipulation suite: one gripper arm, five scenes (envs/arm_manip.py).
+ARM_TASKS = (ArmPush, ArmPickPlace, ArmButtonPress, ArmDrawerOpen, ArmDoorOpen)
+
 register(ArmReach.NAME, ArmReach)
 register(PointMass.NAME, PointMass)
+for _cls in ARM_TASKS:
+    register(_cls.NAME, _cls)

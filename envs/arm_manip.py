@@ -1,0 +1,316 @@
+"""Shared base of the MJX arm manipulation suite (push, pick-place, button, drawer, door).
+
+One robot, many scenes.  The robot (`envs/assets/arm_gripper.xml`, included by
+every scene XML) is a 3-axis Cartesian (gantry) arm carrying a parallel
+two-finger gripper; each task adds its objects and its explicit contact pairs.
+
+Action space (Meta-World style), a in [-1, 1]^4, clipped inside `step`:
+
+    a[0:3]  end-effector position delta: the arm's position servos get the
+            target  clip(ee + max_delta * a[0:3], workspace)  each env step
+            (ee = current tool-centre position), so the hand moves about
+            max_delta * a per step (default 0.02 m, i.e. up to 0.5 m/s).
+            This is Meta-World's mocap scheme (`mocap_pos = hand + a / 100`)
+            realised with operational-space position actuators on three
+            orthogonal slide joints, which MJX steps faster than a mocap
+            weld (no equality constraint rows).
+    a[3]    gripper: -1 = fully open (pad gap 0.08 m), +1 = closed (the finger
+            servo target lies past contact, so a grasp squeezes); linear in
+            between.
+
+Workspace of the tool-centre site "ee" (m, world frame, table top z = 0):
+x in [-0.3, 0.3], y in [-0.3, 0.35], z in [0.025, 0.35] (the pads reach
+0.025 m below the ee, so they never enter the table).
+
+Time: physics timestep 0.01 s (XML) x n_substeps 4 = 0.04 s per env step;
+the recommended episode_length 100 is 4 s.
+
+Initial state: ee at init_ee + U[-init_ee_noise, init_ee_noise]^3 (default
+(0, -0.15, 0.2) +- 0.02 m), gripper open, everything at rest; each task then
+places its objects / fixtures (ranges in its docstring).
+
+Observation (24,), the same layout for every task of the suite:
+    [0:5]   robot joint qpos: arm_x, arm_y, arm_z (m), finger_left, finger_right (m)
+    [5:10]  robot joint qvel (m/s)
+    [10:13] end-effector (site "ee") position (m)
+    [13]    gripper opening = pad gap (m; ~0.08 open, < 0 closed on nothing)
+    [14:17] object position (m): the cube / button cap top / drawer handle / door handle
+    [17:21] object orientation quaternion (w, x, y, z) of its body
+    [21:24] goal position (m): where the task wants the object (see each task)
+This is what Meta-World exposes (hand, gripper, object pose, goal), minus
+its previous-frame copy (velocities are given instead).  Joint states of the
+fixtures (button depth, drawer opening, door angle) are not observed
+directly; they follow from the object pose.
+
+Rewards: each task's `default_config()` names every weighted term; the
+reward is their sum (dense, in [0, 10] per step), and every term is logged in
+`State.metrics` under `reward_<term>` together with task diagnostics and
+`success` (float 0/1, threshold in the task's docstring and config).  Shaping
+uses `envs._common.tolerance` as Meta-World does.
+
+Contacts: only the explicit <pair>s of each scene (pads vs the object or
+handle, cube vs table); the hand, finger links and fixture bodies are
+visual.  The env never sets done; the trainer owns the time limit and
+auto-reset.  `step` updates (never replaces) `State.metrics` and keeps
+`State.info`, so brax's Episode/AutoReset/Eval wrappers work on top.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from envs._common import merge_config, tolerance
+
+ASSET_DIR = os.path.join(os.path.dirname(__file__), "assets")
+
+_ACTION_LIMIT = 1.0  # actions are clipped to [-1, 1]
+_DIM = 3  # Cartesian dimension
+ARM_JOINTS = ("arm_x", "arm_y", "arm_z")
+FINGER_JOINTS = ("finger_left", "finger_right")
+ROBOT_JOINTS = ARM_JOINTS + FINGER_JOINTS
+EE_SITE = "ee"
+# Finger servo targets (m): gripper command -1 -> open, +1 -> closed (past contact).
+FINGER_OPEN = 0.04
+FINGER_CLOSED = -0.01
+# Pad gap with the gripper fully open (m): both fingers at FINGER_OPEN.
+MAX_OPENING = 2 * FINGER_OPEN
+IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+
+# Observation layout (see the module docstring).
+OBS_QPOS = slice(0, 5)
+OBS_QVEL = slice(5, 10)
+OBS_EE = slice(10, 13)
+OBS_OPENING = 13
+OBS_OBJECT_POS = slice(14, 17)
+OBS_OBJECT_QUAT = slice(17, 21)
+OBS_GOAL = slice(21, 24)
+OBS_SIZE = 24
+
+
+def base_config() -> dict[str, Any]:
+    """Settings shared by every task of the suite (tasks add their own)."""
+    return dict(
+        # Physics steps (of the XML timestep, 0.01 s) per env step.
+        n_substeps=4,
+        # End-effector displacement (m) commanded by a unit action per env step.
+        max_delta=0.02,
+        # Mean initial ee position (m) and half-width of its uniform noise (m).
+        init_ee=(0.0, -0.15, 0.2),
+        init_ee_noise=0.02,
+        # Recommendation for the trainer's time limit (unused here).
+        episode_length=100,
+        # MJX implementation passed to mjx.put_model / mjx.make_data.
+        mjx_impl="jax",
+    )
+
+
+def uniform(key: jax.Array, low, high) -> jax.Array:
+    """Uniform sample in the box [low, high] (float32, shape of `low`)."""
+    low = jnp.asarray(low, jnp.float32)
+    high = jnp.asarray(high, jnp.float32)
+    return jax.random.uniform(key, low.shape, minval=low, maxval=high)
+
+
+def reach_reward(distance: jax.Array, bound: float, margin: float) -> jax.Array:
+    """Meta-World reach shaping in [0, 1]: 1 within `bound`, long tail beyond."""
+    return tolerance(distance, bounds=(0.0, bound), margin=margin, sigmoid="long_tail")
+
+
+def grasp_reward(ee_to_object: jax.Array, opening: jax.Array, object_width: float,
+                 bound: float, margin: float) -> jax.Array:
+    """Soft 'holding it' indicator in [0, 1]: the ee is at the object (within
+    `bound`, gaussian fall-off over `margin`) AND the pads have closed to the
+    object's width (linear from fully open, 0, to `object_width`, 1).  With
+    contacts on, pads closed around the object's centre can only mean a grasp."""
+    near = tolerance(ee_to_object, bounds=(0.0, bound), margin=margin, sigmoid="gaussian")
+    closed = jnp.clip((MAX_OPENING - opening) / (MAX_OPENING - object_width), 0.0, 1.0)
+    return near * closed
+
+
+def ramp(x: jax.Array, full: float) -> jax.Array:
+    """Linear progress in [0, 1]: 0 at x <= 0, 1 at x >= full (no free reward at 0)."""
+    return jnp.clip(x / full, 0.0, 1.0)
+
+
+class ArmManipEnv(Env):
+    """Base class: the gripper arm, action mapping, reset and obs; tasks
+    override `XML`, `NAME`, `default_config` and the `_task_*` hooks."""
+
+    NAME = ""
+    XML = ""  # scene file in envs/assets
+
+    @staticmethod
+    def default_config() -> dict[str, Any]:
+        return base_config()
+
+    def __init__(self, **overrides: Any):
+        self.config = cfg = merge_config(self.default_config(), overrides, self.NAME)
+        if int(cfg["n_substeps"]) < 1:
+            raise ValueError(f"n_substeps must be >= 1, got {cfg['n_substeps']}")
+        self._mj_model = m = mujoco.MjModel.from_xml_path(os.path.join(ASSET_DIR, self.XML))
+        self._mjx_model = mjx.put_model(m, impl=cfg["mjx_impl"])
+
+        self._ee_site = self._id(mujoco.mjtObj.mjOBJ_SITE, EE_SITE)
+        robot_jnt = [self._id(mujoco.mjtObj.mjOBJ_JOINT, j) for j in ROBOT_JOINTS]
+        self._robot_qadr = np.asarray(m.jnt_qposadr[robot_jnt])
+        self._robot_dadr = np.asarray(m.jnt_dofadr[robot_jnt])
+        self._arm_qadr = self._robot_qadr[:3]
+        act = [self._id(mujoco.mjtObj.mjOBJ_ACTUATOR, j) for j in ROBOT_JOINTS]
+        if act != list(range(m.nu)):
+            raise ValueError(f"{self.XML}: actuators must be {ROBOT_JOINTS} in order")
+        ws = np.asarray(m.actuator_ctrlrange[:3], np.float32)
+        self._ws_low, self._ws_high = jnp.asarray(ws[:, 0]), jnp.asarray(ws[:, 1])
+        self._init_ee = jnp.asarray(cfg["init_ee"], jnp.float32)
+        if self._init_ee.shape != (_DIM,):
+            raise ValueError("init_ee must have 3 entries.")
+        self._task_setup()
+
+    def _id(self, obj: mujoco.mjtObj, name: str) -> int:
+        i = mujoco.mj_name2id(self._mj_model, obj, name)
+        if i < 0:
+            raise ValueError(f"{self.XML} lacks {obj.name} {name!r}")
+        return int(i)
+
+    def _qadr(self, joint: str) -> int:
+        return int(self._mj_model.jnt_qposadr[self._id(mujoco.mjtObj.mjOBJ_JOINT, joint)])
+
+    def _body_id(self, name: str) -> int:
+        return self._id(mujoco.mjtObj.mjOBJ_BODY, name)
+
+    def _site_id(self, name: str) -> int:
+        return self._id(mujoco.mjtObj.mjOBJ_SITE, name)
+
+    def _mocap_id(self, body: str) -> int:
+        return int(self._mj_model.body_mocapid[self._id(mujoco.mjtObj.mjOBJ_BODY, body)])
+
+    # -- task hooks ---------------------------------------------------------------
+
+    def _task_setup(self) -> None:
+        """Looks up the task's ids once, after loading the model."""
+
+    def _task_reset(self, data: mjx.Data, key: jax.Array) -> mjx.Data:
+        """Places objects / fixtures / goal (qpos and mocap_pos) for a new episode."""
+        raise NotImplementedError
+
+    def _task_object(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """(position (3,), quaternion (4,)) of the task's object."""
+        raise NotImplementedError
+
+    def _task_goal(self, data: mjx.Data) -> jax.Array:
+        """Goal position (3,) of the task's object."""
+        raise NotImplementedError
+
+    def _task_reward(self, data: mjx.Data) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+        """(weighted reward terms, diagnostics including 'success')."""
+        raise NotImplementedError
+
+    # -- brax Env interface -------------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return len(ARM_JOINTS) + 1
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        """The CPU MuJoCo model (rendering, scripted controllers)."""
+        return self._mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return float(self._mj_model.opt.timestep) * int(self.config["n_substeps"])
+
+    def action_to_ctrl(self, data: mjx.Data, action: jax.Array) -> jax.Array:
+        """Servo targets (nu,) for `action` (clipped) from the current state."""
+        action = jnp.clip(action, -_ACTION_LIMIT, _ACTION_LIMIT)
+        ee = data.qpos[self._arm_qadr]
+        target = jnp.clip(ee + self.config["max_delta"] * action[:3], self._ws_low, self._ws_high)
+        close = 0.5 * (action[3] + 1.0)  # 0 = open, 1 = closed
+        finger = FINGER_OPEN + close * (FINGER_CLOSED - FINGER_OPEN)
+        return jnp.concatenate([target, jnp.stack([finger, finger])])
+
+    def reset(self, rng: jax.Array) -> State:
+        cfg = self.config
+        key_ee, key_task = jax.random.split(rng)
+        noise = cfg["init_ee_noise"]
+        ee = self._init_ee + jax.random.uniform(key_ee, (_DIM,), minval=-noise, maxval=noise)
+        ee = jnp.clip(ee, self._ws_low, self._ws_high)
+        data = mjx.make_data(self._mjx_model, impl=cfg["mjx_impl"])
+        qpos = jnp.asarray(self._mj_model.qpos0, jnp.float32)
+        qpos = qpos.at[self._arm_qadr].set(ee)
+        qpos = qpos.at[self._robot_qadr[3:]].set(FINGER_OPEN)
+        data = data.replace(qpos=qpos, ctrl=jnp.concatenate([ee, jnp.full((2,), FINGER_OPEN)]))
+        data = self._task_reset(data, key_task)
+        # Kinematics (poses for obs and reward) suffice: mjx.step recomputes
+        # everything else from qpos / qvel / ctrl / mocap, and a full
+        # mjx.forward here would double what XLA compiles for a rollout.
+        data = mjx.kinematics(self._mjx_model, data)
+        reward, metrics = self._reward(data)
+        zero = jnp.zeros(())
+        return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero,
+                     metrics=metrics, info={})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        data = state.pipeline_state
+        data = data.replace(ctrl=self.action_to_ctrl(data, action))
+
+        def substep(d, _):
+            return mjx.step(self._mjx_model, d), None
+
+        data, _ = jax.lax.scan(substep, data, None, length=int(self.config["n_substeps"]))
+        # mjx.step computes positions before integrating: refresh kinematics so
+        # site / body poses match the final qpos used by obs and reward.
+        data = mjx.kinematics(self._mjx_model, data)
+        reward, metrics = self._reward(data)
+        metrics = {**state.metrics, **metrics}
+        return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward,
+                             metrics=metrics)
+
+    # -- shared helpers -------------------------------------------------------------
+
+    def ee_pos(self, data: mjx.Data) -> jax.Array:
+        return data.site_xpos[self._ee_site]
+
+    def opening(self, data: mjx.Data) -> jax.Array:
+        """Pad gap (m)."""
+        return jnp.sum(data.qpos[self._robot_qadr[3:]])
+
+    def _obs(self, data: mjx.Data) -> jax.Array:
+        obj_pos, obj_quat = self._task_object(data)
+        return jnp.concatenate([
+            data.qpos[self._robot_qadr],
+            data.qvel[self._robot_dadr],
+            self.ee_pos(data),
+            self.opening(data)[None],
+            obj_pos,
+            obj_quat,
+            self._task_goal(data),
+        ])
+
+    def _reward(self, data: mjx.Data) -> tuple[jax.Array, dict[str, jax.Array]]:
+        terms, diagnostics = self._task_reward(data)
+        reward = sum(terms.values())
+        metrics = {f"reward_{k}": v for k, v in terms.items()}
+        metrics.update(diagnostics)
+        metrics["success"] = metrics["success"].astype(jnp.float32)
+        return reward, metrics

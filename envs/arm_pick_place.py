@@ -1,0 +1,93 @@
+"""arm_pick_place: grasp a free 5 cm cube and hold it at a goal in the air
+(Meta-World pick-place).
+
+Scene `envs/assets/arm_box.xml` (shared with arm_push); robot, action space,
+dt (0.04 s) and observation layout in `envs/arm_manip.py` (object = cube
+centre and orientation, goal = target cube centre).
+
+Randomisation per episode: cube as in arm_push (x ~ U[-0.1, 0.1],
+y ~ U[-0.05, 0.05], on the table, axis-aligned); goal x ~ U[-0.1, 0.1],
+y ~ U[0.1, 0.25], z ~ U[0.1, 0.25] (so >= 0.075 m above the resting cube).
+
+Reward (per step, in [0, 10]) = reach + grasp + lift + place:
+    grasped      = grasp_reward(|ee - cube|, opening)  in [0, 1]: ee at the cube
+                   (within grasp_bound) and pads closed to the cube's width
+    reward_reach = reach_weight * tolerance(|ee - cube|, (0, reach_bound), reach_margin)
+    reward_grasp = grasp_weight * grasped
+    reward_lift  = lift_weight  * grasped * clip(height / lift_height, 0, 1)
+    reward_place = place_weight * grasped * tolerance(|cube - goal|, (0, place_bound), place_margin)
+Lift and place pay only while the cube is held, so knocking or throwing it
+towards the goal earns nothing.  Success: |cube - goal| < 0.05 m (3-D; the
+goal is in the air, so this needs the cube lifted).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs.arm_manip import base_config, grasp_reward, ramp, reach_reward, uniform
+from envs.arm_push import CUBE_HALF, ArmPush
+
+
+class ArmPickPlace(ArmPush):
+    NAME = "arm_pick_place"
+
+    @staticmethod
+    def default_config() -> dict[str, Any]:
+        return dict(
+            base_config(),
+            # Cube centre ranges (m); z is fixed at CUBE_HALF (resting).
+            object_low=(-0.1, -0.05),
+            object_high=(0.1, 0.05),
+            # Goal centre ranges (m), x, y, z.
+            goal_low=(-0.1, 0.1, 0.1),
+            goal_high=(0.1, 0.25, 0.25),
+            # reward_reach = reach_weight * tolerance(|ee - cube|): bound (m), margin (m).
+            reach_weight=1.0,
+            reach_bound=0.02,
+            reach_margin=0.3,
+            # reward_grasp = grasp_weight * grasped; grasped needs |ee - cube| within
+            # grasp_bound (m; gaussian fall-off over grasp_margin, m) and closed pads.
+            grasp_weight=1.0,
+            grasp_bound=0.02,
+            grasp_margin=0.02,
+            # reward_lift = lift_weight * grasped * clip(cube height above rest / lift_height).
+            lift_weight=2.0,
+            lift_height=0.04,
+            # reward_place = place_weight * grasped * tolerance(|cube - goal|): bound, margin (m).
+            place_weight=6.0,
+            place_bound=0.01,
+            place_margin=0.3,
+            # success = |cube - goal| < success_threshold (m).
+            success_threshold=0.05,
+        )
+
+    def _sample_goal(self, key: jax.Array) -> jax.Array:
+        return uniform(key, self.config["goal_low"], self.config["goal_high"])
+
+    def _task_reward(self, data):
+        cfg = self.config
+        cube, goal = data.xpos[self._obj_body], self._task_goal(data)
+        ee_to_obj = jnp.linalg.norm(self.ee_pos(data) - cube)
+        obj_to_goal = jnp.linalg.norm(cube - goal)
+        height = cube[2] - CUBE_HALF
+        grasped = grasp_reward(ee_to_obj, self.opening(data), 2 * CUBE_HALF,
+                               cfg["grasp_bound"], cfg["grasp_margin"])
+        terms = {
+            "reach": cfg["reach_weight"] * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
+            "grasp": cfg["grasp_weight"] * grasped,
+            "lift": cfg["lift_weight"] * grasped * ramp(height, cfg["lift_height"]),
+            "place": cfg["place_weight"] * grasped
+            * reach_reward(obj_to_goal, cfg["place_bound"], cfg["place_margin"]),
+        }
+        diagnostics = {
+            "ee_to_object": ee_to_obj,
+            "object_to_goal": obj_to_goal,
+            "object_height": height,
+            "grasped": grasped,
+            "success": obj_to_goal < cfg["success_threshold"],
+        }
+        return terms, diagnostics

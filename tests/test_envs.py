@@ -54,7 +54,11 @@ def compiled(name):
     return _CACHE[name]
 
 
-@pytest.fixture(scope="module", params=envs.registered())
+# The arm manipulation suite has its own tests (tests/test_env_arm_tasks.py).
+BASIC_ENVS = ["arm_reach", "point_mass"]
+
+
+@pytest.fixture(scope="module", params=BASIC_ENVS)
 def cenv(request):
     return compiled(request.param)
 

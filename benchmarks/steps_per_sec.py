@@ -1,7 +1,15 @@
-"""Steps/s of raw physics, GT-reward PPO and PrefPPO, in one process on one device.
+"""Steps/s of raw physics, GT-reward PPO and PrefPPO — or GT-SAC and PEBBLE — in one process on
+one device.
 
     python benchmarks/steps_per_sec.py                       # CPU-sized defaults
     python benchmarks/steps_per_sec.py --num-envs 4096 16384 --config configs/arm_reach_prefppo_gpu.py
+    python benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py --num-seeds 1 4 16
+
+For a SAC config (``learner = "sac"``): ``gt_sac`` and ``pebble`` iterations after pre-training
+(SAC updates at the configured UTD, feedback sessions at the configured rate) for every
+``--num-seeds`` in one vmapped program each: aggregate env steps/s, gradient updates/s, the
+scaling efficiency rate(n) / (n × rate(1)), the device memory of one seed's state (buffers +
+params + optimiser states) and the largest seed count that fits the device.
 
 For each batch size: ``raw`` = ``jax.vmap(env.step)`` under ``lax.scan`` with random actions;
 ``gt_ppo`` and ``prefppo`` = the trainer's PPO iterations (rollout, segment cutting, feedback
@@ -88,11 +96,82 @@ def bench_train(config, num_seeds: int, iters: int, repeats: int) -> dict:
     return rec
 
 
+def tree_bytes(tree) -> int:
+    return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
+    """Iterations from the end of pre-training (the first session included) for num_seeds."""
+    program = pbrl_jax.make_train(config)
+    hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_seeds,) + x.shape), hparams_from_config(config))
+    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
+    state = jax.jit(jax.vmap(program.init))(keys, hp)
+
+    def iterate(ts, hp, it0):
+        its = it0 + jnp.arange(iters, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: program.iteration(s, hp, it), ts, its)
+        return ts.env_steps, m["critic_loss"].mean()
+
+    run = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+    it0 = jnp.int32(program.pretrain_end)
+    compiled = run.lower(state, hp, it0).compile()
+    first, best = best_time(run, (state, hp, it0), repeats)
+    per_seed = tree_bytes(jax.tree.map(lambda x: x[0], state))
+    rec = {"mode": "pebble" if config.reward_source == "learned" else "gt_sac",
+           "env_steps": num_seeds * iters * program.env_steps_per_iter, "wall_s": best,
+           "compile_s": first - best, "iterations": iters,
+           "grad_updates": num_seeds * iters * program.updates_per_iter,
+           "utd": config.sac.utd, "batch_size": config.sac.batch_size,
+           "buffer_capacity": config.sac.buffer_capacity, "state_bytes_per_seed": per_seed}
+    try:
+        mem = compiled.memory_analysis()
+        rec["temp_bytes"] = int(mem.temp_size_in_bytes)
+    except Exception:  # not every backend reports it
+        pass
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        rec["device_bytes_limit"] = int(stats["bytes_limit"])
+        per_seed_total = per_seed + rec.get("temp_bytes", 0) / num_seeds
+        rec["max_seeds_that_fit"] = int(stats["bytes_limit"] // per_seed_total)
+    return rec
+
+
+def main_sac(base, args, command: str) -> list[dict]:
+    device = jax.devices()[0]
+    records = []
+    for n in args.num_envs or [base.num_envs]:
+        cfg = type(base)(base.to_dict())
+        cfg.num_envs = n
+        iters = args.iters or 2 * cfg.feedback.session_every
+        common = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
+                  "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length, "command": command}
+        for source in ("ground_truth", "learned"):
+            cfg.reward_source = source
+            base_rate = None
+            for seeds in args.num_seeds:
+                r = {**common, "num_seeds": seeds, **bench_sac(cfg, seeds, iters, args.repeats)}
+                r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
+                r["grad_updates_per_s"] = r["grad_updates"] / r["wall_s"]
+                base_rate = base_rate or (r["env_steps_per_s"] / seeds if seeds == 1 else None)
+                if base_rate:
+                    r["scaling_efficiency"] = r["env_steps_per_s"] / (seeds * base_rate)
+                records.append(r)
+                print(f"{r['mode']:7} envs {n:5d} seeds {seeds:3d}: "
+                      f"{r['env_steps_per_s']:12,.0f} env steps/s "
+                      f"{r['grad_updates_per_s']:10,.0f} updates/s  scaling "
+                      f"{r.get('scaling_efficiency', float('nan')):.2f}  state/seed "
+                      f"{r['state_bytes_per_seed'] / 2**20:.1f} MiB  max seeds "
+                      f"{r.get('max_seeds_that_fit', '?')}  compile {r['compile_s']:.1f} s", flush=True)
+    return records
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--config", default=None, help="config file (default: built-in CPU config)")
-    p.add_argument("--num-envs", type=int, nargs="+", default=[64, 256])
-    p.add_argument("--num-seeds", type=int, default=1)
+    p.add_argument("--num-envs", type=int, nargs="+", default=None,
+                   help="env batch sizes (default: 64 256 for PPO, the config's for SAC)")
+    p.add_argument("--num-seeds", type=int, nargs="+", default=[1],
+                   help="seed counts vmapped in one program (SAC: one record per count)")
     p.add_argument("--iters", type=int, default=None,
                    help="PPO iterations per timed call (default: 2 × session_every, so the "
                         "feedback cost is amortised at the configured rate)")
@@ -103,8 +182,14 @@ def main(argv=None) -> int:
     base = load_config(args.config)
     device = jax.devices()[0]
     device_name = device.device_kind
+    command = "python benchmarks/steps_per_sec.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if base.learner == "sac":
+        records = main_sac(base, args, command)
+        return _write(records, args.out or os.path.join(
+            "benchmarks", "results", f"pebble_steps_per_sec_{device_name.replace(' ', '_')}.json"))
+    num_seeds = args.num_seeds[0]
     records = []
-    for n in args.num_envs:
+    for n in args.num_envs or [64, 256]:
         cfg = type(base)(base.to_dict())  # an unlocked copy
         cfg.num_envs = n
         iters = args.iters or 2 * cfg.feedback.session_every
@@ -115,27 +200,30 @@ def main(argv=None) -> int:
         records.append({**common, "num_seeds": 1, **raw})
         for source in ("ground_truth", "learned"):
             cfg.reward_source = source
-            records.append({**common, "num_seeds": args.num_seeds,
-                            **bench_train(cfg, args.num_seeds, iters, args.repeats)})
+            records.append({**common, "num_seeds": num_seeds,
+                            **bench_train(cfg, num_seeds, iters, args.repeats)})
         for r in records[-3:]:
             r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
         raw_rate = records[-3]["env_steps_per_s"] / 1  # one seed of n envs
         gt_rate = records[-2]["env_steps_per_s"]
-        records[-1]["ratio_to_raw"] = records[-1]["env_steps_per_s"] / (raw_rate * args.num_seeds)
+        records[-1]["ratio_to_raw"] = records[-1]["env_steps_per_s"] / (raw_rate * num_seeds)
         records[-1]["ratio_to_gt_ppo"] = records[-1]["env_steps_per_s"] / gt_rate
-        records[-2]["ratio_to_raw"] = gt_rate / (raw_rate * args.num_seeds)
-    command = "python benchmarks/steps_per_sec.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        records[-2]["ratio_to_raw"] = gt_rate / (raw_rate * num_seeds)
     for r in records:
         r["command"] = command
 
     print(f"\n{device_name} ({device.platform}), jax {jax.__version__}")
-    print(f"{'mode':8} {'envs':>6} {'seeds':>5} {'env steps/s':>13} {'vs raw':>7} {'vs gt_ppo':>9} {'compile s':>9}")
+    print(f"{'mode':8} {'envs':>6} {'seeds':>5} {'env steps/s':>13} {'vs raw':>7} {'vs gt_ppo':>9} "
+          f"{'compile s':>9}")
     for r in records:
         print(f"{r['mode']:8} {r['num_envs']:6d} {r['num_seeds']:5d} {r['env_steps_per_s']:13,.0f} "
               f"{r.get('ratio_to_raw', float('nan')):7.2f} {r.get('ratio_to_gt_ppo', float('nan')):9.2f} "
               f"{r['compile_s']:9.1f}")
-    out = args.out or os.path.join("benchmarks", "results",
-                                   f"steps_per_sec_{device_name.replace(' ', '_')}.json")
+    return _write(records, args.out or os.path.join(
+        "benchmarks", "results", f"steps_per_sec_{device_name.replace(' ', '_')}.json"))
+
+
+def _write(records: list[dict], out: str) -> int:
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump(records, f, indent=2)

@@ -165,6 +165,8 @@ class Train:
             skip = lambda ts, *_: (ts, Feedback.skipped_metrics())
             ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
             metrics.update(fb_metrics)
+        else:
+            metrics.update(Feedback.skipped_metrics())  # same columns as a learned-reward run
         if c.pebble.reset_critic and self.pretrain_end > self.random_iters:
             reset = lambda ts: ts.replace(agent=self.agent.reset_critic(ts.agent, key_reset, hp.sac))
             ts = jax.lax.cond(it == self.pretrain_end, reset, lambda ts: ts, ts)

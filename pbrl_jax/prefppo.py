@@ -132,6 +132,7 @@ class Train:
             reward = self.rm.predict(ts.reward, step_features(tr.obs, tr.action))[0]
         else:
             reward = tr.gt_reward
+            metrics.update(Feedback.skipped_metrics())  # same columns as a learned-reward run
         agent, ppo_metrics = self.agent.update(agent, hp.ppo, key_ppo, tr.obs, tr.raw_action, reward,
                                                tr.done, tr.truncated, env_carry.state.obs)
         metrics.update(ppo_metrics)

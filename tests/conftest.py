@@ -47,7 +47,7 @@ def tiny_pebble_config():
     c.num_envs = 8
     c.episode_length = 50
     c.rollout_length = 10
-    c.total_env_steps = 24_000  # 300 iterations
+    c.total_env_steps = 32_000  # 400 iterations
     c.eval_every = 50
     c.num_eval_envs = 16
     c.sac.hidden = (64, 64)
@@ -56,15 +56,14 @@ def tiny_pebble_config():
     c.pebble.random_steps = 400
     c.pebble.pretrain_steps = 1_600
     c.pebble.knn_samples = 256
-    c.reward_model.hidden = (32, 32)
-    c.reward_model.batch_size = 16
-    c.reward_model.updates_per_session = 50
-    c.feedback.budget = 50  # 20 + 20 + 10: the last session is partial
-    c.feedback.queries_per_session = 20
-    c.feedback.session_every = 25
-    c.feedback.segment_length = 10
-    c.feedback.query_window = 100
-    c.feedback.candidates_factor = 5
+    c.reward_model.hidden = (64, 64, 64)
+    c.reward_model.batch_size = 32
+    c.reward_model.updates_per_session = 200
+    c.feedback.budget = 390  # 4 × 80 + 70: the last session is partial
+    c.feedback.queries_per_session = 80
+    c.feedback.session_every = 20
+    c.feedback.segment_length = 25
+    c.feedback.query_window = 200
     return c
 
 

@@ -76,7 +76,7 @@ def test_sac_update_polyak_targets_and_temperature():
     for a, b in zip(jax.tree.leaves(new.target_critic), jax.tree.leaves(expected), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # twin critics differ (independent inits) and both moved
-    kernels = state.critic["params"]["layers_0"]["Dense_0"]["kernel"]
+    kernels = state.critic["params"]["Dense_0"]["kernel"]
     assert not np.allclose(kernels[0], kernels[1])
     # temperature: Adam's first step moves log α by −lr·sign(entropy − target)
     step = float(new.log_alpha - state.log_alpha)
@@ -242,8 +242,8 @@ def test_feedback_and_phase_switches_are_conds_under_vmap(tiny_pebble):
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"sac.buffer_capacity": 80}, "fewer than feedback.query_window"),
-    ({"feedback.query_window": 5}, "shorter than one segment"),
+    ({"sac.buffer_capacity": 800}, "fewer than feedback.query_window"),
+    ({"feedback.query_window": 20}, "shorter than one segment"),
     ({"sac.utd": 0.0}, "sac.utd must be a positive number"),
     ({"sac.utd": 0.01}, "rounds to 0 gradient updates"),
     ({"pebble.knn_k": 256}, "pebble.knn_k (256) must be smaller than pebble.knn_samples (256)"),

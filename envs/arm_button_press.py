@@ -81,7 +81,8 @@ class ArmButtonPress(ArmManipEnv):
         ee_to_top = jnp.linalg.norm(self.ee_pos(data) - top)
         depth = -data.qpos[self._button_qadr]
         terms = {
-            "reach": cfg["reach_weight"] * reach_reward(ee_to_top, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": cfg["reach_weight"]
+            * reach_reward(ee_to_top, cfg["reach_bound"], cfg["reach_margin"]),
             "press": cfg["press_weight"] * ramp(depth, cfg["press_depth"]),
         }
         diagnostics = {

@@ -96,7 +96,8 @@ class ArmDoorOpen(ArmManipEnv):
         grasped = grasp_reward(ee_to_handle, self.opening(data), HANDLE_DIAMETER,
                                cfg["grasp_bound"], cfg["grasp_margin"])
         terms = {
-            "reach": cfg["reach_weight"] * reach_reward(ee_to_handle, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": cfg["reach_weight"]
+            * reach_reward(ee_to_handle, cfg["reach_bound"], cfg["reach_margin"]),
             "grasp": cfg["grasp_weight"] * grasped,
             "open": cfg["open_weight"] * ramp(angle, cfg["target_angle"]),
         }

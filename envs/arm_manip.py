@@ -168,6 +168,14 @@ class ArmManipEnv(Env):
             raise ValueError(f"{self.XML}: actuators must be {ROBOT_JOINTS} in order")
         ws = np.asarray(m.actuator_ctrlrange[:3], np.float32)
         self._ws_low, self._ws_high = jnp.asarray(ws[:, 0]), jnp.asarray(ws[:, 1])
+        # Mocap bodies with child bodies (the fixtures of button / drawer / door).
+        # MJX's kinematics poses the mocap body itself from mocap_pos but its
+        # children from the model's body_pos, unlike MuJoCo, so `_model` copies
+        # mocap_pos into body_pos for these bodies before every physics call.
+        mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
+        parents = set(m.body_parentid[1:].tolist())
+        self._fixture_bodies = np.asarray([b for b in mocap_bodies if b in parents], np.int32)
+        self._fixture_mocap = np.asarray(m.body_mocapid[self._fixture_bodies], np.int32)
         self._init_ee = jnp.asarray(cfg["init_ee"], jnp.float32)
         if self._init_ee.shape != (_DIM,):
             raise ValueError("init_ee must have 3 entries.")
@@ -249,6 +257,15 @@ class ArmManipEnv(Env):
         finger = FINGER_OPEN + close * (FINGER_CLOSED - FINGER_OPEN)
         return jnp.concatenate([target, jnp.stack([finger, finger])])
 
+    def _model(self, data: mjx.Data) -> mjx.Model:
+        """The MJX model with every fixture body placed at its mocap pose."""
+        model = self._mjx_model
+        if self._fixture_bodies.size == 0:
+            return model
+        body_pos = model.body_pos.at[self._fixture_bodies].set(data.mocap_pos[self._fixture_mocap])
+        body_quat = model.body_quat.at[self._fixture_bodies].set(data.mocap_quat[self._fixture_mocap])
+        return model.replace(body_pos=body_pos, body_quat=body_quat)
+
     def reset(self, rng: jax.Array) -> State:
         cfg = self.config
         key_ee, key_task = jax.random.split(rng)
@@ -264,7 +281,7 @@ class ArmManipEnv(Env):
         # Kinematics (poses for obs and reward) suffice: mjx.step recomputes
         # everything else from qpos / qvel / ctrl / mocap, and a full
         # mjx.forward here would double what XLA compiles for a rollout.
-        data = mjx.kinematics(self._mjx_model, data)
+        data = mjx.kinematics(self._model(data), data)
         reward, metrics = self._reward(data)
         zero = jnp.zeros(())
         return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero,
@@ -274,13 +291,15 @@ class ArmManipEnv(Env):
         data = state.pipeline_state
         data = data.replace(ctrl=self.action_to_ctrl(data, action))
 
+        model = self._model(data)  # mocap poses are constant within an episode
+
         def substep(d, _):
-            return mjx.step(self._mjx_model, d), None
+            return mjx.step(model, d), None
 
         data, _ = jax.lax.scan(substep, data, None, length=int(self.config["n_substeps"]))
         # mjx.step computes positions before integrating: refresh kinematics so
         # site / body poses match the final qpos used by obs and reward.
-        data = mjx.kinematics(self._mjx_model, data)
+        data = mjx.kinematics(model, data)
         reward, metrics = self._reward(data)
         metrics = {**state.metrics, **metrics}
         return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward,

@@ -77,7 +77,8 @@ class ArmPickPlace(ArmPush):
         grasped = grasp_reward(ee_to_obj, self.opening(data), 2 * CUBE_HALF,
                                cfg["grasp_bound"], cfg["grasp_margin"])
         terms = {
-            "reach": cfg["reach_weight"] * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": cfg["reach_weight"]
+            * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
             "grasp": cfg["grasp_weight"] * grasped,
             "lift": cfg["lift_weight"] * grasped * ramp(height, cfg["lift_height"]),
             "place": cfg["place_weight"] * grasped

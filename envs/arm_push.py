@@ -86,7 +86,8 @@ class ArmPush(ArmManipEnv):
         obj_to_goal = jnp.linalg.norm(cube - goal)
         obj_to_goal_xy = jnp.linalg.norm((cube - goal)[:2])
         terms = {
-            "reach": cfg["reach_weight"] * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": cfg["reach_weight"]
+            * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
             "push": cfg["push_weight"] * reach_reward(obj_to_goal, cfg["push_bound"], cfg["push_margin"]),
         }
         diagnostics = {

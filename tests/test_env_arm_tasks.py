@@ -23,6 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
 from envs import arm_manip  # noqa: E402
+from envs.arm_drawer_open import OPEN_DIRECTION  # noqa: E402
 
 TASKS = [cls.NAME for cls in envs.ARM_TASKS]
 N_STEPS = 200  # random-rollout length (the scripted episodes are the first EPISODE steps)
@@ -38,6 +39,13 @@ REWARD_TERMS = {
     "arm_door_open": ("reach", "grasp", "open"),
 }
 
+# XLA:CPU spends most of a compile in LLVM; these tiny rollouts run ~2x slower
+# without its optimisations but compile ~2x faster (~15 s instead of ~30 s a task).
+FAST_COMPILE = (
+    {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+    if jax.default_backend() == "cpu" else None
+)
+
 OPEN, CLOSE = -1.0, 1.0
 PAD_REACH = 0.025  # m, the pads extend this far below the ee
 APPROACH_HEIGHT = 0.07  # m above a grasp point while approaching it
@@ -46,10 +54,11 @@ APPROACH_HEIGHT = 0.07  # m above a grasp point while approaching it
 # -- scripted policies: (env, obs [24], t) -> action [4] ---------------------------------
 
 
-def _move(env, obs, target, grip):
-    """P-controller: the ee moves about max_delta * a per step, so this is deadbeat."""
+def _move(env, obs, target, grip, speed=1.0):
+    """P-controller: the ee moves about max_delta * a per step, so this is deadbeat;
+    |a| <= speed."""
     delta = (target - obs[arm_manip.OBS_EE]) / env.config["max_delta"]
-    return jnp.concatenate([jnp.clip(delta, -1.0, 1.0), jnp.asarray([grip])])
+    return jnp.concatenate([jnp.clip(delta, -speed, speed), jnp.asarray([grip])])
 
 
 def _phased(t, phases, default):
@@ -64,14 +73,14 @@ def _up(z):
     return jnp.asarray([0.0, 0.0, z])
 
 
-def _grasp_then(env, obs, t, grasp_point, then_target, then_grip=CLOSE):
+def _grasp_then(env, obs, t, grasp_point, then_target, then_grip=CLOSE, then_speed=1.0):
     """Above the grasp point (open), descend, close, then go to `then_target`."""
-    target, grip = _phased(t, [
-        (20, (grasp_point + _up(APPROACH_HEIGHT), OPEN)),
-        (30, (grasp_point, OPEN)),
-        (36, (grasp_point, CLOSE)),
-    ], (then_target, then_grip))
-    return _move(env, obs, target, grip)
+    target, grip, speed = _phased(t, [
+        (20, (grasp_point + _up(APPROACH_HEIGHT), OPEN, 1.0)),
+        (30, (grasp_point, OPEN, 1.0)),
+        (36, (grasp_point, CLOSE, 1.0)),
+    ], (then_target, then_grip, then_speed))
+    return _move(env, obs, target, grip, speed)
 
 
 def push_good(env, obs, t):
@@ -111,14 +120,16 @@ def button_bad(env, obs, t):
 
 def drawer_good(env, obs, t):
     handle = obs[arm_manip.OBS_OBJECT_POS]
-    return _grasp_then(env, obs, t, handle, obs[arm_manip.OBS_GOAL] + jnp.asarray([0.0, -0.02, 0.0]))
+    return _grasp_then(env, obs, t, handle, obs[arm_manip.OBS_GOAL], then_speed=0.5)
 
 
 def drawer_bad(env, obs, t):
     """Comes at the handle from the side and pushes the drawer sideways (+x)."""
-    handle = obs[arm_manip.OBS_OBJECT_POS]
-    side = handle + jnp.asarray([-0.05, 0.0, 0.0])
-    target = _phased(t, [(20, side + _up(APPROACH_HEIGHT)), (30, side)], handle + jnp.asarray([0.1, 0.0, 0.0]))
+    # Where the handle is with the drawer closed: a fixed point (the goal is fixed).
+    closed = obs[arm_manip.OBS_GOAL] - env.config["target_opening"] * jnp.asarray(OPEN_DIRECTION)
+    side = closed + jnp.asarray([-0.05, 0.0, 0.0])
+    push = closed + jnp.asarray([0.1, 0.0, 0.0])
+    target = _phased(t, [(20, side + _up(APPROACH_HEIGHT)), (30, side)], push)
     return _move(env, obs, target, CLOSE)
 
 
@@ -134,7 +145,7 @@ def _door_arc_target(env, obs, ahead):
 
 def door_good(env, obs, t):
     handle = obs[arm_manip.OBS_OBJECT_POS]
-    return _grasp_then(env, obs, t, handle, _door_arc_target(env, obs, 0.3))
+    return _grasp_then(env, obs, t, handle, _door_arc_target(env, obs, 0.3), then_speed=0.5)
 
 
 def door_bad(env, obs, t):
@@ -187,7 +198,7 @@ class Compiled:
                 body, (state, key_act), jnp.arange(N_STEPS))
             return state0, state, rewards, metrics, finite
 
-        self.rollout = jax.jit(rollout)
+        self.rollout = jax.jit(rollout, compiler_options=FAST_COMPILE)
 
     def keys(self, seed):
         return jax.random.split(jax.random.PRNGKey(seed), (BATCH, 2))

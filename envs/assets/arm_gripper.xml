@@ -21,8 +21,11 @@
       mass ~1.4 kg (armature 1): critically damped at 50 rad/s, and with a
       target `ee + delta` renewed every env step the hand moves at
       kp/damping * delta = 25 delta per second (delta per 0.04 s env step).
-    * Finger servos kp 300, the closed target q = -0.01 lies past contact so
-      a grasp squeezes with ~5-10 N per pad; force limited to 15 N.
+    * Finger servos kp 800, the closed target q = -0.01 lies past contact so
+      a grasp squeezes with ~14-20 N per pad; force limited to 20 N.  The
+      finger armature (0.5) sets the effective mass of pad contacts: with
+      MuJoCo's mass-scaled soft contacts, light fingers would sink ~7 mm into
+      a handle under that force and let it slip.
   No joint limits on the arm / fingers (no limit constraint rows); the
   actuator ctrlranges keep the targets in the workspace.
 -->
@@ -43,8 +46,8 @@
       <position kp="3500"/>
     </default>
     <default class="finger">
-      <joint type="slide" armature="0.01" damping="3" limited="false"/>
-      <position kp="300" ctrlrange="-0.01 0.04" forcelimited="true" forcerange="-15 15"/>
+      <joint type="slide" armature="0.5" damping="40" limited="false"/>
+      <position kp="800" ctrlrange="-0.01 0.04" forcelimited="true" forcerange="-20 20"/>
     </default>
     <default class="visual">
       <geom rgba="0.75 0.75 0.8 1"/>

@@ -171,13 +171,18 @@ def test_running_mean_std_matches_numpy():
 
 # --- the program --------------------------------------------------------------------------------
 def _state_with_data(tiny_pebble):
-    """A state after a few random-phase iterations (a filled buffer, an untrained model)."""
+    """An init state whose buffer holds 150 rows of random transitions (episodes of 50 steps),
+    written directly: no env step needs compiling."""
     p, hp = tiny_pebble.program, tiny_pebble.hparams
     ts = p.init(jax.random.PRNGKey(0), hp)
-    it = jax.jit(p.iteration)
-    for i in range(p.random_iters):
-        ts, _ = it(ts, hp, jnp.int32(i))
-    return ts
+    rows, n = 150, p.config.num_envs
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    obs = jax.random.normal(k[0], (rows, n, p.obs_dim))
+    action = jax.random.uniform(k[1], (rows, n, p.act_dim), minval=-1, maxval=1)
+    done = jnp.broadcast_to((jnp.arange(rows) % 50 == 49)[:, None], (rows, n))
+    buffer = ts.buffer.add(obs, action, jax.random.normal(k[2], obs.shape),
+                           jax.random.normal(k[3], (rows, n)), done, jnp.zeros_like(done))
+    return ts.replace(buffer=buffer)
 
 
 def test_batch_rewards_come_from_the_current_model(tiny_pebble):
@@ -247,7 +252,7 @@ def test_feedback_and_phase_switches_are_conds_under_vmap(tiny_pebble):
     ({"sac.utd": 0.0}, "sac.utd must be a positive number"),
     ({"sac.utd": 0.01}, "rounds to 0 gradient updates"),
     ({"pebble.knn_k": 256}, "pebble.knn_k (256) must be smaller than pebble.knn_samples (256)"),
-    ({"pebble.pretrain_steps": 30_000}, "is not shorter than the run"),
+    ({"pebble.pretrain_steps": 40_000}, "is not shorter than the run"),
     ({"sac.gamma": 1.5}, "sac.gamma must be in [0, 1]"),
     ({"pebble.random_steps": -1}, "pebble.random_steps must be ≥ 0"),
     ({"feedback.budget": 5000}, "sessions"),

@@ -145,8 +145,8 @@ def _sweep(args, config) -> int:
     from pbrl_jax.sweep import sweep
 
     results = sweep(config, seeds=seeds, grid=grid, out_dir=out_dir, progress=not args.no_progress)
-    if jax.process_index() == 0:
-        results.plot(os.path.join(out_dir, "curves.png"))
+    if jax.process_index() != 0:
+        return 0
     info = results.info
     print(results.to_markdown())
     print(f"{info['num_runs']} runs ({len(results.runs) // seeds} grid points × {seeds} seeds) on "

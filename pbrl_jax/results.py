@@ -112,7 +112,7 @@ class Results:
             table[f"{label} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
         table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
         if "reward_acc" in s:
-            table["reward acc"] = s["reward_acc"].map(lambda v: f"{v:.2f}")
+            table["reward acc"] = s["reward_acc"].map(lambda v: "–" if math.isnan(v) else f"{v:.2f}")
         table["random return"] = s["random_gt_return"].map(lambda v: f"{v:.3g}")
         return plog.markdown_table(table)
 

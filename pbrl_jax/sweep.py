@@ -34,6 +34,11 @@ every host's devices and the mesh spans them all; inputs are built with
 ``jax.make_array_from_callback`` (each process places only its own shards), metrics are gathered
 with ``multihost_utils.process_allgather`` and only process 0 writes files.
 
+**Compiled programs are cached** (in this process, the last ``CACHE_SIZE``) per static config:
+the config minus its traced fields, seed and seed count, plus the env, padded run count and
+devices. A later sweep or ``train`` of the same static config — other grid values, other
+teachers — runs without compiling (``Results.info["compile_s"]`` ≈ 0); ``clear_cache()`` forgets.
+
 **Memory guard.** Before compiling, the vmapped train state (``jax.eval_shape``, no FLOPs) must
 fit one device's ``memory_stats()["bytes_limit"]``; after compiling (ahead of time, so nothing is
 allocated yet), XLA's ``memory_analysis()`` of each program — arguments + outputs − donated
@@ -44,11 +49,13 @@ and the limit. Devices without ``memory_stats`` (CPU) are not checked.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import difflib
 import itertools
 import json
 import math
+import os
 import time
 from typing import Any
 
@@ -78,8 +85,8 @@ def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
       seeds: seeds per grid point (default ``config.num_seeds``).
       grid: ``{dotted traced field or "teacher": [values]}``; empty or None: one grid point.
       env: optional brax ``Env`` instance instead of ``envs.make(config.env)``.
-      out_dir: if given, ``metrics.csv`` is rewritten there after every chunk and the results
-        (``Results.save``) at the end.
+      out_dir: if given, ``metrics.csv`` is rewritten there after every chunk, and at the end
+        the results (``Results.save``) and ``curves.png`` (``Results.plot``) are written.
       progress: draw one progress bar for the whole sweep.
 
     Returns:
@@ -95,17 +102,20 @@ def sweep(config: ml_collections.ConfigDict, seeds: int | None = None,
     hps = [hparams_from_config(point_config(config, p)) for p in points for _ in range(seeds)]
     keys = np.tile(np.asarray(seed_keys(config, seeds)), (len(points), 1))
 
-    labels = runs.drop(columns=["run"])
-    writer = _CsvWriter(out_dir, labels) if out_dir and jax.process_index() == 0 else None
+    labelled = lambda rows: _labelled(rows, runs)
+    writer = None
+    if out_dir and jax.process_index() == 0:  # a killed sweep still leaves its curves
+        os.makedirs(out_dir, exist_ok=True)
+        writer = lambda rows: labelled(rows).to_csv(os.path.join(out_dir, "metrics.csv"), index=False)
     batch = run_batch(config, env, stack_hparams(hps), keys, progress=progress,
                       desc=f"sweep {len(runs)} runs", on_chunk=writer, t_start=t_start)
+    metrics = labelled(batch.rows)
     runs = pd.concat([runs, pd.DataFrame(batch.random)], axis=1)
-    metrics = pd.concat([labels.iloc[batch.rows["run"]].reset_index(drop=True), batch.rows], axis=1)
-    metrics = metrics[["run"] + [c for c in metrics.columns if c != "run"]]
     results = Results(metrics=metrics, runs=runs, grid=axes, config=config.to_dict(),
                       info=batch.info, state=batch.state)
     if out_dir and jax.process_index() == 0:
         results.save(out_dir)
+        results.plot(os.path.join(out_dir, "curves.png"))
     return results
 
 
@@ -298,10 +308,13 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
 
     t0 = time.time()
     it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=NamedSharding(mesh, P()))
-    compiled = {"init": init.lower(keys, hp).compile(),
-                "evaluate": evaluate.lower(state_shape, keys).compile(),
-                "chunk": chunk.lower(state_shape, hp, it0).compile(),
-                "evaluate_random": evaluate_random.lower(keys).compile()}
+    lowered = {"chunk": chunk.lower(state_shape, hp, it0), "init": init.lower(keys, hp),
+               "evaluate": evaluate.lower(state_shape, keys),
+               "evaluate_random": evaluate_random.lower(keys)}
+    # XLA compiles release the GIL: compile the four programs side by side (biggest first).
+    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+        futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
+        compiled = {k: f.result() for k, f in futures.items()}
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
     out = Compiled(program=program, mesh=mesh, state_bytes=int(state_bytes), program_bytes=estimates,
                    compile_s=time.time() - t0, **compiled)
@@ -409,18 +422,10 @@ def _progress(total: int, enabled: bool, desc: str):
     return tqdm(total=total, desc=desc, unit="chunk", dynamic_ncols=True)
 
 
-class _CsvWriter:
-    """Rewrites ``out_dir/metrics.csv`` after each chunk, so a killed sweep leaves its curves."""
-
-    def __init__(self, out_dir: str, labels: pd.DataFrame):
-        import os
-
-        os.makedirs(out_dir, exist_ok=True)
-        self.path, self.labels = os.path.join(out_dir, "metrics.csv"), labels
-
-    def __call__(self, rows: pd.DataFrame) -> None:
-        lab = self.labels.iloc[rows["run"]].reset_index(drop=True)
-        pd.concat([rows[["run"]], lab, rows.drop(columns=["run"])], axis=1).to_csv(self.path, index=False)
+def _labelled(rows: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """Metrics rows with each run's grid values and seed after its ``run`` column."""
+    labels = runs.set_index("run").loc[rows["run"]].reset_index(drop=True)
+    return pd.concat([rows[["run"]], labels, rows.drop(columns=["run"])], axis=1)
 
 
 # --- memory guard -----------------------------------------------------------------------------

@@ -31,6 +31,19 @@ TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(TESTS_DIR)
 
 
+SUBPROCESS = """
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+sys.path.insert(0, {tests!r})
+import jax
+from conftest import tiny_config
+import pbrl_jax
+assert len(jax.devices()) == 3, jax.devices()
+r = pbrl_jax.sweep(tiny_config(), seeds={seeds}, grid={{"teacher": {teachers!r}}}, progress=False)
+r.save({out!r})
+"""
+
+
 class ChunkTraces:
     """Counts traces of the learner's ``chunk`` (one per compile of the chunk program)."""
 
@@ -45,7 +58,24 @@ class ChunkTraces:
 
 
 @pytest.fixture(scope="module")
-def swept(tiny):
+def multi_device_run(tmp_path_factory):
+    """The same sweep over 3 forced CPU devices in a subprocess (XLA flags must precede the
+    import of jax), started before the in-process compile so the two compiles overlap."""
+    tmp = tmp_path_factory.mktemp("multi")
+    out, log = str(tmp / "results"), tmp / "log.txt"
+    code = SUBPROCESS.format(tests=TESTS_DIR, seeds=SEEDS, teachers=TEACHERS, out=out)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    with open(log, "w") as f:  # a file, not a pipe: a full pipe would block the child
+        proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=env, stdout=f,
+                                stderr=subprocess.STDOUT)
+    yield proc, out, log
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.fixture(scope="module")
+def swept(tiny, multi_device_run):
     """2 teachers × 2 seeds of the tiny config, compiled afresh; (results, chunk traces)."""
     sweep_lib.clear_cache()
     with pytest.MonkeyPatch.context() as mp:
@@ -112,28 +142,11 @@ def test_one_compile_for_the_grid_and_for_later_grids(tiny, swept):
                                .sort_values(["seed", "chunk"])["eval_gt_return"], rtol=1e-6)
 
 
-SUBPROCESS = """
-import os, sys
-os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
-sys.path.insert(0, {tests!r})
-import jax
-from conftest import tiny_config
-import pbrl_jax
-assert len(jax.devices()) == 3, jax.devices()
-r = pbrl_jax.sweep(tiny_config(), seeds={seeds}, grid={{"teacher": {teachers!r}}}, progress=False)
-r.save({out!r})
-"""
-
-
-def test_three_devices_match_one(swept, tmp_path):
+def test_three_devices_match_one(swept, multi_device_run):
     """4 runs over 3 forced CPU devices (padded to 6) give the 1-device numbers."""
     results, _ = swept
-    out = str(tmp_path / "multi")
-    code = SUBPROCESS.format(tests=TESTS_DIR, seeds=SEEDS, teachers=TEACHERS, out=out)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc, out, log = multi_device_run
+    assert proc.wait(timeout=600) == 0, log.read_text()[-3000:]
     multi = Results.load(out)
     assert multi.info["num_devices"] == 3 and multi.info["num_padded_runs"] == 6
     assert len(multi.runs) == 4

@@ -59,7 +59,7 @@
 
   <worldbody>
     <light pos="0 -0.3 1.2" dir="0 0.3 -1" directional="true"/>
-    <camera name="front" pos="0 -0.9 0.55" xyaxes="1 0 0 0 0.5 0.87"/>
+    <camera name="front" pos="0.6 -0.55 0.5" xyaxes="0.707 0.707 0 -0.331 0.331 0.883" fovy="50"/>
     <camera name="top" pos="0 0.05 1.1" xyaxes="1 0 0 0 1 0"/>
     <geom name="table" type="plane" size="0.6 0.6 0.02" rgba="0.55 0.45 0.35 1"/>
 

@@ -1,8 +1,11 @@
-"""PEBBLE on arm_reach, CPU-sized: 2 seeds × 16 envs, 200k env steps per seed, 400 oracle labels
+"""PEBBLE on arm_reach, CPU-sized: 2 seeds × 16 envs, 100k env steps per seed, 400 oracle labels
 (1,000 random steps, 9,000 steps of k-NN entropy pre-training, then a session of 40 queries every
-10 iterations). `pbrl train --config configs/arm_reach_pebble.py`. GT-SAC baseline on the same
-code path: add `--set reward_source=ground_truth`. Traced fields (sweepable without a recompile)
-are marked in pbrl_jax/config.py (`pebble_config`)."""
+25 iterations = 4,000 env steps), SAC 2 × 128 with 4 updates per env step.
+
+    pbrl train --config configs/arm_reach_pebble.py
+    pbrl train --config configs/arm_reach_pebble.py --set reward_source=ground_truth   # GT-SAC
+
+Traced fields (sweepable without a recompile) are marked in pbrl_jax/config.py (`pebble_config`)."""
 
 from pbrl_jax.config import default_config
 

@@ -1,7 +1,7 @@
 """PEBBLE on arm_reach for one GPU: 16 seeds × 32 envs in one vmapped program, 512k env steps
 per seed, 1,000 oracle labels per seed (20 sessions of 50, disagreement sampling, one every 40
-iterations = 12,800 env steps after pre-training), SAC 256 × 256 with batch 512 and 2 gradient
-updates per env step (20 a 10-step iteration), reference-sized reward ensemble (3 × 256).
+iterations = 12,800 env steps after pre-training), SAC 256 × 256 with batch 512 and 4 gradient
+updates per env step (40 a 10-step iteration, 64k per seed), reference-sized reward ensemble (3 × 256).
 GT-SAC baseline: `--set reward_source=ground_truth`."""
 
 from pbrl_jax.config import default_config
@@ -15,8 +15,9 @@ def get_config():
     c.total_env_steps = 500_000  # rounded up to 32 chunks of 50 iterations = 512,000
     c.eval_every = 50
     c.num_eval_envs = 64
+    c.sac.hidden = (256, 256)
     c.sac.batch_size = 512
-    c.sac.utd = 2.0
+    c.sac.utd = 4.0
     c.sac.buffer_capacity = 512_000  # the whole run: nothing is evicted
     c.reward_model.hidden = (256, 256, 256)
     c.reward_model.batch_size = 128

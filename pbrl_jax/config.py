@@ -82,7 +82,8 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
 
 
 def pebble_config() -> ml_collections.ConfigDict:
-    """PEBBLE (SAC on the learned reward, k-NN entropy pre-training) on ``arm_reach``, CPU-sized.
+    """PEBBLE (SAC on the learned reward, k-NN entropy pre-training) on ``arm_reach``, CPU-sized:
+    2 seeds × 16 envs, 100k env steps and 400 oracle labels per seed.
 
     One iteration = ``rollout_length`` env steps of ``num_envs`` envs into the replay buffer, then
     round(``sac.utd`` × ``rollout_length``) SAC updates. Phases by env steps: ``random_steps`` of
@@ -98,21 +99,21 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.num_envs = 16
     c.episode_length = 100
     c.rollout_length = 10  # env steps per env per iteration
-    c.total_env_steps = 200_000  # per run; rounded up to whole evaluation chunks
+    c.total_env_steps = 100_000  # per run; rounded up to whole evaluation chunks
     c.eval_every = 25  # iterations between evaluations
     c.num_eval_envs = 32
 
     c.sac = ml_collections.ConfigDict()
-    c.sac.hidden = (256, 256)
+    c.sac.hidden = (128, 128)  # PEBBLE's Meta-World runs use 3 × 256 (the GPU config: 2 × 256)
     c.sac.activation = "relu"
-    c.sac.batch_size = 256
-    c.sac.utd = 1.0  # gradient updates per env-step batch (one step of all num_envs envs)
-    c.sac.buffer_capacity = 200_000  # transitions per run (rows = capacity // num_envs)
+    c.sac.batch_size = 128
+    c.sac.utd = 4.0  # gradient updates per env-step batch (one step of all num_envs envs)
+    c.sac.buffer_capacity = 100_000  # transitions per run (rows = capacity // num_envs)
     c.sac.log_std_min = -5.0
     c.sac.log_std_max = 2.0
     c.sac.actor_lr = 3e-4  # traced
     c.sac.critic_lr = 3e-4  # traced
-    c.sac.alpha_lr = 1e-4  # traced
+    c.sac.alpha_lr = 3e-4  # traced (PEBBLE: 1e-4; our rewards are ≤ 1 a step, so α must fall faster)
     c.sac.init_temperature = 0.1  # traced
     c.sac.tau = 0.005  # traced
     c.sac.gamma = 0.99  # traced
@@ -136,7 +137,7 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.feedback = ml_collections.ConfigDict()
     c.feedback.budget = 400
     c.feedback.queries_per_session = 40
-    c.feedback.session_every = 10  # iterations between sessions; the first ends pre-training
+    c.feedback.session_every = 25  # iterations between sessions; the first ends pre-training
     c.feedback.segment_length = 25
     c.feedback.query_window = 500  # newest buffer rows (env steps per env) queries come from
     c.feedback.candidates_factor = 10

@@ -33,6 +33,7 @@ from pbrl_jax.agents.sac import SAC, Batch, SACState
 from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
 from pbrl_jax.config import PEBBLEHParams, num_iterations, num_sessions, pebble_phases, updates_per_iter
 from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.learners import Program
 from pbrl_jax.prefppo import step_features
 from pbrl_jax.reward_model import RewardModel, RewardModelState
 
@@ -50,8 +51,12 @@ class TrainState:
     env_steps: jax.Array  # int32
 
 
-class Train:
+class Train(Program):
     """The PEBBLE program for one config and env (static); call ``train(key, hparams)``."""
+
+    # NaN in iterations without a session, and in the random phase (no updates)
+    sparse_metrics = ("reward_loss", "reward_acc", "critic_loss", "q_mean", "actor_loss", "entropy",
+                      "alpha", "batch_reward")
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
         self.config, self.env = config, env
@@ -179,35 +184,3 @@ class Train:
         metrics.update(sac_metrics)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         return ts, metrics
-
-    # --- evaluation and chunks -------------------------------------------------------------
-    def evaluate(self, ts: TrainState, key: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
-        c, agent = self.config, ts.agent
-        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
-                                c.num_eval_envs, c.episode_length)
-
-    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
-        c, a = self.config, self.act_dim
-        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
-        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
-
-    def chunk(self, ts: TrainState, hp: PEBBLEHParams, it0: jax.Array):
-        """``eval_every`` iterations from ``it0`` (unbatched), then evaluate; flat scalar metrics
-        (NaN-aware means: sessions and updates do not happen every iteration)."""
-        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
-        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
-        out = {k: jnp.nanmean(v) for k, v in m.items()}
-        key, key_eval = jax.random.split(ts.key)
-        ts = ts.replace(key=key)
-        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
-        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
-        return ts, out
-
-    def train(self, key: jax.Array, hp: PEBBLEHParams):
-        """The whole run, pure: the final state and per-chunk metrics ``[num_chunks]``."""
-        ts = self.init(key, hp)
-        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
-        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
-
-    __call__ = train

@@ -31,6 +31,7 @@ from pbrl_jax.agents.ppo import PPO, PPOState
 from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
 from pbrl_jax.config import HParams, num_iterations, num_sessions
 from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.learners import Program
 from pbrl_jax.reward_model import RewardModel, RewardModelState
 
 
@@ -72,7 +73,7 @@ def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int)
     return x, tr.gt_reward[t_idx, env_idx[:, None]], valid
 
 
-class Train:
+class Train(Program):
     """The PrefPPO program for one config and env (static); call ``train(key, hparams)``."""
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
@@ -138,39 +139,3 @@ class Train:
         metrics.update(ppo_metrics)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         return ts.replace(agent=agent), metrics
-
-    # --- evaluation and chunks -------------------------------------------------------------
-    def evaluate(self, ts: TrainState, key: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
-        c, agent = self.config, ts.agent
-        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
-                                c.num_eval_envs, c.episode_length)
-
-    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
-        """A uniform-random policy evaluated the same way (the baseline to beat)."""
-        c, a = self.config, self.act_dim
-        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
-        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
-
-    def chunk(self, ts: TrainState, hp: HParams, it0: jax.Array):
-        """``eval_every`` iterations from iteration ``it0`` (keep it unbatched), then evaluate.
-
-        Returns the state and a flat dict of scalars: the chunk's mean training metrics (NaN-aware
-        for the feedback ones), labels used, env steps and the evaluation.
-        """
-        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
-        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
-        out = {k: jnp.nanmean(v) if k.startswith("reward_") else v.mean() for k, v in m.items()}
-        key, key_eval = jax.random.split(ts.key)
-        ts = ts.replace(key=key)
-        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
-        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
-        return ts, out
-
-    def train(self, key: jax.Array, hp: HParams):
-        """The whole run, pure: returns the final state and per-chunk metrics ``[num_chunks]``."""
-        ts = self.init(key, hp)
-        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
-        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
-
-    __call__ = train

@@ -114,12 +114,14 @@ def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
 
     run = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
     it0 = jnp.int32(program.pretrain_end)
+    t = time.perf_counter()
     compiled = run.lower(state, hp, it0).compile()
-    first, best = best_time(run, (state, hp, it0), repeats)
+    compile_s = time.perf_counter() - t
+    _, best = best_time(compiled, (state, hp, it0), repeats)
     per_seed = tree_bytes(jax.tree.map(lambda x: x[0], state))
     rec = {"mode": "pebble" if config.reward_source == "learned" else "gt_sac",
            "env_steps": num_seeds * iters * program.env_steps_per_iter, "wall_s": best,
-           "compile_s": first - best, "iterations": iters,
+           "compile_s": compile_s, "iterations": iters,
            "grad_updates": num_seeds * iters * program.updates_per_iter,
            "utd": config.sac.utd, "batch_size": config.sac.batch_size,
            "buffer_capacity": config.sac.buffer_capacity, "state_bytes_per_seed": per_seed}

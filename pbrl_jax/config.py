@@ -286,10 +286,11 @@ def validate(c: ml_collections.ConfigDict) -> None:
             problems.append(f"{name} must be an integer, got {v!r}")
     for name in _NON_NEGATIVE[lr]:
         v = _get(c, name)
+        kind = "an integer ≥ 0" if name in _INTEGER_NON_NEGATIVE else "≥ 0"
         if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-            problems.append(f"{name} must be ≥ 0, got {v!r}")
+            problems.append(f"{name} must be {kind}, got {v!r}")
         elif name in _INTEGER_NON_NEGATIVE and not isinstance(v, int):
-            problems.append(f"{name} must be an integer ≥ 0, got {v!r}")
+            problems.append(f"{name} must be {kind}, got {v!r}")
     if isinstance(c.env, str) and c.env not in envs.registered():
         problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
     if c.reward_source not in REWARD_SOURCES:

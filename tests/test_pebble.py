@@ -254,7 +254,7 @@ def test_feedback_and_phase_switches_are_conds_under_vmap(tiny_pebble):
     ({"pebble.knn_k": 256}, "pebble.knn_k (256) must be smaller than pebble.knn_samples (256)"),
     ({"pebble.pretrain_steps": 40_000}, "is not shorter than the run"),
     ({"sac.gamma": 1.5}, "sac.gamma must be in [0, 1]"),
-    ({"pebble.random_steps": -1}, "pebble.random_steps must be ≥ 0"),
+    ({"pebble.random_steps": -1}, "pebble.random_steps must be an integer ≥ 0"),
     ({"feedback.budget": 5000}, "sessions"),
 ])
 def test_bad_pebble_configs_fail_before_compiling(changes, message):

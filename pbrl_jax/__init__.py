@@ -5,6 +5,7 @@
     result = pbrl_jax.train(config)          # num_seeds runs at once; writes a run directory
     results = pbrl_jax.sweep(config, seeds=8, grid={"teacher": ["oracle", "mistake"]})
     results.summary()                        # B-Pref table: one row per grid point
+    pbrl_jax.resume("runs/sweep")            # continue a killed train/sweep from its checkpoint
 
     train = pbrl_jax.make_train(config)      # or the pure function:
     state, metrics = jax.jit(jax.vmap(train))(keys, hparams)
@@ -19,12 +20,20 @@ from pbrl_jax.teachers import PRESETS as TEACHER_PRESETS
 from pbrl_jax.teachers import TeacherParams
 
 
-def train(config, env=None, out_dir=None, progress=True):
+def train(config=None, env=None, out_dir=None, progress=True, resume=None):
     """Host loop over ``make_train(config, env)``; see ``pbrl_jax.api.train``."""
     from pbrl_jax.api import train as _train
 
-    return _train(config, env=env, out_dir=out_dir, progress=progress)
+    return _train(config, env=env, out_dir=out_dir, progress=progress, resume=resume)
+
+
+def resume(path, env=None, progress=True):
+    """Continue a checkpointed train or sweep exactly; see ``pbrl_jax.api.resume``."""
+    from pbrl_jax.api import resume as _resume
+
+    return _resume(path, env=env, progress=progress)
 
 
 __all__ = ["ConfigError", "HParams", "Results", "TEACHER_PRESETS", "TeacherParams", "Train",
-           "default_config", "hparams_from_config", "make_train", "sweep", "train", "validate"]
+           "default_config", "hparams_from_config", "make_train", "resume", "sweep", "train",
+           "validate"]

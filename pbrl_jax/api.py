@@ -15,9 +15,10 @@ import ml_collections
 import numpy as np
 import pandas as pd
 
+from pbrl_jax import checkpoint
 from pbrl_jax import logging as plog
-from pbrl_jax.config import hparams_from_config, validate
-from pbrl_jax.sweep import run_batch, seed_keys, stack_hparams
+from pbrl_jax.config import ConfigError, hparams_from_config, validate
+from pbrl_jax.sweep import config_json, resume_inputs, run_batch, seed_keys, stack_hparams
 
 
 @dataclasses.dataclass
@@ -33,21 +34,33 @@ def default_out_dir(config) -> str:
     return os.path.join("runs", f"{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def train(config: ml_collections.ConfigDict, env: Any = None, out_dir: str | None = None,
-          progress: bool = True) -> RunResult:
+def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_dir: str | None = None,
+          progress: bool = True, resume: str | None = None) -> RunResult:
     """Train ``config.num_seeds`` seeds of ``config`` at once and write the run directory.
 
     The same machinery as ``pbrl_jax.sweep`` with an empty grid (one host loop, one compiled
     program per static config, runs sharded over every device): seed ``s`` here is seed ``s``
-    of a sweep of ``config``.
+    of a sweep of ``config``. The run directory gets ``config.json``, ``metrics.csv`` (rewritten
+    after every chunk), ``summary.json``, ``curve.png`` and ``checkpoints/`` (orbax; every
+    ``config.checkpoint_every`` chunks and at the end: ``pbrl render`` and ``resume`` read it).
 
     Args:
-      config: a config from ``pbrl_jax.default_config()`` or a ``configs/*.py`` file.
+      config: a config from ``pbrl_jax.default_config()`` or a ``configs/*.py`` file; with
+        ``resume``, None (the checkpoint's) or the same config (host fields may differ).
       env: optional brax ``Env`` instance to train on instead of ``envs.make(config.env)``.
-      out_dir: run directory; default ``config.out`` or ``runs/<env>-<learner>-<time>``.
+      out_dir: run directory; default ``config.out`` or ``runs/<env>-<learner>-<time>``
+        (resuming: the resumed directory).
       progress: draw a progress bar.
+      resume: a run directory: continue from its latest complete checkpoint (exactly: the
+        result equals the uninterrupted run's, see ``sweep.run_batch``).
     """
     t_start = time.time()
+    saved = None
+    if resume is not None:
+        config, _, _, saved = resume_inputs(resume, "train", config, None, None)
+        out_dir = out_dir or checkpoint.run_directory(resume)
+    if config is None:
+        raise ConfigError("train needs a config (or resume=DIR)")
     validate(config)  # before anything is written or traced
     out_dir = out_dir or config.out or default_out_dir(config)
     os.makedirs(out_dir, exist_ok=True)
@@ -57,13 +70,16 @@ def train(config: ml_collections.ConfigDict, env: Any = None, out_dir: str | Non
     hps = stack_hparams([hparams_from_config(config)] * n)
     metrics_path = os.path.join(out_dir, "metrics.csv")
     write = lambda rows: _seed_table(rows).to_csv(metrics_path, index=False)
+    meta = {"kind": "train", "config": config_json(config), "grid": {}, "seeds": n}
     batch = run_batch(config, env, hps, np.asarray(seed_keys(config, n)), progress=progress,
-                      desc="train", on_chunk=write, t_start=t_start)
+                      desc="train", on_chunk=write, t_start=t_start, out_dir=out_dir, meta=meta,
+                      resume_from=saved)
     df = _seed_table(batch.rows)
     df.to_csv(metrics_path, index=False)
     random_return = float(np.mean(batch.random["random_gt_return"]))
 
-    final = df[df["chunk"] == df["chunk"].max()]
+    last = df[df["chunk"] == df["chunk"].max()]
+    final = last[~last["diverged"]] if (~last["diverged"]).any() else last  # diverged seeds left out
     env_name = config.env if isinstance(config.env, str) else type(env or config.env).__name__
     summary = {
         "env": env_name, "learner": config.learner, "reward_source": config.reward_source,
@@ -78,7 +94,12 @@ def train(config: ml_collections.ConfigDict, env: Any = None, out_dir: str | Non
         "device": batch.info["device"], "num_devices": batch.info["num_devices"],
         "jax_version": jax.__version__, "compile_s": batch.info["compile_s"],
         "wall_s": round(time.time() - t_start, 2),
+        "diverged_seeds": [d["run"] for d in batch.info["diverged"]],
+        **{k: v for k, v in batch.info.items() if k.startswith("checkpoint")},
     }
+    if saved is not None:
+        summary["wall_s"] = batch.info["wall_s"]  # across the interrupted and the resumed process
+        summary["resumed_from_chunk"] = batch.info["resumed_from_chunk"]
     if config.reward_source == "ground_truth":
         summary["labels_used"] = 0.0
     plog.write_json(os.path.join(out_dir, "summary.json"), summary)
@@ -95,3 +116,14 @@ def _seed_table(rows: pd.DataFrame) -> pd.DataFrame:
     return rows[head + [c for c in rows.columns if c not in head]]
 
 
+
+
+def resume(path: str, env: Any = None, progress: bool = True):
+    """Continue the train or sweep checkpointed in ``path`` (its directory or ``checkpoints``)
+    from its latest complete checkpoint: ``RunResult`` for a train, ``Results`` for a sweep."""
+    kind = checkpoint.read_meta(path).get("kind")
+    if kind == "sweep":
+        from pbrl_jax.sweep import sweep
+
+        return sweep(env=env, progress=progress, resume=path)
+    return train(env=env, progress=progress, resume=path)

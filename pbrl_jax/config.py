@@ -78,6 +78,7 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
 
     c.teacher = teacher_config("oracle")
     c.out = ""  # run directory; default runs/<env>-<time>
+    add_host_fields(c)
     return c
 
 
@@ -145,7 +146,22 @@ def pebble_config() -> ml_collections.ConfigDict:
 
     c.teacher = teacher_config("oracle")
     c.out = ""
+    add_host_fields(c)
     return c
+
+
+ON_NAN = ("stop_run", "stop_sweep")
+
+
+def add_host_fields(c: ml_collections.ConfigDict) -> None:
+    """Host-loop fields of every learner's config: they fix no compile (``HOST_FIELDS``)."""
+    c.checkpoint_every = 0  # chunks between checkpoints (0: only at the end); needs an out dir
+    c.keep_checkpoints = 2  # newest checkpoints kept (older ones are deleted)
+    c.on_nan = "stop_run"  # a run turning non-finite: "stop_run" (freeze it) or "stop_sweep"
+
+
+# Fields only the host loop reads: not part of a compile, free to differ on resume.
+HOST_FIELDS = ("out", "checkpoint_every", "keep_checkpoints", "on_nan")
 
 
 def teacher_config(name: str) -> ml_collections.ConfigDict:
@@ -254,116 +270,213 @@ _COMMON_POSITIVE = ["num_seeds", "num_envs", "episode_length", "rollout_length",
                     "reward_model.batch_size", "reward_model.updates_per_session", "feedback.budget",
                     "feedback.queries_per_session", "feedback.session_every",
                     "feedback.segment_length", "feedback.candidates_factor",
-                    "reward_model.learning_rate"]
+                    "reward_model.learning_rate", "keep_checkpoints"]
 _POSITIVE = {
     "ppo": ["ppo.epochs", "ppo.num_minibatches", "feedback.segments_per_iter",
-            "feedback.pool_capacity", "ppo.learning_rate"],
+            "feedback.pool_capacity", "ppo.learning_rate", "ppo.max_grad_norm"],
     "sac": ["sac.batch_size", "sac.buffer_capacity", "feedback.query_window", "pebble.knn_k",
             "pebble.knn_samples", "sac.actor_lr", "sac.critic_lr", "sac.alpha_lr",
             "sac.init_temperature", "sac.utd", "sac.tau"],
 }
-_FLOAT_FIELDS = ("learning_rate", "_lr", "init_temperature", "utd", "tau")
+_FLOAT_FIELDS = ("learning_rate", "_lr", "init_temperature", "utd", "tau", "max_grad_norm")
 _UNIT = {"ppo": ["ppo.gamma", "ppo.gae_lambda"], "sac": ["sac.gamma", "sac.tau"]}
-_NON_NEGATIVE = {"ppo": ["ppo.entropy_coef", "ppo.clip_eps", "feedback.first_session"],
+_NON_NEGATIVE = {"ppo": ["ppo.entropy_coef", "ppo.clip_eps", "ppo.value_coef", "feedback.first_session"],
                  "sac": ["pebble.random_steps", "pebble.pretrain_steps", "pebble.entropy_scale"]}
-_INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebble.pretrain_steps")
+_COMMON_NON_NEGATIVE = ["checkpoint_every", "teacher.eps_skip", "teacher.eps_equal"]
+_INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebble.pretrain_steps",
+                         "checkpoint_every")
+_CHOICES = {"reward_source": REWARD_SOURCES, "feedback.query_method": queries.METHODS, "on_nan": ON_NAN}
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _type_problem(key: str, value, default) -> str | None:
+    """Why ``value`` cannot stand where the default config has ``default`` (None if it can)."""
+    if key == "env" and not isinstance(value, str):
+        return None  # a brax Env instance is allowed (``train(config, env=...)`` style)
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = _is_number(value)
+    elif isinstance(default, tuple):
+        ok = (isinstance(value, (tuple, list)) and len(value) > 0
+              and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value))
+        if not ok:
+            return f"{key} must be a non-empty tuple of positive integers, got {value!r}"
+    else:
+        ok = isinstance(value, type(default))
+    if ok:
+        return None
+    want = {bool: "a bool", int: "an integer", float: "a number", str: "a string"}.get(
+        type(default), type(default).__name__)
+    return f"{key} must be {want}, got {type(value).__name__} {value!r}"
+
+
+def key_problems(c: ml_collections.ConfigDict) -> tuple[list[str], set[str]]:
+    """Unknown keys (with the closest known ones), missing keys and wrong types, checked against
+    ``default_config(c.learner)``. Returns (problems, keys that have one)."""
+    reference = default_config(c.learner)
+    known, given = flat_keys(reference), flat_keys(c)
+    problems, bad = [], set()
+    for key in given:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=3)
+            hint = f"; did you mean {' or '.join(repr(k) for k in close)}?" if close else ""
+            problems.append(f"unknown config key {key!r} for learner {c.learner!r}{hint}")
+            bad.add(key)
+        else:
+            why = _type_problem(key, _get(c, key), _get(reference, key))
+            if why:
+                problems.append(why)
+                bad.add(key)
+    for key in known:
+        if key not in given and key not in HOST_FIELDS:
+            problems.append(f"config key {key!r} is missing (learner {c.learner!r}; start from "
+                            f"pbrl_jax.default_config({c.learner!r}))")
+            bad.add(key)
+    return problems, bad
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
-    """Check a config before anything is traced; raise ``ConfigError`` listing all problems."""
+    """Check a config before anything is traced; raise ``ConfigError`` listing all problems.
+
+    Checked: unknown keys (with did-you-mean) and missing keys against ``default_config`` of the
+    learner, types, ranges (positive sizes and learning rates, probabilities and discounts in
+    [0, 1], non-negative coefficients, choices), then relations between fields (segment vs
+    episode and rollout, budget vs sessions vs run length, buffer vs query window, …). Every
+    problem is reported at once; a relation is checked whenever the fields it reads passed.
+    """
     import envs  # the registry; local import keeps config importable without MuJoCo
     from pbrl_jax.networks import ACTIVATIONS
 
+    if not isinstance(c, ml_collections.ConfigDict):
+        raise ConfigError(f"invalid config: expected an ml_collections.ConfigDict, got {type(c).__name__}")
     if c.get("learner") not in LEARNERS:
         raise ConfigError(f"invalid config:\n  - learner must be one of {LEARNERS}, got {c.get('learner')!r}")
     lr = c.learner
-    problems: list[str] = []
+    problems, bad = key_problems(c)
+    host = dict(checkpoint_every=0, keep_checkpoints=2, on_nan="stop_run")
+    get = lambda name: host[name] if name in host and name not in flat_keys(c) else _get(c, name)
+
+    def check(name: str, ok, message: str) -> None:
+        if name in bad:
+            return  # already reported (unknown, missing or mistyped)
+        if not ok(get(name)):
+            problems.append(message.format(name=name, v=get(name)))
+            bad.add(name)
+
     for name in _COMMON_POSITIVE + _POSITIVE[lr]:
-        v = _get(c, name)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or v <= 0:
-            problems.append(f"{name} must be a positive number, got {v!r}")
-        elif not name.endswith(_FLOAT_FIELDS) and not isinstance(v, int):
-            problems.append(f"{name} must be an integer, got {v!r}")
-    for name in _NON_NEGATIVE[lr]:
-        v = _get(c, name)
-        kind = "an integer ≥ 0" if name in _INTEGER_NON_NEGATIVE else "≥ 0"
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-            problems.append(f"{name} must be {kind}, got {v!r}")
-        elif name in _INTEGER_NON_NEGATIVE and not isinstance(v, int):
-            problems.append(f"{name} must be {kind}, got {v!r}")
-    if isinstance(c.env, str) and c.env not in envs.registered():
-        problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
-    if c.reward_source not in REWARD_SOURCES:
-        problems.append(f"reward_source must be one of {REWARD_SOURCES}, got {c.reward_source!r}")
-    if c.feedback.query_method not in queries.METHODS:
-        problems.append(f"feedback.query_method must be one of {queries.METHODS}, "
-                        f"got {c.feedback.query_method!r}")
-    for name in (f"{lr}.activation", "reward_model.activation"):
-        if _get(c, name) not in ACTIVATIONS:
-            problems.append(f"{name} must be one of {sorted(ACTIVATIONS)}, got {_get(c, name)!r}")
+        integer = not name.endswith(_FLOAT_FIELDS)
+        check(name, lambda v: _is_number(v) and v > 0, "{name} must be a positive number, got {v!r}")
+        if integer:
+            check(name, lambda v: isinstance(v, int), "{name} must be an integer, got {v!r}")
+    for name in _NON_NEGATIVE[lr] + _COMMON_NON_NEGATIVE:
+        integer = name in _INTEGER_NON_NEGATIVE
+        kind = "an integer ≥ 0" if integer else "≥ 0"
+        ok = lambda v, integer=integer: _is_number(v) and v >= 0 and (isinstance(v, int) or not integer)
+        check(name, ok, "{name} must be " + kind + ", got {v!r}")
     for name in ["teacher.eps_mistake", "teacher.gamma"] + _UNIT[lr]:
-        v = _get(c, name)
-        if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-            problems.append(f"{name} must be in [0, 1], got {v!r}")
-    for name in ("teacher.eps_skip", "teacher.eps_equal"):
-        if _get(c, name) < 0:
-            problems.append(f"{name} must be ≥ 0, got {_get(c, name)!r}")
-    if not problems:  # relations between sizes, once each size is sane
-        problems += _relations(c)
+        check(name, lambda v: _is_number(v) and 0.0 <= v <= 1.0, "{name} must be in [0, 1], got {v!r}")
+    check("teacher.beta", lambda v: _is_number(v) and not math.isnan(v),
+          "{name} must be a number (inf or ≤ 0: the rational teacher), got {v!r}")
+    for name, choices in _CHOICES.items():
+        check(name, lambda v, choices=choices: v in choices,
+              "{name} must be one of " + repr(tuple(choices)) + ", got {v!r}")
+    for name in (f"{lr}.activation", "reward_model.activation"):
+        check(name, lambda v: v in ACTIVATIONS, "{name} must be one of " + repr(sorted(ACTIVATIONS))
+              + ", got {v!r}")
+    if "env" not in bad and isinstance(c.env, str) and c.env not in envs.registered():
+        problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
+    if lr == "sac":
+        check("sac.log_std_min", lambda v: _is_number(v), "{name} must be a number, got {v!r}")
+    problems += _relations(c, bad)
     if problems:
         raise ConfigError("invalid config:\n  - " + "\n  - ".join(problems))
 
 
-def _relations(c) -> list[str]:
+def _relations(c, bad: set[str]) -> list[str]:
+    """Relations between fields; each is checked only if every field it reads passed."""
     problems = []
     fb = c.feedback
-    if fb.budget < fb.queries_per_session:
-        problems.append(f"feedback.budget ({fb.budget}) is smaller than "
-                        f"feedback.queries_per_session ({fb.queries_per_session})")
-    if fb.segment_length > c.episode_length:
-        problems.append(f"feedback.segment_length ({fb.segment_length}) is longer than "
-                        f"episode_length ({c.episode_length})")
-    if c.rollout_length > c.episode_length:
-        problems.append(f"rollout_length ({c.rollout_length}) is longer than episode_length "
-                        f"({c.episode_length}): an env would restart twice in one rollout "
-                        "from the same fresh reset state")
+
+    def rel(fields: tuple[str, ...], failed, message) -> None:
+        if not bad.intersection(fields) and failed():
+            problems.append(message())
+
+    fbf = lambda *names: tuple(f"feedback.{n}" for n in names)
+    rel(fbf("budget", "queries_per_session"), lambda: fb.budget < fb.queries_per_session,
+        lambda: f"feedback.budget ({fb.budget}) is smaller than feedback.queries_per_session "
+                f"({fb.queries_per_session})")
+    rel(fbf("segment_length") + ("episode_length",), lambda: fb.segment_length > c.episode_length,
+        lambda: f"feedback.segment_length ({fb.segment_length}) is longer than episode_length "
+                f"({c.episode_length})")
+    rel(("rollout_length", "episode_length"), lambda: c.rollout_length > c.episode_length,
+        lambda: f"rollout_length ({c.rollout_length}) is longer than episode_length ({c.episode_length}): "
+                "an env would restart twice in one rollout from the same fresh reset state")
     if c.learner == "ppo":
-        if fb.segment_length > c.rollout_length:
-            problems.append(f"feedback.segment_length ({fb.segment_length}) is longer than "
-                            f"rollout_length ({c.rollout_length}): segments are cut from one rollout")
-        if fb.pool_capacity < 2:
-            problems.append("feedback.pool_capacity must hold at least 2 segments")
-        if (c.num_envs * c.rollout_length) % c.ppo.num_minibatches:
-            problems.append(f"num_envs × rollout_length ({c.num_envs * c.rollout_length}) must be "
-                            f"divisible by ppo.num_minibatches ({c.ppo.num_minibatches})")
+        rel(fbf("segment_length") + ("rollout_length",), lambda: fb.segment_length > c.rollout_length,
+            lambda: f"feedback.segment_length ({fb.segment_length}) is longer than rollout_length "
+                    f"({c.rollout_length}): segments are cut from one rollout")
+        need = 2 * fb.queries_per_session if "feedback.queries_per_session" not in bad else 2
+        rel(fbf("pool_capacity", "queries_per_session"), lambda: fb.pool_capacity < max(2, need),
+            lambda: f"feedback.pool_capacity ({fb.pool_capacity}) holds fewer segments than one "
+                    f"session's queries need (2 × feedback.queries_per_session = {need})")
+        rel(fbf("pool_capacity", "segments_per_iter"), lambda: fb.segments_per_iter > fb.pool_capacity,
+            lambda: f"feedback.segments_per_iter ({fb.segments_per_iter}) is larger than "
+                    f"feedback.pool_capacity ({fb.pool_capacity}): one iteration would overwrite itself")
+        rel(("num_envs", "rollout_length", "ppo.num_minibatches"),
+            lambda: (c.num_envs * c.rollout_length) % c.ppo.num_minibatches,
+            lambda: f"num_envs × rollout_length ({c.num_envs * c.rollout_length}) must be divisible by "
+                    f"ppo.num_minibatches ({c.ppo.num_minibatches})")
     else:
-        rows = c.sac.buffer_capacity // c.num_envs
-        if rows < fb.query_window:
-            problems.append(f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows} steps per env, "
-                            f"fewer than feedback.query_window ({fb.query_window})")
-        if fb.query_window < fb.segment_length:
-            problems.append(f"feedback.query_window ({fb.query_window}) is shorter than one segment "
-                            f"(feedback.segment_length = {fb.segment_length})")
-        if rows < c.rollout_length:
-            problems.append(f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows} steps per env, "
-                            f"fewer than one iteration's rollout_length ({c.rollout_length})")
-        if updates_per_iter(c) < 1:
-            problems.append(f"sac.utd ({c.sac.utd}) × rollout_length ({c.rollout_length}) rounds to "
-                            "0 gradient updates per iteration")
-        if c.pebble.knn_k >= c.pebble.knn_samples:
-            problems.append(f"pebble.knn_k ({c.pebble.knn_k}) must be smaller than "
-                            f"pebble.knn_samples ({c.pebble.knn_samples})")
-        if c.pebble.random_steps + c.pebble.pretrain_steps >= c.total_env_steps:
-            problems.append(f"pebble.random_steps + pebble.pretrain_steps "
-                            f"({c.pebble.random_steps + c.pebble.pretrain_steps}) is not shorter than "
-                            f"the run (total_env_steps = {c.total_env_steps})")
-    if c.reward_source == "learned" and not problems:
-        last = first_session(c) + (num_sessions(c) - 1) * fb.session_every
-        if last >= num_iterations(c):
-            problems.append(
-                f"the label budget needs {num_sessions(c)} sessions, the last at iteration "
-                f"{last}, but the run has only {num_iterations(c)} iterations: raise "
-                "total_env_steps or queries_per_session, or lower session_every or budget")
+        rows = lambda: c.sac.buffer_capacity // c.num_envs
+        rel(("sac.buffer_capacity", "num_envs") + fbf("query_window"), lambda: rows() < fb.query_window,
+            lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer "
+                    f"than feedback.query_window ({fb.query_window})")
+        rel(fbf("query_window", "segment_length"), lambda: fb.query_window < fb.segment_length,
+            lambda: f"feedback.query_window ({fb.query_window}) is shorter than one segment "
+                    f"(feedback.segment_length = {fb.segment_length})")
+        starts = lambda: (fb.query_window - fb.segment_length + 1) * c.num_envs
+        rel(fbf("query_window", "segment_length", "queries_per_session") + ("num_envs",),
+            lambda: fb.query_window >= fb.segment_length and starts() < 2 * fb.queries_per_session,
+            lambda: f"the query window holds {starts()} distinct segments ((feedback.query_window − "
+                    "feedback.segment_length + 1) × num_envs), fewer than one session's queries need "
+                    f"(2 × feedback.queries_per_session = {2 * fb.queries_per_session})")
+        rel(("sac.buffer_capacity", "num_envs", "rollout_length"), lambda: rows() < c.rollout_length,
+            lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer "
+                    f"than one iteration's rollout_length ({c.rollout_length})")
+        rel(("sac.utd", "rollout_length"), lambda: updates_per_iter(c) < 1,
+            lambda: f"sac.utd ({c.sac.utd}) × rollout_length ({c.rollout_length}) rounds to 0 gradient "
+                    "updates per iteration")
+        rel(("sac.log_std_min", "sac.log_std_max"), lambda: c.sac.log_std_min >= c.sac.log_std_max,
+            lambda: f"sac.log_std_min ({c.sac.log_std_min}) must be smaller than sac.log_std_max "
+                    f"({c.sac.log_std_max})")
+        rel(("pebble.knn_k", "pebble.knn_samples"), lambda: c.pebble.knn_k >= c.pebble.knn_samples,
+            lambda: f"pebble.knn_k ({c.pebble.knn_k}) must be smaller than pebble.knn_samples "
+                    f"({c.pebble.knn_samples})")
+        rel(("pebble.random_steps", "pebble.pretrain_steps", "total_env_steps"),
+            lambda: c.pebble.random_steps + c.pebble.pretrain_steps >= c.total_env_steps,
+            lambda: f"pebble.random_steps + pebble.pretrain_steps "
+                    f"({c.pebble.random_steps + c.pebble.pretrain_steps}) is not shorter than the run "
+                    f"(total_env_steps = {c.total_env_steps})")
+    schedule = ("num_envs", "rollout_length", "total_env_steps", "eval_every") + fbf(
+        "budget", "queries_per_session", "session_every") + (
+        ("feedback.first_session",) if c.learner == "ppo" else
+        ("pebble.random_steps", "pebble.pretrain_steps"))
+    if c.get("reward_source") == "learned":
+        def late():
+            last = first_session(c) + (num_sessions(c) - 1) * fb.session_every
+            return last >= num_iterations(c)
+
+        rel(schedule, late, lambda: (
+            f"the label budget needs {num_sessions(c)} sessions, the last at iteration "
+            f"{first_session(c) + (num_sessions(c) - 1) * fb.session_every}, but the run has only "
+            f"{num_iterations(c)} iterations: raise total_env_steps or queries_per_session, or lower "
+            "session_every or budget"))
     return problems
 
 
@@ -414,6 +527,28 @@ def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_co
     if problems:
         raise ConfigError("invalid overrides:\n  - " + "\n  - ".join(problems))
     return c
+
+
+def config_from_dict(d: dict) -> ml_collections.ConfigDict:
+    """A config from ``config.to_dict()`` or its JSON (lists back to tuples where the learner's
+    default has a tuple; unknown keys are kept, for ``validate`` to report)."""
+    reference = default_config(d.get("learner", "ppo")) if d.get("learner", "ppo") in LEARNERS else None
+
+    def convert(node: dict, ref):
+        out = {}
+        for k, v in node.items():
+            r = ref.get(k) if isinstance(ref, ml_collections.ConfigDict) else None
+            if isinstance(v, dict):
+                out[k] = convert(v, r)
+            elif isinstance(v, list) and (isinstance(r, tuple) or r is None):
+                out[k] = tuple(v)
+            elif isinstance(r, float) and v in ("inf", "-inf", "nan"):  # logging.to_jsonable's
+                out[k] = float(v)
+            else:
+                out[k] = v
+        return out
+
+    return ml_collections.ConfigDict(convert(d, reference))
 
 
 def flat_keys(c, prefix: str = "") -> list[str]:

@@ -4,6 +4,7 @@ import time
 
 import pytest
 
+import envs  # noqa: F401  (imported once here: the timing below is of validation alone)
 import pbrl_jax
 from pbrl_jax.cli import main
 from pbrl_jax.config import ConfigError, apply_overrides, validate

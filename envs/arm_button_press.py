@@ -25,13 +25,12 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from envs.arm_manip import ArmManipEnv, base_config, ramp, reach_reward, uniform
+from envs.arm_manip import FixtureTaskEnv, base_config, ramp, reach_reward
 
 BUTTON_TRAVEL = 0.03  # m, the joint range of the cap
-TABLE_Z = 0.0
 
 
-class ArmButtonPress(ArmManipEnv):
+class ArmButtonPress(FixtureTaskEnv):
     NAME = "arm_button_press"
     XML = "arm_button.xml"
 
@@ -54,19 +53,13 @@ class ArmButtonPress(ArmManipEnv):
         )
 
     def _task_setup(self) -> None:
-        self._fixture_mocap = self._mocap_id("fixture")
+        super()._task_setup()
         self._button_qadr = self._qadr("button")
         self._button_body = self._body_id("button")
         self._top_site = self._site_id("button_top")
         m = self._mj_model
         # Cap top height above the fixture origin with the button up (m).
         self._top_height = float(m.body_pos[self._button_body][2] + m.site_pos[self._top_site][2])
-
-    def _task_reset(self, data, key):
-        cfg = self.config
-        xy = uniform(key, cfg["fixture_low"], cfg["fixture_high"])
-        pos = jnp.concatenate([xy, jnp.full((1,), TABLE_Z)])
-        return data.replace(mocap_pos=data.mocap_pos.at[self._fixture_mocap].set(pos))
 
     def _task_object(self, data):
         return data.site_xpos[self._top_site], data.xquat[self._button_body]

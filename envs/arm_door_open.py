@@ -25,10 +25,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from envs.arm_manip import ArmManipEnv, base_config, grasp_reward, ramp, reach_reward, uniform
+from envs.arm_manip import FixtureTaskEnv, base_config, grasp_reward, ramp, reach_reward
 
 HANDLE_DIAMETER = 0.016  # m
-TABLE_Z = 0.0
 
 
 def rotate_z(v: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
@@ -37,7 +36,7 @@ def rotate_z(v: jnp.ndarray, angle: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
 
 
-class ArmDoorOpen(ArmManipEnv):
+class ArmDoorOpen(FixtureTaskEnv):
     NAME = "arm_door_open"
     XML = "arm_door.xml"
 
@@ -65,7 +64,7 @@ class ArmDoorOpen(ArmManipEnv):
         )
 
     def _task_setup(self) -> None:
-        self._fixture_mocap = self._mocap_id("fixture")
+        super()._task_setup()
         self._door_qadr = self._qadr("door")
         self._door_body = self._body_id("door")
         self._handle_site = self._site_id("handle")
@@ -73,12 +72,6 @@ class ArmDoorOpen(ArmManipEnv):
         # Handle position relative to the hinge with the door closed (m).
         self._handle_offset = jnp.asarray(
             m.body_pos[self._door_body] + m.site_pos[self._handle_site], jnp.float32)
-
-    def _task_reset(self, data, key):
-        cfg = self.config
-        xy = uniform(key, cfg["fixture_low"], cfg["fixture_high"])
-        pos = jnp.concatenate([xy, jnp.full((1,), TABLE_Z)])
-        return data.replace(mocap_pos=data.mocap_pos.at[self._fixture_mocap].set(pos))
 
     def _task_object(self, data):
         return data.site_xpos[self._handle_site], data.xquat[self._door_body]

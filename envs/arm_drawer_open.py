@@ -26,14 +26,13 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from envs.arm_manip import ArmManipEnv, base_config, grasp_reward, ramp, reach_reward, uniform
+from envs.arm_manip import FixtureTaskEnv, base_config, grasp_reward, ramp, reach_reward
 
 HANDLE_DIAMETER = 0.016  # m
-TABLE_Z = 0.0
 OPEN_DIRECTION = (0.0, -1.0, 0.0)  # the drawer joint axis (world)
 
 
-class ArmDrawerOpen(ArmManipEnv):
+class ArmDrawerOpen(FixtureTaskEnv):
     NAME = "arm_drawer_open"
     XML = "arm_drawer.xml"
 
@@ -61,7 +60,7 @@ class ArmDrawerOpen(ArmManipEnv):
         )
 
     def _task_setup(self) -> None:
-        self._fixture_mocap = self._mocap_id("fixture")
+        super()._task_setup()
         self._drawer_qadr = self._qadr("drawer")
         self._drawer_body = self._body_id("drawer")
         self._handle_site = self._site_id("handle")
@@ -69,12 +68,6 @@ class ArmDrawerOpen(ArmManipEnv):
         # Closed handle position relative to the cabinet origin (m).
         self._handle_offset = jnp.asarray(
             m.body_pos[self._drawer_body] + m.site_pos[self._handle_site], jnp.float32)
-
-    def _task_reset(self, data, key):
-        cfg = self.config
-        xy = uniform(key, cfg["fixture_low"], cfg["fixture_high"])
-        pos = jnp.concatenate([xy, jnp.full((1,), TABLE_Z)])
-        return data.replace(mocap_pos=data.mocap_pos.at[self._fixture_mocap].set(pos))
 
     def _task_object(self, data):
         return data.site_xpos[self._handle_site], data.xquat[self._drawer_body]

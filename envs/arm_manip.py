@@ -175,7 +175,7 @@ class ArmManipEnv(Env):
         mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
         parents = set(m.body_parentid[1:].tolist())
         self._fixture_bodies = np.asarray([b for b in mocap_bodies if b in parents], np.int32)
-        self._fixture_mocap = np.asarray(m.body_mocapid[self._fixture_bodies], np.int32)
+        self._fixture_body_mocap = np.asarray(m.body_mocapid[self._fixture_bodies], np.int32)
         self._init_ee = jnp.asarray(cfg["init_ee"], jnp.float32)
         if self._init_ee.shape != (_DIM,):
             raise ValueError("init_ee must have 3 entries.")
@@ -262,8 +262,8 @@ class ArmManipEnv(Env):
         model = self._mjx_model
         if self._fixture_bodies.size == 0:
             return model
-        body_pos = model.body_pos.at[self._fixture_bodies].set(data.mocap_pos[self._fixture_mocap])
-        body_quat = model.body_quat.at[self._fixture_bodies].set(data.mocap_quat[self._fixture_mocap])
+        body_pos = model.body_pos.at[self._fixture_bodies].set(data.mocap_pos[self._fixture_body_mocap])
+        body_quat = model.body_quat.at[self._fixture_bodies].set(data.mocap_quat[self._fixture_body_mocap])
         return model.replace(body_pos=body_pos, body_quat=body_quat)
 
     def reset(self, rng: jax.Array) -> State:
@@ -333,3 +333,21 @@ class ArmManipEnv(Env):
         metrics.update(diagnostics)
         metrics["success"] = metrics["success"].astype(jnp.float32)
         return reward, metrics
+
+
+FIXTURE_Z = 0.0  # m: fixtures stand on the table
+
+
+class FixtureTaskEnv(ArmManipEnv):
+    """A task around an articulated fixture (button housing, cabinet, door frame) that hangs from
+    the mocap body ``fixture``; every reset places it uniformly in ``fixture_low`` … ``fixture_high``
+    (x, y; config) on the table."""
+
+    def _task_setup(self) -> None:
+        self._fixture_mocap = self._mocap_id("fixture")
+
+    def _task_reset(self, data: mjx.Data, key: jax.Array) -> mjx.Data:
+        cfg = self.config
+        xy = uniform(key, cfg["fixture_low"], cfg["fixture_high"])
+        pos = jnp.concatenate([xy, jnp.full((1,), FIXTURE_Z)])
+        return data.replace(mocap_pos=data.mocap_pos.at[self._fixture_mocap].set(pos))

@@ -147,7 +147,7 @@ def main_sac(base, args, command: str) -> list[dict]:
         iters = args.iters or 2 * cfg.feedback.session_every
         common = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
                   "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length, "command": command}
-        for source in ("ground_truth", "learned"):
+        for source in args.reward_sources:
             cfg.reward_source = source
             base_rate = None
             for seeds in args.num_seeds:
@@ -178,6 +178,9 @@ def main(argv=None) -> int:
                    help="PPO iterations per timed call (default: 2 × session_every, so the "
                         "feedback cost is amortised at the configured rate)")
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--reward-sources", nargs="+", default=["ground_truth", "learned"],
+                   choices=["ground_truth", "learned"],
+                   help="SAC configs: which of GT-SAC (ground_truth) and PEBBLE (learned) to time")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/<device>.json)")
     args = p.parse_args(argv)
 

@@ -1,12 +1,21 @@
 """``pbrl`` command line.
 
-    pbrl train [--config FILE] [--set key=value ...] [--teacher NAME] [--out DIR]
+    pbrl train [--config FILE] [--set key=value ...] [--teacher NAME] [--out DIR] [--resume DIR]
     pbrl sweep [--config FILE] [--seeds N] [--grid key=v1,v2 ...] [--set key=value ...] [--out DIR]
+               [--resume DIR]
+    pbrl render --run DIR [--seed 0] [--out video.gif]
 
 ``sweep`` trains ``product(grid) × seeds`` runs in one compiled program and writes the results
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md``, ``curves.png``, ``config.json``,
 ``grid.json``, ``info.json``); the summary table is printed to stdout. A config file's module-level
 ``GRID`` and ``SEEDS`` are the defaults of ``--grid`` and ``--seeds``.
+
+``--resume DIR`` continues a killed train or sweep from the latest complete checkpoint in
+``DIR/checkpoints`` (written every ``checkpoint_every`` chunks and at the end), rebuilding config,
+grid and seeds from it; a ``--config`` / ``--set`` / ``--grid`` given as well must match it (host
+fields such as ``checkpoint_every`` may change). ``render`` rolls out one seed's deterministic
+policy from a run directory's final checkpoint and writes a GIF (MuJoCo envs through
+``envs.render``, with ``MUJOCO_GL=egl`` unless set).
 """
 
 from __future__ import annotations
@@ -64,6 +73,8 @@ def _literal(raw: str):
 
 
 def build_config(args) -> object:
+    if getattr(args, "resume", None) and not (args.config or args.set or args.teacher):
+        return None  # the checkpoint's
     config = load_config(args.config)
     if args.teacher:
         config.teacher = teacher_config(args.teacher)
@@ -90,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     t = sub.add_parser("train", help="train num_seeds runs of a config at once")
     _add_common(t)
     t.add_argument("--out", help="run directory (default runs/<env>-<learner>-<time>)")
+    t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
     s = sub.add_parser("sweep", help="train product(grid) × seeds runs in one compiled program "
                                      "and print the B-Pref-style table")
     _add_common(s)
@@ -99,10 +111,23 @@ def main(argv: list[str] | None = None) -> int:
                    "'teacher' (preset names), e.g. --grid teacher=oracle,mistake "
                    "reward_model.learning_rate=3e-4,1e-3 (default: the config file's GRID)")
     s.add_argument("--out", help="results directory (default runs/sweep-<env>-<learner>-<time>)")
+    s.add_argument("--resume", metavar="DIR", help="continue the sweep in DIR from its latest "
+                                                   "checkpoint (config, grid and seeds from it)")
     s.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first (multi-host: run the same "
                         "command on every host)")
+    r = sub.add_parser("render", help="GIF of one seed's deterministic policy from a run "
+                                      "directory's final checkpoint")
+    r.add_argument("--run", required=True, metavar="DIR", help="run (or sweep) directory")
+    r.add_argument("--seed", type=int, default=0, help="seed of a run directory / run id of a sweep")
+    r.add_argument("--out", help="GIF path (default DIR/seed<N>.gif)")
+    r.add_argument("--width", type=int, default=320)
+    r.add_argument("--height", type=int, default=240)
+    r.add_argument("--camera", default="front", help="MuJoCo camera name (default front)")
+    r.add_argument("--fps", type=float, default=25.0)
     args = parser.parse_args(argv)
+    if args.command == "render":
+        return _render(args)
     if getattr(args, "distributed", False):
         import jax
 
@@ -117,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
             return _sweep(args, config)
         from pbrl_jax.api import train  # imports JAX; after the cheap checks
 
-        result = train(config, progress=not args.no_progress)
+        result = train(config, progress=not args.no_progress, resume=args.resume,
+                       out_dir=args.out if args.resume else None)
     except (ConfigError, ValueError) as e:
         if not isinstance(e, ConfigError) and "teacher preset" not in str(e):
             raise
@@ -135,24 +161,52 @@ def main(argv: list[str] | None = None) -> int:
 
 def _sweep(args, config) -> int:
     module = load_module(args.config) if args.config else None
-    grid = parse_grid(args.grid) if args.grid is not None else dict(getattr(module, "GRID", {}))
-    seeds = args.seeds if args.seeds is not None else getattr(module, "SEEDS", config.num_seeds)
-    env_name = config.env if isinstance(config.env, str) else "env"
-    out_dir = config.out or os.path.join(
-        "runs", f"sweep-{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if args.resume:
+        grid = parse_grid(args.grid) if args.grid is not None else None
+        seeds, out_dir = args.seeds, args.out
+    else:
+        grid = parse_grid(args.grid) if args.grid is not None else dict(getattr(module, "GRID", {}))
+        seeds = args.seeds if args.seeds is not None else getattr(module, "SEEDS", config.num_seeds)
+        env_name = config.env if isinstance(config.env, str) else "env"
+        out_dir = config.out or os.path.join(
+            "runs", f"sweep-{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
     import jax  # after the cheap checks
 
     from pbrl_jax.sweep import sweep
 
-    results = sweep(config, seeds=seeds, grid=grid, out_dir=out_dir, progress=not args.no_progress)
+    results = sweep(config, seeds=seeds, grid=grid, out_dir=out_dir, progress=not args.no_progress,
+                    resume=args.resume)
     if jax.process_index() != 0:
         return 0
     info = results.info
+    seeds = int(results.runs["seed"].nunique())
     print(results.to_markdown())
     print(f"{info['num_runs']} runs ({len(results.runs) // seeds} grid points × {seeds} seeds) on "
           f"{info['num_devices']} × {info['device']} in {info['wall_s']:.0f} s "
           f"({info['compile_s']:.0f} s compiling), {info['env_steps_per_s']:,.0f} env steps/s "
-          f"in all → {out_dir}")
+          f"in all → {out_dir or args.resume}")
+    if info.get("checkpoints_saved"):
+        print(f"checkpoints: {info['checkpoints_saved']} saved, {info['checkpoint_bytes'] / 2**20:.1f} MiB "
+              f"each, {info['checkpoint_save_s']:.2f} s saving in all → {info['checkpoint_dir']}")
+    if info.get("diverged"):
+        print(f"{len(info['diverged'])} runs turned non-finite and were stopped: "
+              f"{[d['run'] for d in info['diverged']]} (rows flagged 'diverged')")
+    return 0
+
+
+def _render(args) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported
+    if os.environ["MUJOCO_GL"] == "egl":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    try:
+        from pbrl_jax.api import render_run
+
+        path, ret = render_run(args.run, seed=args.seed, out=args.out, width=args.width,
+                               height=args.height, camera=args.camera, fps=args.fps)
+    except ConfigError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    print(f"seed {args.seed}: ground-truth return {ret:.2f} over one episode → {path}")
     return 0
 
 

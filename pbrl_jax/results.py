@@ -45,12 +45,16 @@ class Results:
       grid key (``teacher`` holds the preset name), ``seed``, ``chunk``, ``iteration``,
       ``env_steps`` and ``labels_used`` (per run), ``eval_gt_return``, ``eval_success``,
       ``reward_acc`` (NaN in chunks without a feedback session), the learner's training metrics,
-      ``wall_s``.
+      ``wall_s``, ``diverged`` (the run turned non-finite in this chunk or earlier; later rows'
+      metrics are NaN).
     runs: one row per run: ``run``, grid values, ``seed``, ``random_gt_return``, ``random_success``
       (a uniform-random policy under the run's evaluation key).
     grid: ``{key: values}`` in product order (empty: one grid point).
     config: the base config as a dict.
-    info: device, JAX version, timings, throughput, memory estimate.
+    info: device, JAX version, timings, throughput, memory estimate; checkpoints
+      (``checkpoint_dir``, ``checkpoints_saved``, ``checkpoint_bytes`` of the last one,
+      ``checkpoint_save_s`` in all); ``diverged``: the runs that turned non-finite (run id,
+      grid values, seed, chunk, the non-finite quantities); ``resumed_from_chunk``.
     state: the final train state, leading axis = run (not saved).
     """
 
@@ -77,18 +81,24 @@ class Results:
 
     def summary(self) -> pd.DataFrame:
         """Final performance per grid point (B-Pref style): ``seeds``, ``env_steps``,
-        ``labels_used``; for GT return and success the mean, sample std (ddof=1) and the
-        half-width of the 95% Student-t confidence interval of the mean; the last reward-model
+        ``labels_used`` (when some run turned non-finite: ``diverged``, their count, and
+        every statistic over the other runs of the grid point); for GT return and success the
+        mean, sample std (ddof=1) and the half-width of the 95% Student-t confidence interval of
+        the mean; the last reward-model
         accuracy; the random-policy return. One row per grid point, in grid order."""
         final = self.final.merge(self.runs[["run", "random_gt_return"]], on="run")
+        any_diverged = "diverged" in final and bool(final["diverged"].any())
         cols = self.grid_columns
         groups = final.groupby(cols, sort=False) if cols else [((), final)]
         rows = []
         for key, g in groups:
             key = key if isinstance(key, tuple) else (key,)
-            n = len(g)
             row = dict(zip(cols, key, strict=True))
-            row.update(seeds=n, env_steps=int(g["env_steps"].iloc[0]),
+            if any_diverged:  # statistics over the runs that stayed finite
+                row["diverged"] = int(g["diverged"].sum())
+                g = g[~g["diverged"].astype(bool)]
+            n = len(g)
+            row.update(seeds=n, env_steps=int(g["env_steps"].iloc[0]) if n else 0,
                        labels_used=float(g["labels_used"].mean()))
             for col, name in SUMMARY_METRICS:
                 row[f"{name}_mean"] = float(g[col].mean())

@@ -631,8 +631,8 @@ def _divergence(run: int, runs: pd.DataFrame | None, chunk: int, it0: int, it1: 
     """The record (and message) of run ``run`` turning non-finite in ``chunk``."""
     labels = {}
     if runs is not None:
-        labels = {k: (v.item() if hasattr(v, "item") else v)
-                  for k, v in runs.set_index("run").loc[run].items()}
+        record = runs.set_index("run").loc[[run]].reset_index(drop=True).to_dict("records")[0]
+        labels = {k: (v.item() if hasattr(v, "item") else v) for k, v in record.items()}
     where = ", ".join(f"{k}={v}" for k, v in labels.items())
     message = (f"run {run} ({where or 'no grid'}) turned non-finite in chunk {chunk} (iterations "
                f"{it0}–{it1 - 1}): {', '.join(bad) or 'unknown'}; it is stopped and frozen at its "

@@ -172,12 +172,13 @@ def policy_episode(program, agent_state, key: jax.Array, length: int):
 
 
 def render_run(path: str, seed: int = 0, out: str | None = None, width: int = 320, height: int = 240,
-               camera: str | int = "front", fps: float = 25.0) -> tuple[str, float]:
+               camera: str | int = "front", fps: float = 25.0) -> tuple[str, float, int]:
     """Roll out run ``seed``'s deterministic policy from the run's latest checkpoint for one
     episode and write it as a GIF (default ``<path>/seed<seed>.gif``). MuJoCo envs are drawn by
     ``envs.render`` (an offscreen GL backend: ``MUJOCO_GL=egl`` before mujoco is imported);
     envs without a MuJoCo model whose ``pipeline_state`` has ``pos`` and ``goal`` (point_mass)
-    are drawn as a 2-D top view. Returns (GIF path, ground-truth return of the episode)."""
+    are drawn as a 2-D top view. Returns (GIF path, ground-truth return of the episode, number
+    of frames: the reset state and one per step; the GIF merges identical consecutive frames)."""
     import envs
 
     config, program, state = load_run_state(path, seed)
@@ -190,7 +191,7 @@ def render_run(path: str, seed: int = 0, out: str | None = None, width: int = 32
         frames = draw_planar(states.pipeline_state, width, height)
     out = out or os.path.join(checkpoint.run_directory(path), f"seed{seed}.gif")
     envs.save_video(frames, out, fps=fps)
-    return out, ret
+    return out, ret, len(frames)
 
 
 def draw_planar(pipeline_state, width: int, height: int) -> np.ndarray:

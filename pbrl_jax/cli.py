@@ -201,12 +201,12 @@ def _render(args) -> int:
     try:
         from pbrl_jax.api import render_run
 
-        path, ret = render_run(args.run, seed=args.seed, out=args.out, width=args.width,
+        path, ret, frames = render_run(args.run, seed=args.seed, out=args.out, width=args.width,
                                height=args.height, camera=args.camera, fps=args.fps)
     except ConfigError as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
-    print(f"seed {args.seed}: ground-truth return {ret:.2f} over one episode → {path}")
+    print(f"seed {args.seed}: ground-truth return {ret:.2f} over one episode, {frames} frames → {path}")
     return 0
 
 

@@ -1,0 +1,167 @@
+"""Checkpoints and exact resume: a run SIGKILLed after its first checkpoint and resumed ends
+with the uninterrupted run's metrics and state, bit for bit (CPU); resuming refuses a changed
+config; ``pbrl train --resume`` and ``pbrl render`` work from the run directory.
+
+One compiled tiny program (2 runs) serves this module: the killed run compiles its own in a
+subprocess, started first so the two compiles overlap."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import tiny_config
+
+import pbrl_jax
+from pbrl_jax import checkpoint
+from pbrl_jax.cli import main
+from pbrl_jax.config import ConfigError
+
+TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(TESTS_DIR)
+
+# The child trains the tiny config with a checkpoint after every chunk and, once the first is
+# complete on disk, blocks — so the SIGKILL lands mid-run, between chunks 1 and 2, every time.
+KILLED = """
+import sys, time
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_platforms", "cpu")
+from conftest import tiny_config
+import pbrl_jax
+from pbrl_jax import checkpoint
+
+save = checkpoint.Checkpointer.save
+def save_then_block(self, chunk, *args, **kwargs):
+    save(self, chunk, *args, **kwargs)
+    self.manager.wait_until_finished()
+    print("SAVED", chunk, flush=True)
+    if chunk == 1:
+        time.sleep(600)
+checkpoint.Checkpointer.save = save_then_block
+config = tiny_config()
+config.checkpoint_every = 1
+pbrl_jax.train(config, out_dir={out!r}, progress=False)
+"""
+
+
+def checkpointed_config():
+    c = tiny_config()
+    c.checkpoint_every = 1
+    return c
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory):
+    """(run dir, log) of a ``pbrl_jax.train`` subprocess SIGKILLed after its first checkpoint."""
+    tmp = tmp_path_factory.mktemp("killed")
+    out, log = tmp / "run", tmp / "log.txt"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    with open(log, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-c", KILLED.format(tests=TESTS_DIR, out=str(out))],
+                                cwd=REPO, env=env, stdout=f, stderr=subprocess.STDOUT)
+    yield proc, out, log
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, killed):
+    """The uninterrupted run (in process, compiled while the child compiles)."""
+    out = tmp_path_factory.mktemp("reference") / "run"
+    return pbrl_jax.train(checkpointed_config(), out_dir=str(out), progress=False)
+
+
+def wait_and_kill(killed):
+    proc, out, log = killed
+    deadline = time.time() + 300
+    while "SAVED 1" not in log.read_text():
+        assert proc.poll() is None, log.read_text()[-3000:]
+        assert time.time() < deadline, "no checkpoint after 300 s: " + log.read_text()[-3000:]
+        time.sleep(0.2)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    return out
+
+
+def assert_same_state(a, b):
+    leaves_a, leaves_b = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(leaves_a) == len(leaves_b)
+    for i, (x, y) in enumerate(zip(leaves_a, leaves_b, strict=True)):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape, i
+        assert np.array_equal(x, y, equal_nan=True), f"state leaf {i} differs"
+
+
+def test_killed_run_resumes_bitwise(reference, killed, tmp_path):
+    out = wait_and_kill(killed)
+    assert checkpoint.latest_step(str(out)) == 1  # the kill left chunk 1 as the latest
+    cli_copy = tmp_path / "cli"
+    shutil.copytree(out, cli_copy)
+
+    resumed = pbrl_jax.resume(str(out), progress=False)
+    assert resumed.summary["resumed_from_chunk"] == 1 and resumed.summary["compile_s"] < 5.0
+    metrics = lambda df: df.drop(columns="wall_s").reset_index(drop=True)
+    pd.testing.assert_frame_equal(metrics(resumed.metrics), metrics(reference.metrics), check_exact=True)
+    assert_same_state(resumed.state, reference.state)
+    # the final checkpoints agree too, and the CLI resume of the same killed run
+    assert checkpoint.latest_step(str(out)) == 2
+    assert main(["train", "--resume", str(cli_copy), "--no-progress"]) == 0
+    pd.testing.assert_frame_equal(metrics(pd.read_csv(cli_copy / "metrics.csv")),
+                                  metrics(pd.read_csv(out / "metrics.csv")), check_exact=True)
+    summary = json.loads((cli_copy / "summary.json").read_text())
+    assert summary["final_gt_return"] == reference.summary["final_gt_return"]
+
+
+def test_checkpoint_info_and_retention(reference):
+    s = reference.summary
+    assert s["checkpoints_saved"] == 2 and s["checkpoint_bytes"] > 0 and s["checkpoint_save_s"] >= 0
+    steps = sorted(int(d) for d in os.listdir(s["checkpoint_dir"]) if d.isdigit())
+    assert steps == [1, 2]  # keep_checkpoints = 2
+    meta = checkpoint.read_meta(reference.out_dir)
+    assert meta["kind"] == "train" and meta["chunk"] == 2 and meta["num_runs"] == 2
+    assert meta["config"]["feedback"]["budget"] == 12
+
+
+def test_resume_refuses_a_changed_config(reference, tmp_path):
+    changed = checkpointed_config()
+    changed.num_envs = 16
+    changed.teacher.eps_mistake = 0.2
+    with pytest.raises(ConfigError, match=r"num_envs \(static\): 16, checkpoint has 8") as e:
+        pbrl_jax.train(changed, resume=reference.out_dir, progress=False)
+    assert "teacher.eps_mistake" in str(e.value)
+    with pytest.raises(ConfigError, match="holds a 'train' checkpoint"):
+        pbrl_jax.sweep(resume=reference.out_dir, progress=False)
+    with pytest.raises(ConfigError, match="no complete checkpoint"):
+        pbrl_jax.train(resume=str(tmp_path), progress=False)
+    # a host-only field may change: resuming a finished run with another checkpoint_every
+    same = checkpointed_config()
+    same.checkpoint_every = 0
+    done = pbrl_jax.train(same, resume=reference.out_dir, out_dir=str(tmp_path / "again"), progress=False)
+    pd.testing.assert_frame_equal(done.metrics.drop(columns="wall_s"),
+                                  reference.metrics.drop(columns="wall_s"), check_exact=True)
+
+
+def test_render_writes_a_gif(reference, tmp_path, capsys):
+    """point_mass has no MuJoCo model: drawn as a 2-D top view (no GL needed); MuJoCo envs go
+    through envs.render, tested in test_env_render.py."""
+    from PIL import Image
+
+    gif = tmp_path / "policy.gif"
+    assert main(["render", "--run", reference.out_dir, "--seed", "1", "--out", str(gif),
+                 "--width", "48", "--height", "48"]) == 0
+    assert "21 frames" in capsys.readouterr().out  # the reset state + 20 steps
+    with Image.open(gif) as im:  # (an untrained policy barely moves: PIL merges equal frames)
+        assert im.n_frames >= 1 and im.size == (48, 48)
+    assert main(["render", "--run", reference.out_dir, "--seed", "5"]) == 2
+    assert "holds runs 0 … 1" in capsys.readouterr().err

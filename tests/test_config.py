@@ -68,3 +68,106 @@ def test_cli_reports_bad_input_with_exit_code_2(capsys):
     assert "choose one of" in capsys.readouterr().err
     assert main(["train", "--teacher", "grumpy"]) == 2
     assert main(["train", "--config", "/no/such/file.py"]) == 2
+
+
+def changed(learner, **changes):
+    """``default_config(learner)`` with ``changes`` (``a__b`` = field ``a.b``) set as a config
+    file would: on an unlocked dict, so unknown keys and wrong types get through to validate."""
+    d = pbrl_jax.default_config(learner).to_dict()
+    for key, value in changes.items():
+        node, parts = d, key.split("__")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    import ml_collections
+
+    return ml_collections.ConfigDict(d)
+
+
+# (learner, changes, what the message must say) — each names the field at fault
+BAD = [
+    ("ppo", {"feedback__budgte": 100},
+     "unknown config key 'feedback.budgte' for learner 'ppo'; did you mean 'feedback.budget'"),
+    ("ppo", {"sac": {"utd": 4.0}}, "unknown config key 'sac.utd' for learner 'ppo'"),
+    ("sac", {"ppo": {"epochs": 4}}, "unknown config key 'ppo.epochs' for learner 'sac'"),
+    ("sac", {"sac__actr_lr": 1e-3}, "did you mean 'sac.actor_lr'"),
+    ("ppo", {"num_envs": "64"}, "num_envs must be an integer, got str '64'"),
+    ("ppo", {"num_envs": 8.0}, "num_envs must be an integer, got float 8.0"),
+    ("ppo", {"ppo__learning_rate": "fast"}, "ppo.learning_rate must be a number, got str"),
+    ("ppo", {"ppo__hidden": (64, 0)}, "ppo.hidden must be a non-empty tuple of positive integers"),
+    ("sac", {"sac__hidden": ()}, "sac.hidden must be a non-empty tuple of positive integers"),
+    ("sac", {"pebble__reset_critic": 1}, "pebble.reset_critic must be a bool, got int 1"),
+    ("ppo", {"num_seeds": 0}, "num_seeds must be a positive number"),
+    ("ppo", {"eval_every": -1}, "eval_every must be a positive number"),
+    ("ppo", {"ppo__learning_rate": float("nan")}, "ppo.learning_rate must be a positive number, got nan"),
+    ("ppo", {"reward_model__learning_rate": 0.0}, "reward_model.learning_rate must be a positive number"),
+    ("ppo", {"ppo__max_grad_norm": 0.0}, "ppo.max_grad_norm must be a positive number"),
+    ("ppo", {"ppo__gamma": 1.5}, "ppo.gamma must be in [0, 1]"),
+    ("ppo", {"ppo__gae_lambda": -0.1}, "ppo.gae_lambda must be in [0, 1]"),
+    ("ppo", {"ppo__value_coef": -1.0}, "ppo.value_coef must be ≥ 0"),
+    ("sac", {"sac__tau": 1.5}, "sac.tau must be in [0, 1]"),
+    ("sac", {"sac__gamma": 2.0}, "sac.gamma must be in [0, 1]"),
+    ("sac", {"teacher__eps_mistake": -0.1}, "teacher.eps_mistake must be in [0, 1]"),
+    ("ppo", {"teacher__eps_skip": -0.5}, "teacher.eps_skip must be ≥ 0"),
+    ("sac", {"teacher__beta": float("nan")}, "teacher.beta must be a number"),
+    ("sac", {"pebble__random_steps": 10.5}, "pebble.random_steps must be an integer, got float 10.5"),
+    ("sac", {"sac__activation": "swish"}, "sac.activation must be one of"),
+    ("ppo", {"on_nan": "ignore"}, "on_nan must be one of ('stop_run', 'stop_sweep')"),
+    ("ppo", {"checkpoint_every": -1}, "checkpoint_every must be an integer ≥ 0"),
+    ("sac", {"keep_checkpoints": 0}, "keep_checkpoints must be a positive number"),
+    ("ppo", {"feedback__pool_capacity": 50},
+     "feedback.pool_capacity (50) holds fewer segments than one session"),
+    ("ppo", {"feedback__segments_per_iter": 2000, "feedback__pool_capacity": 1024},
+     "feedback.segments_per_iter (2000) is larger than feedback.pool_capacity (1024)"),
+    ("ppo", {"ppo__num_minibatches": 7}, "must be divisible by ppo.num_minibatches (7)"),
+    ("ppo", {"feedback__segment_length": 60},
+     "feedback.segment_length (60) is longer than rollout_length (50)"),
+    ("sac", {"feedback__segment_length": 150},
+     "feedback.segment_length (150) is longer than episode_length (100)"),
+    ("sac", {"sac__buffer_capacity": 1600},
+     "sac.buffer_capacity (1600) holds 100 steps per env, fewer than feedback.query_window (500)"),
+    ("sac", {"feedback__query_window": 20}, "feedback.query_window (20) is shorter than one segment"),
+    ("sac", {"num_envs": 1, "feedback__query_window": 30, "feedback__segment_length": 25},
+     "the query window holds 6 distinct segments"),
+    ("sac", {"sac__utd": 0.01}, "rounds to 0 gradient updates per iteration"),
+    ("sac", {"sac__log_std_min": 3.0}, "sac.log_std_min (3.0) must be smaller than sac.log_std_max (2.0)"),
+    ("sac", {"pebble__knn_k": 2000}, "pebble.knn_k (2000) must be smaller than pebble.knn_samples (1024)"),
+    ("sac", {"pebble__pretrain_steps": 200_000}, "is not shorter than the run (total_env_steps = 100000)"),
+    ("sac", {"feedback__budget": 40_000}, "the label budget needs 1000 sessions"),
+    ("ppo", {"feedback__budget": 30},
+     "feedback.budget (30) is smaller than feedback.queries_per_session (40)"),
+]
+
+
+@pytest.mark.parametrize("learner, changes, needle", BAD, ids=[f"{b[0]}-{i}" for i, b in enumerate(BAD)])
+def test_bad_configs_name_the_field_without_compiling(learner, changes, needle):
+    config = changed(learner, **changes)
+    t = time.time()
+    with pytest.raises(ConfigError) as e:
+        validate(config)
+    assert time.time() - t < 1.0  # no tracing, no compile
+    assert needle in str(e.value), str(e.value)
+
+
+def test_relations_are_checked_alongside_basic_problems():
+    """A bad size elsewhere does not hide a relation between fields that are fine."""
+    with pytest.raises(ConfigError) as e:
+        validate(changed("ppo", num_seeds=0, feedback__segment_length=60, ppo__hidden=(0,)))
+    msg = str(e.value)
+    assert "num_seeds" in msg and "ppo.hidden" in msg and "segment_length (60) is longer" in msg
+    # a missing key (a config built from scratch) is named
+    c = pbrl_jax.default_config()
+    del c.feedback["query_method"]
+    with pytest.raises(ConfigError, match="config key 'feedback.query_method' is missing"):
+        validate(c)
+
+
+def test_every_shipped_config_validates():
+    import glob
+    import os
+
+    from pbrl_jax.cli import load_module
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for path in sorted(glob.glob(os.path.join(root, "configs", "*.py"))):
+        validate(load_module(path).get_config())

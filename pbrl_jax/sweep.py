@@ -39,6 +39,18 @@ the config minus its traced fields, seed and seed count, plus the env, padded ru
 devices. A later sweep or ``train`` of the same static config — other grid values, other
 teachers — runs without compiling (``Results.info["compile_s"]`` ≈ 0); ``clear_cache()`` forgets.
 
+**Checkpoints and resume.** With an output directory, the state of every run (all of the
+program's state pytree), hparams, keys, metrics rows and random baseline are saved with orbax
+to ``out_dir/checkpoints`` every ``config.checkpoint_every`` chunks (0, the default: only at
+the end) and after the last chunk, keeping ``config.keep_checkpoints``; ``sweep(resume=DIR)`` /
+``train(resume=DIR)`` / ``pbrl_jax.resume(DIR)`` continue from the latest complete one, bit for
+bit (``run_batch``). ``Results.info`` reports ``checkpoint_bytes`` and ``checkpoint_save_s``.
+
+**NaN guard.** Each compiled chunk checks, per run, that the agent and reward-model states and
+the chunk's metrics are finite (``guarded_chunk``); a run that fails is frozen at its last
+finite state, reported, and flagged ``diverged`` in the metrics (``config.on_nan``:
+``"stop_run"`` goes on with the other runs, ``"stop_sweep"`` stops after that chunk).
+
 **Memory guard.** Before compiling, the vmapped train state (``jax.eval_shape``, no FLOPs) must
 fit one device's ``memory_stats()["bytes_limit"]``; after compiling (ahead of time, so nothing is
 allocated yet), XLA's ``memory_analysis()`` of each program — arguments + outputs − donated

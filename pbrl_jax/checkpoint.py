@@ -52,8 +52,13 @@ def _manager(out_dir: str, keep: int | None = None, read_only: bool = False):
 
     # Readers open the directory without creating it and without async writes (orbax's
     # read_only mode only adds log noise).
+    # Multi-host: the state is gathered to every process and only process 0 writes (untested
+    # beyond one process), so orbax must not wait for the others at its barriers.
+    multi = ({"multiprocessing_options": ocp.options.MultiprocessingOptions(
+        primary_host=jax.process_index(), active_processes={jax.process_index()})}
+        if jax.process_count() > 1 else {})
     options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=not read_only,
-                                           enable_async_checkpointing=not read_only)
+                                           enable_async_checkpointing=not read_only, **multi)
     return ocp.CheckpointManager(directory(out_dir), options=options, item_names=ITEMS)
 
 

@@ -165,3 +165,23 @@ def test_render_writes_a_gif(reference, tmp_path, capsys):
         assert im.n_frames >= 1 and im.size == (48, 48)
     assert main(["render", "--run", reference.out_dir, "--seed", "5"]) == 2
     assert "holds runs 0 … 1" in capsys.readouterr().err
+
+
+def test_cli_sweep_resume(reference, tmp_path, capsys):
+    """A 2-run sweep (the same compiled program) cut back to its chunk-1 checkpoint and resumed
+    with ``pbrl sweep --resume`` rewrites the same results."""
+    out = tmp_path / "sweep"
+    config = checkpointed_config()
+    full = pbrl_jax.sweep(config, seeds=1, grid={"teacher": ["oracle", "mistake"]}, out_dir=str(out),
+                          progress=False)
+    assert full.info["checkpoints_saved"] == 2 and full.info["compile_s"] < 5.0
+    shutil.rmtree(out / "checkpoints" / "2")
+    assert main(["sweep", "--resume", str(out), "--no-progress"]) == 0
+    assert "checkpoints: 1 saved" in capsys.readouterr().out
+    resumed = pbrl_jax.results.Results.load(str(out))
+    assert resumed.info["resumed_from_chunk"] == 1
+    drop = lambda df: df.drop(columns="wall_s")
+    pd.testing.assert_frame_equal(drop(resumed.metrics), drop(full.metrics), check_dtype=False,
+                                  check_exact=True)
+    assert main(["sweep", "--resume", str(out), "--grid", "teacher=oracle,skip"]) == 2
+    assert "grid" in capsys.readouterr().err

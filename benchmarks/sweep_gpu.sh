@@ -33,6 +33,7 @@ record = {
     "env_steps_per_s_incl_compile": info["num_runs"] * info["env_steps_per_run"] / info["wall_s"],
     "bytes_limit_per_device": info["bytes_limit_per_device"],
     "program_bytes_per_device": info["program_bytes_per_device"],
+    "checkpoint_bytes": info.get("checkpoint_bytes"), "checkpoint_save_s": info.get("checkpoint_save_s"),
     "command": command,
 }
 with open(os.path.join(out, "sweep_gpu.json"), "w") as f:

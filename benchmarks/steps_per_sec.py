@@ -68,7 +68,9 @@ def bench_raw(env, num_envs: int, steps: int, repeats: int) -> dict:
     return {"mode": "raw", "env_steps": num_envs * steps, "wall_s": best, "compile_s": first - best}
 
 
-def bench_train(config, num_seeds: int, iters: int, repeats: int) -> dict:
+def iterations_program(config, num_seeds: int, iters: int, loss: str):
+    """(program, state, hparams, jitted fn) running ``iters`` iterations of ``num_seeds``
+    vmapped seeds from iteration ``it0`` (unbatched); returns env steps and the mean ``loss``."""
     program = pbrl_jax.make_train(config)
     hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_seeds,) + x.shape), hparams_from_config(config))
     keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
@@ -77,9 +79,13 @@ def bench_train(config, num_seeds: int, iters: int, repeats: int) -> dict:
     def iterate(ts, hp, it0):
         its = it0 + jnp.arange(iters, dtype=jnp.int32)
         ts, m = jax.lax.scan(lambda s, it: program.iteration(s, hp, it), ts, its)
-        return ts.env_steps, m["policy_loss"].mean()
+        return ts.env_steps, m[loss].mean()
 
-    run = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+    return program, state, hp, jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+
+
+def bench_train(config, num_seeds: int, iters: int, repeats: int) -> dict:
+    program, state, hp, run = iterations_program(config, num_seeds, iters, "policy_loss")
     first, best = best_time(run, (state, hp, jnp.int32(0)), repeats)
     fb = config.feedback
     sessions = sum(1 for it in range(iters) if it >= fb.first_session and
@@ -102,17 +108,7 @@ def tree_bytes(tree) -> int:
 
 def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
     """Iterations from the end of pre-training (the first session included) for num_seeds."""
-    program = pbrl_jax.make_train(config)
-    hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_seeds,) + x.shape), hparams_from_config(config))
-    keys = jax.random.split(jax.random.PRNGKey(0), num_seeds)
-    state = jax.jit(jax.vmap(program.init))(keys, hp)
-
-    def iterate(ts, hp, it0):
-        its = it0 + jnp.arange(iters, dtype=jnp.int32)
-        ts, m = jax.lax.scan(lambda s, it: program.iteration(s, hp, it), ts, its)
-        return ts.env_steps, m["critic_loss"].mean()
-
-    run = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+    program, state, hp, run = iterations_program(config, num_seeds, iters, "critic_loss")
     it0 = jnp.int32(program.pretrain_end)
     t = time.perf_counter()
     compiled = run.lower(state, hp, it0).compile()

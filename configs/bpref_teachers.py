@@ -21,23 +21,17 @@ Teacher fields are traced, so the teacher axis costs no recompile; GRID and SEED
 defaults of `pbrl sweep` for this file.
 """
 
-import importlib.util
 import os
+
+from pbrl_jax.cli import load_config
 
 GRID = {"teacher": ["oracle", "stochastic", "myopic", "mistake", "skip", "equal"]}
 SEEDS = 8
 
 
-def _gpu_base():
-    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_prefppo_gpu.py")
-    spec = importlib.util.spec_from_file_location("arm_reach_prefppo_gpu", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config()
-
-
 def get_config():
-    c = _gpu_base()  # locked: fields can change, none can be added
+    # locked: fields can change, none can be added
+    c = load_config(os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_prefppo_gpu.py"))
     c.num_seeds = SEEDS  # what `pbrl train` would use; the sweep takes SEEDS per grid point
     c.num_envs = 1024
     c.rollout_length = 50

@@ -7,18 +7,15 @@ at 4 updates per env step) in ONE compiled program:
 Teacher fields are traced, so the teacher axis costs no recompile; GRID and SEEDS are the
 defaults of `pbrl sweep` for this file."""
 
-import importlib.util
 import os
+
+from pbrl_jax.cli import load_config
 
 GRID = {"teacher": ["oracle", "stochastic", "myopic", "mistake", "skip", "equal"]}
 SEEDS = 8
 
 
 def get_config():
-    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_pebble_gpu.py")
-    spec = importlib.util.spec_from_file_location("arm_reach_pebble_gpu", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    c = module.get_config()
+    c = load_config(os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_pebble_gpu.py"))
     c.num_seeds = SEEDS
     return c

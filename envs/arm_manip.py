@@ -82,7 +82,6 @@ FINGER_OPEN = 0.04
 FINGER_CLOSED = -0.01
 # Pad gap with the gripper fully open (m): both fingers at FINGER_OPEN.
 MAX_OPENING = 2 * FINGER_OPEN
-IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 
 # Observation layout (see the module docstring).
 OBS_QPOS = slice(0, 5)

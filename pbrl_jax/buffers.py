@@ -7,6 +7,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from pbrl_jax.reward_model import step_features
+
 
 @struct.dataclass
 class SegmentPool:
@@ -146,5 +148,5 @@ class ReplayBuffer:
         valid = ok[last, env_idx]
         seg_rows = rows[last[:, None] + horizon - 1 - jnp.arange(horizon)]  # [K, H], time order
         e = env_idx[:, None]
-        x = jnp.concatenate([self.obs[seg_rows, e], self.action[seg_rows, e]], axis=-1)
+        x = step_features(self.obs[seg_rows, e], self.action[seg_rows, e])
         return x, self.gt_reward[seg_rows, e], valid

@@ -359,8 +359,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"invalid config:\n  - learner must be one of {LEARNERS}, got {c.get('learner')!r}")
     lr = c.learner
     problems, bad = key_problems(c)
-    host = dict(checkpoint_every=0, keep_checkpoints=2, on_nan="stop_run")
-    get = lambda name: host[name] if name in host and name not in flat_keys(c) else _get(c, name)
+    host = ml_collections.ConfigDict()
+    add_host_fields(host)  # the defaults stand in for host fields an older config lacks
+    given = set(flat_keys(c))
+    get = lambda name: host[name] if name in host and name not in given else _get(c, name)
 
     def check(name: str, ok, message: str) -> None:
         if name in bad:

@@ -14,17 +14,26 @@ import jax.numpy as jnp
 import ml_collections
 
 from pbrl_jax import rollout
+from pbrl_jax.feedback import FeedbackState, Segments
 
 
 class Program:
     """What every learner's program shares: evaluation, chunks and the whole run.
 
-    A subclass sets ``config``, ``env``, ``act_dim``, ``agent`` (with ``mean_action(state, obs)``)
-    and ``num_chunks``, and defines ``init(key, hp)`` and ``iteration(state, hp, it)``; its state
-    has ``key``, ``agent``, ``labels_used`` and ``env_steps`` fields.
+    A subclass sets ``config``, ``env``, ``act_dim``, ``agent`` (with ``mean_action(state, obs)``),
+    ``fb`` (a ``feedback.Feedback``) and ``num_chunks``, and defines ``init(key, hp)`` and
+    ``iteration(state, hp, it)``; its state has ``key``, ``agent``, ``reward``, ``prefs``,
+    ``labels_used`` and ``env_steps`` fields.
     """
 
     sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc")
+
+    def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
+        """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
+        state's reward model, preference buffer and label count."""
+        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
+        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
+        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
         """Deterministic (mean-action) policy; ground-truth return and final-step success."""

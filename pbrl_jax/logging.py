@@ -31,17 +31,6 @@ def write_json(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
-def chunk_rows(metrics: dict[str, np.ndarray], chunk: int, iteration: int, wall_s: float) -> list[dict]:
-    """One row per seed from a chunk's metrics (each ``[num_seeds]``)."""
-    num_seeds = len(next(iter(metrics.values())))
-    rows = []
-    for s in range(num_seeds):
-        row = {"chunk": chunk, "iteration": iteration, "seed": s, "wall_s": round(wall_s, 3)}
-        row.update({k: float(v[s]) for k, v in metrics.items()})
-        rows.append(row)
-    return rows
-
-
 def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
                 title: str = "", columns: Sequence[str] = ("eval_gt_return", "eval_success")) -> None:
     """Mean ± std across seeds of each column against env steps; one panel per column."""

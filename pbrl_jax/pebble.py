@@ -32,10 +32,9 @@ from pbrl_jax import exploration, rollout
 from pbrl_jax.agents.sac import SAC, Batch, SACState
 from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
 from pbrl_jax.config import PEBBLEHParams, num_iterations, num_sessions, pebble_phases, updates_per_iter
-from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.learners import Program
-from pbrl_jax.prefppo import step_features
-from pbrl_jax.reward_model import RewardModel, RewardModelState
+from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
 
 @struct.dataclass
@@ -125,7 +124,7 @@ class Train(Program):
         def step(carry, k):
             agent, stats = carry
             key_batch, key_update = jax.random.split(k)
-            batch, stats = self.sample_batch(ts.replace(agent=agent), hp, key_batch, it, stats)
+            batch, stats = self.sample_batch(ts, hp, key_batch, it, stats)  # reads buffer, reward
             agent, m = self.agent.update(agent, hp.sac, batch, key_update)
             return (agent, stats), {**m, "batch_reward": batch.reward.mean()}
 
@@ -144,9 +143,7 @@ class Train(Program):
     def feedback(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, session: jax.Array):
         key_seg, key_session = jax.random.split(key)
         segs = self.recent_segments(ts, key_seg)
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key_session, session)
-        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+        return self.session(ts, hp, key_session, session, segs)
 
     # --- one iteration ---------------------------------------------------------------------
     def iteration(self, ts: TrainState, hp: PEBBLEHParams, it: jax.Array):

@@ -30,9 +30,9 @@ from pbrl_jax import rollout
 from pbrl_jax.agents.ppo import PPO, PPOState
 from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
 from pbrl_jax.config import HParams, num_iterations, num_sessions
-from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.learners import Program
-from pbrl_jax.reward_model import RewardModel, RewardModelState
+from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
 
 @struct.dataclass
@@ -45,11 +45,6 @@ class TrainState:
     prefs: PreferenceBuffer
     labels_used: jax.Array  # int32: queries asked so far (skipped ones included)
     env_steps: jax.Array  # int32
-
-
-def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
-    """Reward-model input of a step: obs ⊕ action."""
-    return jnp.concatenate([obs, action], axis=-1)
 
 
 def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int):
@@ -110,9 +105,7 @@ class Train(Program):
         """One feedback session on the recent-segment pool (``feedback.Feedback.session``)."""
         pool = ts.pool
         segs = Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
-        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+        return self.session(ts, hp, key, session, segs)
 
     # --- one PPO iteration -----------------------------------------------------------------
     def iteration(self, ts: TrainState, hp: HParams, it: jax.Array):

@@ -30,6 +30,11 @@ from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 _STD_FLOOR = 1e-3  # keeps constant features (std 0) finite after standardising
 
 
+def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Reward-model input of a step: obs ⊕ action (``[..., o + a]``)."""
+    return jnp.concatenate([obs, action], axis=-1)
+
+
 class RewardModelState(NamedTuple):
     params: Any  # member params, every leaf [E, ...]
     opt_state: Any  # optax state of the stacked params

@@ -340,7 +340,6 @@ class Compiled:
     """The four sharded, compiled programs of one static config at one padded run count."""
 
     program: Any  # the learner's program (``learners.make_train``)
-    mesh: Mesh
     init: Any  # (key_init [R], hp [R]) -> state [R]
     evaluate: Any  # (state [R], key [R]) -> eval metrics [R]
     chunk: Any  # (state [R] (donated), hp [R], active [R], it0 scalar int32)
@@ -348,7 +347,6 @@ class Compiled:
     evaluate_random: Any  # (key [R]) -> random-policy eval metrics [R]
     state_bytes: int  # per device, of the train state (eval_shape)
     program_bytes: dict[str, int]  # per device, XLA's memory_analysis of each program
-    compile_s: float
 
 
 _CACHE: collections.OrderedDict = collections.OrderedDict()
@@ -415,7 +413,6 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
     state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state_shape)) // len(devices)
     check_memory({"train state (before compiling)": state_bytes}, num_padded)
 
-    t0 = time.time()
     it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=NamedSharding(mesh, P()))
     active = jax.ShapeDtypeStruct((num_padded,), jnp.bool_, sharding=runs_sharding)
     lowered = {"chunk": chunk.lower(state_shape, hp, active, it0), "init": init.lower(keys, hp),
@@ -426,8 +423,7 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
         compiled = {k: f.result() for k, f in futures.items()}
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
-    out = Compiled(program=program, mesh=mesh, state_bytes=int(state_bytes), program_bytes=estimates,
-                   compile_s=time.time() - t0, **compiled)
+    out = Compiled(program=program, state_bytes=int(state_bytes), program_bytes=estimates, **compiled)
     _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -570,11 +566,12 @@ def run_batch(config: ml_collections.ConfigDict, env: Any, hps: Any, keys: np.nd
     bar = _progress(program.num_chunks, progress, desc)
     if bar is not None and start:
         bar.update(start)
-    t_train, stopped = time.time(), False
+    t_train, stopped, chunks_run = time.time(), False, 0
     for i in range(start, program.num_chunks):
+        chunks_run += 1
         it0 = i * config.eval_every
         state, m, flags = cp.chunk(state, hp, _global(active, runs_sharding), np.int32(it0))
-        m, flags = _fetch(m), _fetch(flags)
+        m, flags = _fetch((m, flags))  # the one host sync of the chunk
         chunk_rows = _rows(m, num_runs, i + 1, it0 + config.eval_every, time.time() - t_start)
         ok = np.all([np.asarray(flags[f]) for f in FINITE_FLAGS], axis=0)[:num_runs]
         for r in np.flatnonzero(~ok & active[:num_runs]):
@@ -626,8 +623,8 @@ def run_batch(config: ml_collections.ConfigDict, env: Any, hps: Any, keys: np.nd
         "compile_s": round(compile_s, 2),  # ~0 when the compiled programs came from the cache
         "train_s": round(train_s, 2), "wall_s": round(wall_s, 2),
         "runs_per_s": num_runs / wall_s,
-        "env_steps_per_s": num_runs * env_steps * (program.num_chunks - start) / program.num_chunks
-        / max(train_s, 1e-9),  # aggregate, compile excluded (this process's chunks only)
+        "env_steps_per_s": num_runs * program.env_steps_per_iter * config.eval_every * chunks_run
+        / max(train_s, 1e-9),  # aggregate over the chunks this process ran, compile excluded
         "state_bytes_per_device": cp.state_bytes, "program_bytes_per_device": cp.program_bytes,
         "bytes_limit_per_device": device_memory_limit(),
         "resumed_from_chunk": start if resume_from is not None else None,

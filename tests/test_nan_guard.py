@@ -38,6 +38,10 @@ def test_a_diverging_run_is_stopped_and_the_other_kept(clean, tmp_path, capsys):
     m = results.metrics
     assert list(m[m["run"] == 1]["diverged"]) == [False, True, True]
     assert not m[m["run"] == 0]["diverged"].any()
+    # after the chunk it diverged in, a frozen run reports no metrics, only the flag
+    frozen_rows = m[(m["run"] == 1) & (m["chunk"] > d["chunk"])]
+    assert len(frozen_rows)
+    assert frozen_rows[["eval_gt_return", "eval_success", "policy_loss"]].isna().all().all()
     # run 0 is untouched by its neighbour: the same numbers as a clean single run of seed 0
     ours = m[m["run"] == 0].drop(columns=["run", "ppo.learning_rate", "seed", "wall_s"])
     ref = clean.metrics[clean.metrics["seed"] == 0].drop(columns=["seed", "wall_s"])

@@ -15,7 +15,7 @@ from pbrl_jax import exploration
 from pbrl_jax.agents.sac import SAC, SACHParams
 from pbrl_jax.buffers import ReplayBuffer
 from pbrl_jax.config import ConfigError, apply_overrides, hparams_from_config
-from pbrl_jax.prefppo import step_features
+from pbrl_jax.reward_model import step_features
 
 
 class TinyPebble:

@@ -117,8 +117,10 @@ def test_a_sweep_row_is_reproduced_by_train(tiny, swept, tmp_path):
     config.update(tiny.config.to_dict())
     config.teacher = pbrl_jax.config.teacher_config("mistake")
     config.num_seeds = 4
-    run = pbrl_jax.train(config, out_dir=str(tmp_path / "run"), progress=False)
-    assert run.summary["compile_s"] < 5.0, "the sweep's compiled programs were not reused"
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        run = pbrl_jax.train(config, out_dir=str(tmp_path / "run"), progress=False)
+    assert traces.count == 0, "the sweep's compiled programs were not reused"
     for s in range(SEEDS):
         single = run.metrics[run.metrics["seed"] == s].sort_values("chunk")
         for col in COMPARED:

@@ -9,7 +9,11 @@ For each task and batch size: ``jax.vmap(env.step)`` under ``lax.scan`` for ``--
 with uniform random actions in [-1, 1], from a batched reset.  Compilation is excluded (one
 warm-up call); the figure is the best of ``--repeats`` timed calls.  An env step is
 ``n_substeps`` physics steps (4 for the arm suite); both rates are recorded.  Prints a table
-and writes a JSON list of records (device kind, jax version, task, num_envs, steps/s, command).
+and writes a JSON list of records (device kind, jax version, task, num_envs, steps/s, command),
+rewritten after every record so that a cut run keeps what it measured.
+
+``--tasks brax:reacher`` (any ``brax:NAME``) times Brax's own env of that name on the MJX backend
+as a reference point beside ours, with the same loop.
 """
 
 from __future__ import annotations
@@ -54,7 +58,8 @@ def bench(env, num_envs: int, steps: int, repeats: int) -> dict:
         jax.block_until_ready(run(jax.random.PRNGKey(i + 1)))
         times.append(time.perf_counter() - t)
     best = min(times)
-    n_substeps = int(env.config.get("n_substeps", 1))
+    config = getattr(env, "config", None)
+    n_substeps = int(config.get("n_substeps", 1)) if config is not None else int(getattr(env, "_n_frames", 1))
     return {
         "num_envs": num_envs,
         "steps": steps,
@@ -66,6 +71,24 @@ def bench(env, num_envs: int, steps: int, repeats: int) -> dict:
         "physics_steps_per_s": num_envs * steps * n_substeps / best,
         "finite": bool(finite),
     }
+
+
+def make_env(task: str):
+    """Our registry's env, or ``brax:NAME`` for Brax's own env on the MJX backend."""
+    if task.startswith("brax:"):
+        from brax import envs as brax_envs
+
+        return brax_envs.get_environment(task.split(":", 1)[1], backend="mjx")
+    return envs.make(task)
+
+
+def write(records: list[dict], out: str | None) -> None:
+    if not out:
+        return
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out + ".tmp", "w") as f:
+        json.dump(records, f, indent=2)
+    os.replace(out + ".tmp", out)
 
 
 def main(argv=None) -> list[dict]:
@@ -83,7 +106,7 @@ def main(argv=None) -> list[dict]:
     records = []
     print(f"{'task':<18} {'num_envs':>8} {'env steps/s':>12} {'phys steps/s':>13} {'compile s':>9}")
     for task in args.tasks:
-        env = envs.make(task)
+        env = make_env(task)
         for n in args.num_envs:
             r = bench(env, n, args.steps, args.repeats)
             rec = {
@@ -97,10 +120,8 @@ def main(argv=None) -> list[dict]:
             records.append(rec)
             print(f"{task:<18} {n:>8} {r['env_steps_per_s']:>12.0f} {r['physics_steps_per_s']:>13.0f} "
                   f"{r['compile_s']:>9.1f}", flush=True)
+            write(records, args.out)
     if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(records, f, indent=2)
         print(f"wrote {args.out}")
     return records
 

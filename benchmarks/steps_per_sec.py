@@ -134,7 +134,7 @@ def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
     return rec
 
 
-def main_sac(base, args, command: str) -> list[dict]:
+def main_sac(base, args, command: str, out: str) -> list[dict]:
     device = jax.devices()[0]
     records = []
     for n in args.num_envs or [base.num_envs]:
@@ -154,6 +154,7 @@ def main_sac(base, args, command: str) -> list[dict]:
                 if base_rate:
                     r["scaling_efficiency"] = r["env_steps_per_s"] / (seeds * base_rate)
                 records.append(r)
+                _write(records, out, quiet=True)  # cut-proof
                 print(f"{r['mode']:7} envs {n:5d} seeds {seeds:3d}: "
                       f"{r['env_steps_per_s']:12,.0f} env steps/s "
                       f"{r['grad_updates_per_s']:10,.0f} updates/s  scaling "
@@ -185,10 +186,12 @@ def main(argv=None) -> int:
     device_name = device.device_kind
     command = "python benchmarks/steps_per_sec.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if base.learner == "sac":
-        records = main_sac(base, args, command)
-        return _write(records, args.out or os.path.join(
-            "benchmarks", "results", f"pebble_steps_per_sec_{device_name.replace(' ', '_')}.json"))
+        out = args.out or os.path.join(
+            "benchmarks", "results", f"pebble_steps_per_sec_{device_name.replace(' ', '_')}.json")
+        records = main_sac(base, args, command, out)
+        return _write(records, out)
     num_seeds = args.num_seeds[0]
+    out = args.out or os.path.join("benchmarks", "results", f"steps_per_sec_{device_name.replace(' ', '_')}.json")
     records = []
     for n in args.num_envs or [64, 256]:
         cfg = type(base)(base.to_dict())  # an unlocked copy
@@ -210,6 +213,7 @@ def main(argv=None) -> int:
         records[-1]["ratio_to_raw"] = records[-1]["env_steps_per_s"] / (raw_rate * num_seeds)
         records[-1]["ratio_to_gt_ppo"] = records[-1]["env_steps_per_s"] / gt_rate
         records[-2]["ratio_to_raw"] = gt_rate / (raw_rate * num_seeds)
+        _write([{**r, "command": command} for r in records], out, quiet=True)  # cut-proof
     for r in records:
         r["command"] = command
 
@@ -220,15 +224,16 @@ def main(argv=None) -> int:
         print(f"{r['mode']:8} {r['num_envs']:6d} {r['num_seeds']:5d} {r['env_steps_per_s']:13,.0f} "
               f"{r.get('ratio_to_raw', float('nan')):7.2f} {r.get('ratio_to_gt_ppo', float('nan')):9.2f} "
               f"{r['compile_s']:9.1f}")
-    return _write(records, args.out or os.path.join(
-        "benchmarks", "results", f"steps_per_sec_{device_name.replace(' ', '_')}.json"))
+    return _write(records, out)
 
 
-def _write(records: list[dict], out: str) -> int:
+def _write(records: list[dict], out: str, quiet: bool = False) -> int:
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out, "w") as f:
+    with open(out + ".tmp", "w") as f:
         json.dump(records, f, indent=2)
-    print(f"wrote {out}")
+    os.replace(out + ".tmp", out)
+    if not quiet:
+        print(f"wrote {out}")
     return 0
 
 

@@ -1,0 +1,131 @@
+#!/usr/bin/env bash
+# Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
+#
+#   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 3 (each ≤ 10 min)
+#   bash benchmarks/gpu_all.sh OUT --full 2
+#   bash benchmarks/gpu_all.sh OUT --full 3
+#   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
+#   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
+#
+# Each step runs under its own `timeout`; a step that fails or times out is logged in
+# OUT/steps.jsonl and the next one starts. Every result (JSON/CSV/PNG, small files only) is written
+# as soon as it exists; checkpoints go to a scratch directory outside OUT. Every JSON names the
+# device, the JAX version and the command.
+#
+# default: 1. PrefPPO vs raw MJX vs GT-PPO steps/s on arm_reach at 4096 and 16384 envs;
+#          2. raw env steps/s of every arm task at 4096 envs, Brax's own `reacher` (MJX) beside them;
+#          3. GT-PPO calibration of the five manipulation tasks, short budget (4 seeds × 2048 envs,
+#             3M env steps per seed).
+# --full 1: GT-PPO calibration at 20M env steps per seed (configs/arm_tasks_gt_ppo_gpu.py).
+# --full 2: PbRL on manipulation (PrefPPO, PEBBLE on arm_push and arm_button_press, 2,000 oracle
+#           labels, 4 seeds) with their GT baselines.
+# --full 3: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
+#           B-Pref six-teacher × 8-seed table.
+set -uo pipefail
+out=${1:?usage: gpu_all.sh OUT [--full 1|2|3 | --toy] [--tar FILE]}
+shift
+part=default
+tar_to=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --full) part="full$2"; shift 2 ;;
+    --toy) part=toy; shift ;;
+    --tar) tar_to="$2"; shift 2 ;;
+    *) echo "unknown argument $1" >&2; exit 2 ;;
+  esac
+done
+mkdir -p "$out"
+scratch=$(mktemp -d)
+tasks="arm_push arm_pick_place arm_button_press arm_drawer_open arm_door_open"
+py=${PYTHON:-python3}
+
+pack() {
+  [ -n "$tar_to" ] || return 0
+  tar -czf "$tar_to.tmp" -C "$(dirname "$out")" "$(basename "$out")" && mv "$tar_to.tmp" "$tar_to"
+}
+
+# step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, pack the results.
+step() {
+  local name=$1 limit=$2
+  shift 2
+  echo "=== $name (limit ${limit}s): $*"
+  local t0 rc
+  t0=$(date +%s.%N)
+  timeout --signal=TERM --kill-after=10 "$limit" "$@" 2>&1 | tee -a "$out/log.txt"
+  rc=${PIPESTATUS[0]}
+  printf '{"step": "%s", "rc": %d, "wall_s": %s, "limit_s": %d, "command": "%s"}\n' \
+    "$name" "$rc" "$(awk "BEGIN {printf \"%.1f\", $(date +%s.%N) - $t0}")" "$limit" "${*//\"/\'}" \
+    >> "$out/steps.jsonl"
+  pack
+}
+
+# train_copy RUN_DIR ARGS...: `pbrl train` into scratch, then copy the small files into OUT/RUN_DIR.
+train_copy() {
+  local dir=$1
+  shift
+  $py -m pbrl_jax.cli train --no-progress --out "$scratch/$dir" "$@"
+  local rc=$?
+  mkdir -p "$out/$dir"
+  cp "$scratch/$dir"/{summary.json,metrics.csv,curve.png,config.json} "$out/$dir/" 2>/dev/null
+  return $rc
+}
+
+sweep_copy() {
+  local dir=$1
+  shift
+  $py -m pbrl_jax.cli sweep --no-progress --out "$scratch/$dir" "$@"
+  local rc=$?
+  mkdir -p "$out/$dir"
+  cp "$scratch/$dir"/*.{json,csv,md,png} "$out/$dir/" 2>/dev/null
+  return $rc
+}
+export -f train_copy sweep_copy
+export out scratch py
+
+$py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax.__version__)" \
+  | tee "$out/device.txt"
+
+case "$part" in
+  toy)
+    step steps_per_sec 300 $py benchmarks/steps_per_sec.py --num-envs 16 --iters 2 --repeats 1 \
+      --out "$out/steps_per_sec.json"
+    step env_steps 300 $py benchmarks/env_steps_per_sec.py --num-envs 8 --steps 5 --repeats 1 \
+      --tasks point_mass --out "$out/env_steps_per_sec.json"
+    ;;
+  default)
+    step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
+      --num-envs 4096 16384 --out "$out/steps_per_sec_gpu.json"
+    step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
+      --tasks arm_reach $tasks brax:reacher --out "$out/env_steps_per_sec_gpu.json"
+    for task in $tasks; do
+      step "calib_short_$task" 50 bash -c "train_copy calib_short/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+        --set env=$task total_env_steps=3072000 eval_every=10"
+    done
+    ;;
+  full1)
+    for task in $tasks; do
+      step "calib_$task" 115 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+        --set env=$task"
+    done
+    ;;
+  full2)
+    for task in arm_push arm_button_press; do
+      step "prefppo_$task" 140 bash -c "train_copy pbrl/prefppo_$task --config configs/arm_tasks_prefppo_gpu.py \
+        --set env=$task"
+      step "pebble_$task" 140 bash -c "train_copy pbrl/pebble_$task --config configs/arm_tasks_pebble_gpu.py \
+        --set env=$task"
+    done
+    ;;
+  full3)
+    step pebble_16 200 bash -c "train_copy pebble_gpu --config configs/arm_reach_pebble_gpu.py"
+    step gt_sac_16 120 bash -c "train_copy gt_sac_gpu --config configs/arm_reach_pebble_gpu.py \
+      --set reward_source=ground_truth"
+    step pebble_scaling 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
+      --num-seeds 1 4 16 --iters 40 --repeats 1 --out "$out/pebble_steps_per_sec_gpu.json"
+    step bpref_table 150 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
+    ;;
+esac
+rm -rf "$scratch"
+pack
+echo "done: $out"

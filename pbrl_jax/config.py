@@ -19,6 +19,7 @@ from flax import struct
 from pbrl_jax import queries, teachers
 from pbrl_jax.agents.ppo import PPOHParams
 from pbrl_jax.agents.sac import SACHParams
+from pbrl_jax.feedback import FIT_MODES
 
 REWARD_SOURCES = ("learned", "ground_truth")
 LEARNERS = ("ppo", "sac")  # ppo → PrefPPO, sac → PEBBLE
@@ -57,13 +58,7 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     c.ppo.gae_lambda = 0.95  # traced
     c.ppo.value_coef = 0.5  # traced
 
-    c.reward_model = ml_collections.ConfigDict()
-    c.reward_model.ensemble_size = 3
-    c.reward_model.hidden = (128, 128, 128)  # the reference uses 3 × 256 (GPU config does)
-    c.reward_model.activation = "leaky_relu"
-    c.reward_model.batch_size = 64  # pairs per member per step
-    c.reward_model.updates_per_session = 100  # gradient steps after each feedback session
-    c.reward_model.learning_rate = 3e-4  # traced
+    c.reward_model = reward_model_config()
 
     c.feedback = ml_collections.ConfigDict()
     c.feedback.budget = 400  # total labels per run (skipped queries count)
@@ -127,13 +122,7 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.pebble.entropy_scale = 1.0  # traced: weight of the normalised bonus
     c.pebble.reset_critic = True  # re-initialise the critics when pre-training ends
 
-    c.reward_model = ml_collections.ConfigDict()
-    c.reward_model.ensemble_size = 3
-    c.reward_model.hidden = (128, 128, 128)
-    c.reward_model.activation = "leaky_relu"
-    c.reward_model.batch_size = 64
-    c.reward_model.updates_per_session = 100
-    c.reward_model.learning_rate = 3e-4  # traced
+    c.reward_model = reward_model_config()
 
     c.feedback = ml_collections.ConfigDict()
     c.feedback.budget = 400
@@ -148,6 +137,24 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.out = ""
     add_host_fields(c)
     return c
+
+
+def reward_model_config() -> ml_collections.ConfigDict:
+    """The reward ensemble and its fit schedule (both learners)."""
+    r = ml_collections.ConfigDict()
+    r.ensemble_size = 3
+    r.hidden = (128, 128, 128)  # the reference uses 3 × 256 (the GPU configs do)
+    r.activation = "leaky_relu"
+    r.batch_size = 64  # pairs per member per step (reference: 128)
+    r.fit = "epochs"  # "epochs": B-Pref's schedule (below); "steps": updates_per_session steps
+    r.max_epochs = 50  # epochs mode: at most this many passes over all labels per session
+    #                    (B-Pref's reward_update; its scripts use 50 on DMC, 10 on Meta-World)
+    r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
+    r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
+    r.std_floor = 0.01  # input features with a smaller std are centred, not scaled
+    r.input_clip = 10.0  # standardised inputs are clipped to ± this
+    r.learning_rate = 3e-4  # traced
+    return r
 
 
 ON_NAN = ("stop_run", "stop_sweep")
@@ -177,14 +184,14 @@ def teacher_config(name: str) -> ml_collections.ConfigDict:
 PPO_TRACED_FIELDS = (
     [f"ppo.{f}" for f in ("learning_rate", "entropy_coef", "clip_eps", "gamma", "gae_lambda",
                                   "value_coef")]
-    + ["reward_model.learning_rate"]
+    + ["reward_model.learning_rate", "reward_model.stop_accuracy"]
     + [f"teacher.{f}" for f in ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")]
 )
 
 
 SAC_TRACED_FIELDS = (
     [f"sac.{f}" for f in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature", "tau", "gamma")]
-    + ["pebble.entropy_scale", "reward_model.learning_rate"]
+    + ["pebble.entropy_scale", "reward_model.learning_rate", "reward_model.stop_accuracy"]
     + [f"teacher.{f}" for f in ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")]
 )
 TRACED_FIELDS = PPO_TRACED_FIELDS  # the default learner's
@@ -202,6 +209,7 @@ class HParams:
     ppo: PPOHParams
     reward_lr: jax.Array
     teacher: teachers.TeacherParams
+    reward_stop_acc: jax.Array | float = 0.97
 
 
 @struct.dataclass
@@ -212,6 +220,7 @@ class PEBBLEHParams:
     entropy_scale: jax.Array
     reward_lr: jax.Array
     teacher: teachers.TeacherParams
+    reward_stop_acc: jax.Array | float = 0.97
 
 
 def hparams_from_config(c: ml_collections.ConfigDict) -> HParams | PEBBLEHParams:
@@ -224,13 +233,14 @@ def hparams_from_config(c: ml_collections.ConfigDict) -> HParams | PEBBLEHParams
             sac=SACHParams(actor_lr=f32(s.actor_lr), critic_lr=f32(s.critic_lr), alpha_lr=f32(s.alpha_lr),
                            init_temperature=f32(s.init_temperature), tau=f32(s.tau), gamma=f32(s.gamma)),
             entropy_scale=f32(c.pebble.entropy_scale), reward_lr=f32(c.reward_model.learning_rate),
-            teacher=teacher)
+            teacher=teacher, reward_stop_acc=f32(c.reward_model.stop_accuracy))
     return HParams(
         ppo=PPOHParams(learning_rate=f32(c.ppo.learning_rate), entropy_coef=f32(c.ppo.entropy_coef),
                        clip_eps=f32(c.ppo.clip_eps), gamma=f32(c.ppo.gamma),
                        gae_lambda=f32(c.ppo.gae_lambda), value_coef=f32(c.ppo.value_coef)),
         reward_lr=f32(c.reward_model.learning_rate),
         teacher=teacher,
+        reward_stop_acc=f32(c.reward_model.stop_accuracy),
     )
 
 
@@ -270,7 +280,8 @@ _COMMON_POSITIVE = ["num_seeds", "num_envs", "episode_length", "rollout_length",
                     "reward_model.batch_size", "reward_model.updates_per_session", "feedback.budget",
                     "feedback.queries_per_session", "feedback.session_every",
                     "feedback.segment_length", "feedback.candidates_factor",
-                    "reward_model.learning_rate", "keep_checkpoints"]
+                    "reward_model.learning_rate", "keep_checkpoints", "reward_model.max_epochs",
+                    "reward_model.std_floor", "reward_model.input_clip"]
 _POSITIVE = {
     "ppo": ["ppo.epochs", "ppo.num_minibatches", "feedback.segments_per_iter",
             "feedback.pool_capacity", "ppo.learning_rate", "ppo.max_grad_norm"],
@@ -278,14 +289,16 @@ _POSITIVE = {
             "pebble.knn_samples", "sac.actor_lr", "sac.critic_lr", "sac.alpha_lr",
             "sac.init_temperature", "sac.utd", "sac.tau"],
 }
-_FLOAT_FIELDS = ("learning_rate", "_lr", "init_temperature", "utd", "tau", "max_grad_norm")
+_FLOAT_FIELDS = ("learning_rate", "_lr", "init_temperature", "utd", "tau", "max_grad_norm", "std_floor",
+                 "input_clip")
 _UNIT = {"ppo": ["ppo.gamma", "ppo.gae_lambda"], "sac": ["sac.gamma", "sac.tau"]}
 _NON_NEGATIVE = {"ppo": ["ppo.entropy_coef", "ppo.clip_eps", "ppo.value_coef", "feedback.first_session"],
                  "sac": ["pebble.random_steps", "pebble.pretrain_steps", "pebble.entropy_scale"]}
 _COMMON_NON_NEGATIVE = ["checkpoint_every", "teacher.eps_skip", "teacher.eps_equal"]
 _INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebble.pretrain_steps",
                          "checkpoint_every")
-_CHOICES = {"reward_source": REWARD_SOURCES, "feedback.query_method": queries.METHODS, "on_nan": ON_NAN}
+_CHOICES = {"reward_source": REWARD_SOURCES, "feedback.query_method": queries.METHODS, "on_nan": ON_NAN,
+            "reward_model.fit": FIT_MODES}
 
 
 def _is_number(v) -> bool:
@@ -381,7 +394,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         kind = "an integer ≥ 0" if integer else "≥ 0"
         ok = lambda v, integer=integer: _is_number(v) and v >= 0 and (isinstance(v, int) or not integer)
         check(name, ok, "{name} must be " + kind + ", got {v!r}")
-    for name in ["teacher.eps_mistake", "teacher.gamma"] + _UNIT[lr]:
+    for name in ["teacher.eps_mistake", "teacher.gamma", "reward_model.stop_accuracy"] + _UNIT[lr]:
         check(name, lambda v: _is_number(v) and 0.0 <= v <= 1.0, "{name} must be in [0, 1], got {v!r}")
     check("teacher.beta", lambda v: _is_number(v) and not math.isnan(v),
           "{name} must be a number (inf or ≤ 0: the rational teacher), got {v!r}")

@@ -26,13 +26,13 @@ class Program:
     ``labels_used`` and ``env_steps`` fields.
     """
 
-    sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc")
+    sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc", "reward_epochs")
 
     def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
         state's reward model, preference buffer and label count."""
         st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
+        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session, hp.reward_stop_acc)
         return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:

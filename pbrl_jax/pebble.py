@@ -54,7 +54,7 @@ class Train(Program):
     """The PEBBLE program for one config and env (static); call ``train(key, hparams)``."""
 
     # NaN in iterations without a session, and in the random phase (no updates)
-    sparse_metrics = ("reward_loss", "reward_acc", "critic_loss", "q_mean", "actor_loss", "entropy",
+    sparse_metrics = ("reward_loss", "reward_acc", "reward_epochs", "critic_loss", "q_mean", "actor_loss", "entropy",
                       "alpha", "batch_reward")
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
@@ -64,10 +64,8 @@ class Train(Program):
         self.learned = c.reward_source == "learned"
         self.agent = SAC(self.obs_dim, self.act_dim, hidden=tuple(c.sac.hidden), activation=c.sac.activation,
                          log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max)
-        self.rm = RewardModel(self.obs_dim + self.act_dim, ensemble_size=c.reward_model.ensemble_size,
-                              hidden=tuple(c.reward_model.hidden), activation=c.reward_model.activation,
-                              batch_size=c.reward_model.batch_size)
-        self.fb = Feedback(self.rm, fb, c.reward_model.updates_per_session)
+        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
+        self.fb = Feedback(self.rm, fb, c.reward_model)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)

@@ -79,14 +79,12 @@ class Train(Program):
         self.agent = PPO(self.obs_dim, self.act_dim, hidden=tuple(c.ppo.hidden),
                          activation=c.ppo.activation, epochs=c.ppo.epochs,
                          num_minibatches=c.ppo.num_minibatches, max_grad_norm=c.ppo.max_grad_norm)
-        self.rm = RewardModel(self.obs_dim + self.act_dim, ensemble_size=c.reward_model.ensemble_size,
-                              hidden=tuple(c.reward_model.hidden), activation=c.reward_model.activation,
-                              batch_size=c.reward_model.batch_size)
+        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
-        self.fb = Feedback(self.rm, fb, c.reward_model.updates_per_session)
+        self.fb = Feedback(self.rm, fb, c.reward_model)
 
     # --- init ------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: HParams) -> TrainState:

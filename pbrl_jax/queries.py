@@ -5,7 +5,8 @@ method keeps the ``num_queries`` best by its score (static-shape ``lax.top_k``):
 
 - ``uniform``: random order (no filter);
 - ``disagreement``: std across ensemble members of P(σ¹ ≻ σ⁰);
-- ``entropy``: binary entropy of the ensemble-mean P(σ¹ ≻ σ⁰).
+- ``entropy``: each member's binary entropy of P(σ¹ ≻ σ⁰), averaged over members (B-Pref's
+  ``get_entropy``: the mean of per-member entropies, not the entropy of the mean P).
 
 Invalid candidates score −inf, so valid queries always come first.
 """
@@ -26,8 +27,9 @@ def score(method: str, key: jax.Array, logits: jax.Array) -> jax.Array:
     if method == "disagreement":
         return probs.std(axis=0)
     if method == "entropy":
-        p = jnp.clip(probs.mean(axis=0), 1e-6, 1 - 1e-6)
-        return -(p * jnp.log(p) + (1 - p) * jnp.log(1 - p))
+        # −p ln p − (1 − p) ln(1 − p) from the logit, stable for any |logit|
+        ent = -(probs * jax.nn.log_sigmoid(logits) + (1 - probs) * jax.nn.log_sigmoid(-logits))
+        return ent.mean(axis=0)
     raise ValueError(f"unknown query method {method!r}; choose one of {METHODS}")
 
 

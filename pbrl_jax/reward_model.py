@@ -9,7 +9,20 @@ own shuffle of the data.
 Inputs are standardised with a mean/std that ``set_normalizer`` takes from the data (the trainer
 calls it with the recent-segment pool before each fit): raw features mix scales (joint velocities
 of ~2 next to positions of ~0.05 m), and without it the ensemble generalises far worse from a few
-hundred labels.
+hundred labels. (B-Pref feeds raw features; standardising is our addition, built so that it can
+neither blow up nor silently change the learned reward:)
+
+- A feature whose std is below ``std_floor`` is *not scaled* (σ = 1, only centred): features
+  that a random policy never moves (a cube's height and orientation, a goal's z) would otherwise
+  get σ ≈ 0 and turn the first tipped or lifted cube into z-scores of 10–100, saturating the
+  tanh head on exactly the task-relevant states. Standardised inputs are clipped to
+  ±``input_clip`` (as the PPO observation normaliser does).
+- Re-fitting the statistics is *function-preserving*: the first layer's kernel rows and bias of
+  every member are rescaled so that r̂(x) is unchanged for every input inside the clip range of
+  both the old and the new statistics. Only new labels change the learned reward. (We chose
+  this over freezing the statistics after the first session, whose early-policy data would
+  leave later states far outside the clip range, and over running statistics, which drift the
+  function the same way without the correction.) Adam's moment estimates are left as they are.
 
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).
 Loss = cross-entropy against a soft label y ∈ [0, 1] (y = 1: σ¹ preferred, 0.5: equal).
@@ -27,7 +40,8 @@ import optax
 
 from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
-_STD_FLOOR = 1e-3  # keeps constant features (std 0) finite after standardising
+STD_FLOOR = 1e-2  # features with a smaller std (in their own units) are centred, not scaled
+INPUT_CLIP = 10.0  # standardised inputs are clipped to ± this
 
 
 def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -39,25 +53,33 @@ class RewardModelState(NamedTuple):
     params: Any  # member params, every leaf [E, ...]
     opt_state: Any  # optax state of the stacked params
     x_mean: jax.Array  # [d] input normalisation (set from the segment pool each session)
-    x_std: jax.Array  # [d]
+    x_std: jax.Array  # [d] (1 for features below the std floor)
 
 
 class RewardModel:
     """Pure-function ensemble: ``init``, ``apply``, ``predict``, ``loss``, ``update``.
 
-    Static: ensemble size, widths, activation, batch size. Traced: the learning rate
-    (``update`` takes it as an argument; the optimiser state carries it via
+    Static: ensemble size, widths, activation, batch size, std floor, input clip. Traced: the
+    learning rate (``update`` takes it as an argument; the optimiser state carries it via
     ``optax.inject_hyperparams``).
     """
 
     def __init__(self, input_dim: int, ensemble_size: int = 3, hidden: tuple[int, ...] = (256, 256, 256),
-                 activation: str = "leaky_relu", batch_size: int = 128):
+                 activation: str = "leaky_relu", batch_size: int = 128, std_floor: float = STD_FLOOR,
+                 input_clip: float = INPUT_CLIP):
         self.input_dim = input_dim
         self.ensemble_size = ensemble_size
         self.batch_size = batch_size
+        self.std_floor, self.input_clip = std_floor, input_clip
         self.net = nn.Sequential([MLP(hidden=tuple(hidden), out_dim=1, activation=ACTIVATIONS[activation]),
                                   nn.tanh])
         self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)
+
+    @classmethod
+    def from_config(cls, input_dim: int, c) -> RewardModel:
+        """The model of a config's ``reward_model`` block."""
+        return cls(input_dim, ensemble_size=c.ensemble_size, hidden=tuple(c.hidden), activation=c.activation,
+                   batch_size=c.batch_size, std_floor=c.std_floor, input_clip=c.input_clip)
 
     def init(self, key: jax.Array, learning_rate: jax.Array) -> RewardModelState:
         keys = jax.random.split(key, self.ensemble_size)
@@ -67,18 +89,37 @@ class RewardModel:
         return RewardModelState(params=params, opt_state=opt_state,
                                 x_mean=jnp.zeros(self.input_dim), x_std=jnp.ones(self.input_dim))
 
-    def set_normalizer(self, state: RewardModelState, x: jax.Array, weights: jax.Array):
-        """Standardise inputs by the weighted mean/std of ``x [N, ..., d]`` (``weights [N]``)."""
+    def set_normalizer(self, state: RewardModelState, x: jax.Array, weights: jax.Array,
+                       preserve: jax.Array | bool = True) -> RewardModelState:
+        """Standardise inputs by the weighted mean/std of ``x [N, ..., d]`` (``weights [N]``).
+
+        Features with std < ``std_floor`` get σ = 1. With ``preserve`` (traced bool; the trainer
+        passes False before the first fit, when there is nothing to preserve) the first layer of
+        every member is rescaled so that ``apply`` gives the same rewards as before for inputs
+        inside the clip range of both statistics: with z = (x − μ)/σ and z' = (x − μ')/σ',
+        ``z W + b = z' W' + b'`` for ``W'ᵢ = Wᵢ σ'ᵢ/σᵢ`` and ``b' = b + Σᵢ Wᵢ (μ'ᵢ − μᵢ)/σᵢ``.
+        """
+        chex.assert_equal(x.shape[-1], self.input_dim)
         w = jnp.broadcast_to(weights.reshape(weights.shape + (1,) * (x.ndim - weights.ndim)),
                              x.shape[:-1] + (1,)).astype(jnp.float32)
         total = jnp.maximum(w.sum(), 1.0)
         axes = tuple(range(x.ndim - 1))
         mean = (x * w).sum(axes) / total
-        var = (((x - mean) ** 2) * w).sum(axes) / total
-        return state._replace(x_mean=mean, x_std=jnp.sqrt(var) + _STD_FLOOR)
+        std = jnp.sqrt((((x - mean) ** 2) * w).sum(axes) / total)
+        std = jnp.where(std < self.std_floor, 1.0, std)
+        first = state.params["params"]["layers_0"]["Dense_0"]  # kernel [E, d, h], bias [E, h]
+        scale = std / state.x_std  # [d]
+        shift = (mean - state.x_mean) / state.x_std  # [d]
+        kernel = jnp.where(preserve, first["kernel"] * scale[None, :, None], first["kernel"])
+        bias = jnp.where(preserve, first["bias"] + jnp.einsum("d,edh->eh", shift, first["kernel"]),
+                         first["bias"])
+        layers = {**state.params["params"]["layers_0"], "Dense_0": {"kernel": kernel, "bias": bias}}
+        params = {**state.params, "params": {**state.params["params"], "layers_0": layers}}
+        return state._replace(params=params, x_mean=mean, x_std=std)
 
     def normalize(self, state: RewardModelState, x: jax.Array) -> jax.Array:
-        return (x - state.x_mean) / state.x_std
+        """Standardised, clipped features ``[..., d]``."""
+        return jnp.clip((x - state.x_mean) / state.x_std, -self.input_clip, self.input_clip)
 
     def apply(self, state: RewardModelState, x: jax.Array) -> jax.Array:
         """Per-step rewards of every member. ``x [..., d]`` (raw features) → ``[E, ...]``."""
@@ -109,10 +150,13 @@ class RewardModel:
         ce = bradley_terry_loss(logits, labels)
         denom = jnp.maximum(weights.sum(axis=-1), 1.0)
         per_member = (ce * weights).sum(axis=-1) / denom
-        hard = labels != 0.5
-        correct = ((logits > 0) == (labels > 0.5)) & hard
-        acc = (correct * weights).sum() / jnp.maximum((hard * weights).sum(), 1.0)
-        return per_member.sum(), {"reward_loss": per_member.mean(), "reward_batch_acc": acc}
+        hard = (labels != 0.5) * weights
+        correct = (((logits > 0) == (labels > 0.5)) * hard).sum()
+        # Counts (summed over members) as well as the rate, so a caller can pool an epoch's
+        # batches into one accuracy, as B-Pref's early stop does.
+        return per_member.sum(), {"reward_loss": per_member.mean(),
+                                  "reward_batch_acc": correct / jnp.maximum(hard.sum(), 1.0),
+                                  "reward_correct": correct, "reward_hard": hard.sum()}
 
     def update(self, state: RewardModelState, pairs, labels, weights):
         """One Adam step on raw-feature pairs ``[E, B, 2, H, d]``."""

@@ -24,7 +24,7 @@ BUDGET, Q, SEGMENTS, H, D, SESSIONS = 7, 3, 12, 4, 3, 4
 RM = RewardModel(D, ensemble_size=2, hidden=(8,), batch_size=4)
 FB = Feedback(RM, ml_collections.ConfigDict(dict(
     budget=BUDGET, queries_per_session=Q, candidates_factor=2, query_method="disagreement",
-    segment_length=H)), updates_per_session=1)
+    segment_length=H)), ml_collections.ConfigDict(dict(fit="steps", max_epochs=1, updates_per_session=1)))
 
 
 @jax.jit

@@ -88,3 +88,117 @@ def test_update_learns_a_separable_preference(rm):
     # Not 1.0: the tanh head bounds each step's reward, so a sum of squashed per-step rewards
     # cannot order every pair exactly as the linear sum does; an untrained member is at ~0.5.
     assert np.all(acc > 0.9), acc
+
+
+def test_near_constant_features_are_centred_not_scaled(rm):
+    """A feature a random policy never moves (std ~1e-5, e.g. a cube's height) must not be
+    divided by its tiny std: moving it by 0.05 moves its input by 0.05, not by 10–100 z-scores.
+    Inputs far outside the data are clipped to ± input_clip."""
+    model, state = rm
+    key = jax.random.PRNGKey(7)
+    x = jax.random.normal(key, (16, 5, 3)).at[..., 1].set(0.02 + 1e-5 * jax.random.normal(key, (16, 5)))
+    st = model.set_normalizer(state, x, jnp.ones(16, bool), preserve=False)
+    assert float(st.x_std[1]) == 1.0 and float(st.x_std[0]) > 0.5
+    moved = x.at[..., 1].add(0.05)
+    delta = np.asarray(model.normalize(st, moved) - model.normalize(st, x))
+    np.testing.assert_allclose(delta[..., 1], 0.05, atol=1e-6)
+    np.testing.assert_allclose(delta[..., 0], 0.0, atol=1e-6)
+    far = np.asarray(model.normalize(st, jnp.full((2, 3), 1e4)))
+    np.testing.assert_allclose(far, model.input_clip)
+
+
+def test_renormalising_preserves_the_learned_reward(rm):
+    """Re-fitting the input statistics (as every feedback session does) must leave r̂ unchanged
+    on old data; only new labels may change it. The new statistics come from data shifted by
+    0.7σ and rescaled — the kind of drift a changing policy causes."""
+    model, state = rm
+    k1, k2 = jax.random.split(jax.random.PRNGKey(11))
+    old = jax.random.normal(k1, (32, 6, 3)) * jnp.array([2.0, 0.3, 1.0]) + 1.0
+    new = jax.random.normal(k2, (32, 6, 3)) * jnp.array([3.0, 0.2, 1.5]) + 1.0 + 0.7 * jnp.array([2.0, 0.3, 1.0])
+    st_old = model.set_normalizer(state, old, jnp.ones(32, bool), preserve=False)
+    before = np.asarray(model.apply(st_old, old))
+    st_new = model.set_normalizer(st_old, new, jnp.ones(32, bool), preserve=True)
+    assert np.abs(np.asarray(st_new.x_mean - st_old.x_mean)).min() > 0.05  # the stats did move
+    np.testing.assert_allclose(np.asarray(model.apply(st_new, old)), before, atol=2e-5, rtol=1e-4)
+    # Without the correction the same step changes the function (what the old code did).
+    st_plain = model.set_normalizer(st_old, new, jnp.ones(32, bool), preserve=False)
+    assert np.abs(np.asarray(model.apply(st_plain, old)) - before).max() > 1e-2
+
+
+# --- the reward fit schedule (B-Pref: epochs over all labels, early stop at 97 % accuracy) ---
+
+E_FIT, B_FIT, H_FIT, D_FIT, CAP_FIT = 2, 4, 3, 2, 12
+
+
+def _fit_setup(fit="epochs", max_epochs=5, updates=7):
+    import ml_collections
+
+    from pbrl_jax.buffers import PreferenceBuffer
+    from pbrl_jax.feedback import Feedback
+
+    model = RewardModel(D_FIT, ensemble_size=E_FIT, hidden=(8,), batch_size=B_FIT)
+    fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
+                  ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs, updates_per_session=updates)))
+    key_x, key_y = jax.random.split(jax.random.PRNGKey(3))
+    pairs = jax.random.normal(key_x, (CAP_FIT, 2, H_FIT, D_FIT))
+    label = (pairs[:, 1, :, 0].sum(-1) > pairs[:, 0, :, 0].sum(-1)).astype(jnp.float32)
+    mask = jnp.array([True] * 6 + [False] * 3 + [True] * 3)  # 9 labelled pairs, 3 skipped in between
+    prefs = PreferenceBuffer(pairs=pairs, label=label, mask=mask, size=jnp.int32(CAP_FIT))
+    return model, fb, prefs
+
+
+@pytest.fixture(scope="module")
+def fit_epochs():
+    model, fb, prefs = _fit_setup()
+    fit = jax.jit(lambda st, prefs, lr, stop: fb.fit_reward(st, prefs, jax.random.PRNGKey(0), lr, stop))
+    return model, fb, prefs, fit
+
+
+def _adam_steps(state) -> int:
+    return int(state.opt_state.inner_state[0].count)
+
+
+def test_fit_runs_whole_epochs_of_ceil_labels_over_batch(fit_epochs):
+    model, fb, prefs, fit = fit_epochs
+    state = model.init(jax.random.PRNGKey(1), 1e-3)
+    never = jnp.float32(2.0)  # accuracy can never exceed it: every epoch runs
+    st, m = fit(state, prefs, jnp.float32(1e-3), never)
+    assert int(m["reward_epochs"]) == 5
+    assert _adam_steps(st) == 5 * 3  # 9 labelled pairs in batches of 4: 3 steps an epoch
+    first = jnp.float32(-1.0)  # any accuracy exceeds it: stop after the first epoch
+    st, m = fit(state, prefs, jnp.float32(1e-3), first)
+    assert int(m["reward_epochs"]) == 1 and _adam_steps(st) == 3
+
+
+def test_fit_early_stop_uses_pooled_training_accuracy(fit_epochs):
+    """With a zero learning rate the model never changes, so every epoch's pre-update accuracy
+    is the members' accuracy on the labelled hard pairs, pooled over members (numpy reference):
+    a stop threshold just below it ends the fit after one epoch, just above it never."""
+    model, fb, prefs, fit = fit_epochs
+    state = model.init(jax.random.PRNGKey(2), 0.0)
+    logits = np.asarray(model.pair_logits(state, prefs.pairs))  # [E, P]
+    m = np.asarray(prefs.mask)
+    acc = ((logits > 0) == (np.asarray(prefs.label) > 0.5))[:, m].mean()
+    assert 0.0 < acc < 1.0
+    _, below = fit(state, prefs, jnp.float32(0.0), jnp.float32(acc - 1e-3))
+    _, above = fit(state, prefs, jnp.float32(0.0), jnp.float32(acc + 1e-3))
+    assert int(below["reward_epochs"]) == 1 and int(above["reward_epochs"]) == 5
+
+
+def test_fit_ignores_unlabelled_slots(fit_epochs):
+    """Skipped queries and unused slots carry no label: garbage in them changes nothing."""
+    model, fb, prefs, fit = fit_epochs
+    state = model.init(jax.random.PRNGKey(1), 1e-3)
+    junk = prefs.replace(pairs=jnp.where(prefs.mask[:, None, None, None], prefs.pairs, 1e3),
+                         label=jnp.where(prefs.mask, prefs.label, 0.5))
+    a, ma = fit(state, prefs, jnp.float32(1e-3), jnp.float32(2.0))
+    b, mb = fit(state, junk, jnp.float32(1e-3), jnp.float32(2.0))
+    jax.tree.map(np.testing.assert_array_equal, a.params, b.params)
+
+
+def test_fit_steps_mode_runs_a_fixed_number_of_steps():
+    model, fb, prefs = _fit_setup(fit="steps", updates=7)
+    st, m = jax.jit(lambda s: fb.fit_reward(s, prefs, jax.random.PRNGKey(0), 1e-3))(
+        model.init(jax.random.PRNGKey(1), 1e-3))
+    assert _adam_steps(st) == 7
+    np.testing.assert_allclose(float(m["reward_epochs"]), 7 * B_FIT / 9, rtol=1e-6)

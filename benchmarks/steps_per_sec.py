@@ -140,6 +140,7 @@ def main_sac(base, args, command: str, out: str) -> list[dict]:
     for n in args.num_envs or [base.num_envs]:
         cfg = type(base)(base.to_dict())
         cfg.num_envs = n
+        cfg.total_env_steps = base.total_env_steps * n // base.num_envs  # same iterations, same sessions
         iters = args.iters or 2 * cfg.feedback.session_every
         common = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
                   "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length, "command": command}
@@ -196,6 +197,7 @@ def main(argv=None) -> int:
     for n in args.num_envs or [64, 256]:
         cfg = type(base)(base.to_dict())  # an unlocked copy
         cfg.num_envs = n
+        cfg.total_env_steps = base.total_env_steps * n // base.num_envs  # same iterations, same sessions
         iters = args.iters or 2 * cfg.feedback.session_every
         env = envs.make(cfg.env)
         common = {"device": device_name, "platform": device.platform, "jax_version": jax.__version__,

@@ -93,6 +93,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                                      "skip, equal")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="compile from scratch: do not read or write the persistent compilation cache "
+                        "(default dir ~/.cache/pbrl_jax/xla; PBRL_JAX_CACHE_DIR moves it, =off disables it)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         jax.distributed.initialize()  # before any JAX computation (building a config makes some)
+    from pbrl_jax import compile_cache
+
+    compile_cache.enable(not args.no_compile_cache)  # before anything compiles
 
     try:
         config = build_config(args)

@@ -1,15 +1,29 @@
 """Shared, session-scoped compiled programs: XLA compiles dominate the suite's time on CPU."""
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
 import pytest
 
 import pbrl_jax
+from pbrl_jax import compile_cache
 from pbrl_jax.config import hparams_from_config
 
 jax.config.update("jax_platforms", "cpu")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def suite_compile_cache(tmp_path_factory):
+    """One persistent compilation cache for the whole session, shared with the subprocesses
+    that tests start (CLI runs, killed-and-resumed runs), so a program the suite has compiled
+    once is loaded, not compiled again. ``PBRL_JAX_CACHE_DIR`` set outside points it at a
+    directory that outlives the session (or ``off``). What each test proves does not depend on
+    it: reuse is checked by trace counts and cache events, not by compile times."""
+    if compile_cache.ENV_VAR not in os.environ:
+        os.environ[compile_cache.ENV_VAR] = str(tmp_path_factory.mktemp("xla_cache"))
+    return compile_cache.enable()
 
 
 def tiny_config():

@@ -19,7 +19,7 @@ from flax import struct
 from pbrl_jax import queries, teachers
 from pbrl_jax.agents.ppo import PPOHParams
 from pbrl_jax.agents.sac import SACHParams
-from pbrl_jax.feedback import FIT_MODES
+from pbrl_jax.feedback import FEEDBACK_SOURCES, FIT_MODES, REWARD_FIT_HOOKS
 
 REWARD_SOURCES = ("learned", "ground_truth")
 LEARNERS = ("ppo", "sac")  # ppo → PrefPPO, sac → PEBBLE
@@ -70,6 +70,7 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     c.feedback.pool_capacity = 1024  # recent segments kept for querying
     c.feedback.candidates_factor = 10  # candidates = factor × queries_per_session
     c.feedback.query_method = "disagreement"  # one of queries.METHODS
+    c.feedback.source = "scripted"  # a name in feedback.FEEDBACK_SOURCES: who labels the queries
 
     c.teacher = teacher_config("oracle")
     c.out = ""  # run directory; default runs/<env>-<time>
@@ -132,6 +133,7 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.feedback.query_window = 500  # newest buffer rows (env steps per env) queries come from
     c.feedback.candidates_factor = 10
     c.feedback.query_method = "disagreement"
+    c.feedback.source = "scripted"
 
     c.teacher = teacher_config("oracle")
     c.out = ""
@@ -151,6 +153,7 @@ def reward_model_config() -> ml_collections.ConfigDict:
     #                    (B-Pref's reward_update; its scripts use 50 on DMC, 10 on Meta-World)
     r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
     r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
+    r.fit_hooks = ()  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order
     r.std_floor = 0.01  # input features with a smaller std are centred, not scaled
     r.input_clip = 10.0  # standardised inputs are clipped to ± this
     r.learning_rate = 3e-4  # traced
@@ -309,6 +312,9 @@ def _type_problem(key: str, value, default) -> str | None:
     """Why ``value`` cannot stand where the default config has ``default`` (None if it can)."""
     if key == "env" and not isinstance(value, str):
         return None  # a brax Env instance is allowed (``train(config, env=...)`` style)
+    if key.endswith("fit_hooks"):
+        ok = isinstance(value, (tuple, list)) and all(isinstance(v, str) for v in value)
+        return None if ok else f"{key} must be a tuple of hook names, got {value!r}"
     if isinstance(default, bool):
         ok = isinstance(value, bool)
     elif isinstance(default, int):
@@ -398,7 +404,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         check(name, lambda v: _is_number(v) and 0.0 <= v <= 1.0, "{name} must be in [0, 1], got {v!r}")
     check("teacher.beta", lambda v: _is_number(v) and not math.isnan(v),
           "{name} must be a number (inf or ≤ 0: the rational teacher), got {v!r}")
-    for name, choices in _CHOICES.items():
+    choices_now = {**_CHOICES, "feedback.source": tuple(FEEDBACK_SOURCES)}  # registries, as they are now
+    for name, choices in choices_now.items():
         check(name, lambda v, choices=choices: v in choices,
               "{name} must be one of " + repr(tuple(choices)) + ", got {v!r}")
     for name in (f"{lr}.activation", "reward_model.activation"):
@@ -406,6 +413,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
               + ", got {v!r}")
     if "env" not in bad and isinstance(c.env, str) and c.env not in envs.registered():
         problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
+    check("reward_model.fit_hooks", lambda v: all(h in REWARD_FIT_HOOKS for h in v),
+          "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
     if lr == "sac":
         check("sac.log_std_min", lambda v: _is_number(v), "{name} must be a number, got {v!r}")
     problems += _relations(c, bad)
@@ -532,7 +541,7 @@ def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_co
             value = float(raw)
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
-        if isinstance(old, tuple) and isinstance(value, (list, int)):
+        if isinstance(old, tuple) and isinstance(value, (list, int, str)):
             value = tuple(value) if isinstance(value, list) else (value,)
         if type(value) is not type(old):
             problems.append(f"{key} expects {type(old).__name__}, got {raw!r}")

@@ -1,17 +1,31 @@
 """One feedback session, shared by every learner: candidate pairs from a set of recent
-segments → query selection → synthetic teacher → preference buffer → reward-ensemble fit.
+segments → query selection → feedback source → preference buffer → reward-ensemble fit.
 
 The learner decides where segments come from (PrefPPO: its pool of segments cut from recent
 rollouts; PEBBLE: segments drawn from the newest rows of its replay buffer) and when a session
 is due; everything after that is here, so label accounting is the same for both.
+
+Two extension points, each a registry that a new component adds itself to (no edit here):
+
+- **Feedback sources** (``FEEDBACK_SOURCES``, ``@register_feedback_source(name)``, chosen by
+  ``feedback.source``): turn the selected ``Queries`` into ``Labels``. The B-Pref scripted
+  teacher (``"scripted"``) is a pure function of traced ``hp.teacher``, so the whole session
+  stays on device. The session is also available in pieces — ``select``, ``record``, ``fit`` —
+  for sources that must leave the device (a human in a browser, replayed labels).
+- **Reward-fit hooks** (``REWARD_FIT_HOOKS``, ``@register_fit_hook(name)``, listed in
+  ``reward_model.fit_hooks``): every minibatch step of the fit passes through each hook's
+  ``batch`` (augment, filter, relabel pairs: crops, denoising) and adds its ``loss`` (extra
+  terms: pseudo-labels, regularisers) to the Bradley–Terry loss.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import functools
 import math
 
+import chex
 import jax
 import jax.numpy as jnp
 
@@ -40,6 +54,86 @@ class FeedbackState(NamedTuple):
 FIT_MODES = ("epochs", "steps")
 
 
+class Queries(NamedTuple):
+    """A session's Q selected queries. pairs ``[Q, 2, H, d]`` (step features), gt ``[Q, 2, H]``
+    (ground-truth rewards: scripted teachers only), asked ``[Q]`` (valid and within the budget; a
+    prefix), margin (scalar scale of a segment return, for B-Pref's thresholds), index ``[Q, 2]``
+    (the segments' indices in the session's ``Segments``, e.g. to render them)."""
+
+    pairs: jax.Array
+    gt: jax.Array
+    asked: jax.Array
+    margin: jax.Array
+    index: jax.Array
+
+
+class Labels(NamedTuple):
+    """A source's answers: y ``[Q]`` soft label P(σ¹ ≻ σ⁰) ∈ [0, 1] (0.5: equal); labelled
+    ``[Q]`` (False: skipped — the query still counts against the budget)."""
+
+    y: jax.Array
+    labelled: jax.Array
+
+
+class FeedbackSource:
+    """Turns queries into labels: ``label(key, hp, queries) -> Labels``, a pure function of the
+    learner's traced hyperparameters ``hp``. Constructed once per program with the config's
+    ``feedback`` block (static)."""
+
+    def __init__(self, feedback_config):
+        self.config = feedback_config
+
+    def label(self, key: jax.Array, hp, q: Queries) -> Labels:
+        raise NotImplementedError
+
+
+class RewardFitHook:
+    """A switchable part of the reward fit. Both methods are pure and see one minibatch
+    ``pairs [E, B, 2, H, d]`` (raw features), ``labels [E, B]``, ``weights [E, B]``; ``hp`` is the
+    learner's traced hyperparameters, ``rm``/``state`` the model before this step. Constructed
+    once per program with the config's ``reward_model`` block. The defaults do nothing."""
+
+    def __init__(self, reward_config):
+        self.config = reward_config
+
+    def batch(self, key, hp, rm: RewardModel, state: RewardModelState, pairs, labels, weights):
+        """Transform the minibatch (shapes may change but for E and B): returns the three."""
+        return pairs, labels, weights
+
+    def loss(self, key, hp, rm: RewardModel, state: RewardModelState, params):
+        """An extra loss term of ``params`` (the member params being trained): (scalar, metrics)."""
+        return jnp.zeros(()), {}
+
+
+FEEDBACK_SOURCES: dict[str, type[FeedbackSource]] = {}
+REWARD_FIT_HOOKS: dict[str, type[RewardFitHook]] = {}
+
+
+def register_feedback_source(name: str):
+    """Class decorator: make a ``FeedbackSource`` available as ``feedback.source = name``."""
+    def add(cls):
+        FEEDBACK_SOURCES[name] = cls
+        return cls
+    return add
+
+
+def register_fit_hook(name: str):
+    """Class decorator: make a ``RewardFitHook`` available in ``reward_model.fit_hooks``."""
+    def add(cls):
+        REWARD_FIT_HOOKS[name] = cls
+        return cls
+    return add
+
+
+@register_feedback_source("scripted")
+class ScriptedTeacher(FeedbackSource):
+    """The B-Pref teacher family (``teachers.label``) with traced ``hp.teacher``."""
+
+    def label(self, key: jax.Array, hp, q: Queries) -> Labels:
+        y, labelled = teachers.label(key, hp.teacher, q.gt[:, 0], q.gt[:, 1], q.margin)
+        return Labels(y=y, labelled=labelled)
+
+
 class Feedback:
     """Static parts of a session (sizes, query method, budget, fit schedule) for one reward
     model. ``reward_config``: the config's ``reward_model`` block (``fit``, ``max_epochs``,
@@ -47,6 +141,8 @@ class Feedback:
 
     def __init__(self, rm: RewardModel, feedback_config, reward_config):
         self.rm, self.fb = rm, feedback_config
+        self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
+        self.hooks = tuple(REWARD_FIT_HOOKS[name](reward_config) for name in reward_config.get("fit_hooks", ()))
         self.fit_mode = reward_config.fit
         self.max_epochs = reward_config.max_epochs
         self.updates_per_session = reward_config.updates_per_session
@@ -56,38 +152,58 @@ class Feedback:
         fb = self.fb
         return PreferenceBuffer.create(fb.budget + fb.queries_per_session, fb.segment_length, dim)
 
-    def session(self, st: FeedbackState, segs: Segments, teacher: teachers.TeacherParams,
-                reward_lr: jax.Array, key: jax.Array, session: jax.Array,
-                stop_accuracy: jax.Array | float = 0.97):
-        """Query, label, store, refit. ``session``: index of this session (0 = first: uniform
-        queries, as the ensemble is untrained). ``stop_accuracy`` (traced): the ``epochs`` fit
-        stops once the training accuracy exceeds it. Returns the new state and metrics."""
-        fb = self.fb
-        q = fb.queries_per_session
+    def session(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
+        """Query, label, store, refit: ``select`` → ``self.source.label`` → ``record`` → ``fit``.
+
+        ``hp``: the learner's traced hyperparameters (``teacher``, ``reward_lr``,
+        ``reward_stop_acc``, and whatever the source and fit hooks read). ``session``: index of
+        this session (0 = first: uniform queries, as the ensemble is untrained). Returns the new
+        state and metrics."""
         key_cand, key_sel, key_teach, key_fit = jax.random.split(key, 4)
+        q = self.select(st, segs, (key_cand, key_sel), session)
+        labels = self.source.label(key_teach, hp, q)
+        st = self.record(st, q, labels)
+        return self.fit(st, segs, hp, key_fit, session)
+
+    def select(self, st: FeedbackState, segs: Segments, keys, session: jax.Array) -> Queries:
+        """The session's queries: ``candidates_factor × Q`` random pairs of distinct segments,
+        the Q best by the query method, those the budget still allows marked ``asked``.
+        ``keys``: (candidate key, selection key)."""
+        fb = self.fb
+        num_q = fb.queries_per_session
+        key_cand, key_sel = keys
         cand = queries.sample_candidates(key_cand, segs.count, self.num_candidates)  # [M, 2]
         cand_valid = segs.valid[cand].all(-1)
         pairs = segs.x[cand]  # [M, 2, H, d]
         logits = self.rm.pair_logits(st.reward, pairs)
-        idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, q,
+        idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, num_q,
                                       uniform_now=session == 0)
-        q_pairs, q_gt = pairs[idx], segs.gt[cand[idx]]  # [Q, 2, H, d], [Q, 2, H]
         # Teacher thresholds scale with the mean return of the recent segments.
         margin = jnp.sum(segs.gt.sum(-1) * segs.valid) / jnp.maximum(segs.valid.sum(), 1)
-        y, labelled = teachers.label(key_teach, teacher, q_gt[:, 0], q_gt[:, 1], margin)
         remaining = fb.budget - st.labels_used
-        asked = q_valid & (jnp.arange(q) < remaining)  # a prefix: valid candidates rank first
-        num_asked = asked.sum().astype(jnp.int32)
-        prefs = st.prefs.add(q_pairs, y, asked & labelled, num_asked)
-        # Function-preserving from the second session on: only new labels change r̂.
+        asked = q_valid & (jnp.arange(num_q) < remaining)  # a prefix: valid candidates rank first
+        return Queries(pairs=pairs[idx], gt=segs.gt[cand[idx]], asked=asked, margin=margin,
+                       index=cand[idx])
+
+    def record(self, st: FeedbackState, q: Queries, labels: Labels) -> FeedbackState:
+        """Store the asked queries with their labels; every asked query counts against the
+        budget, labelled or skipped."""
+        chex.assert_equal_shape([labels.y, labels.labelled, q.asked])
+        num_asked = q.asked.sum().astype(jnp.int32)
+        prefs = st.prefs.add(q.pairs, labels.y, q.asked & labels.labelled, num_asked)
+        return st._replace(prefs=prefs, labels_used=st.labels_used + num_asked)
+
+    def fit(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
+        """Re-fit the input statistics on ``segs`` (function-preserving from the second session
+        on: only new labels change r̂), then train the ensemble on every label so far."""
         reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=session > 0)
-        reward, fit = self.fit_reward(reward, prefs, key_fit, reward_lr, stop_accuracy)
-        st = FeedbackState(reward=reward, prefs=prefs, labels_used=st.labels_used + num_asked)
-        return st, {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(reward, prefs),
-                    "reward_epochs": fit["reward_epochs"]}
+        reward, fit = self.fit_reward(reward, st.prefs, key, hp.reward_lr, hp.reward_stop_acc, hp)
+        metrics = {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(reward, st.prefs),
+                   "reward_epochs": fit["reward_epochs"]}
+        return st._replace(reward=reward), metrics
 
     def fit_reward(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr,
-                   stop_accuracy: jax.Array | float = 0.97):
+                   stop_accuracy: jax.Array | float = 0.97, hp=None):
         """Train the ensemble on every label so far, by ``self.fit_mode``:
 
         - ``epochs`` (B-Pref/PEBBLE): up to ``max_epochs`` passes over the labelled pairs, each
@@ -98,28 +214,41 @@ class Feedback:
           ``max_epochs × ⌈capacity / batch_size⌉`` steps.
         - ``steps``: exactly ``updates_per_session`` Adam steps on uniformly drawn minibatches.
 
-        Returns the state and metrics (the last step's loss; ``reward_epochs`` = epochs run, or
-        steps / steps-per-epoch in ``steps`` mode).
+        Every minibatch step goes through ``self.hooks`` (``RewardFitHook``: batch transforms,
+        extra loss terms; ``hp`` is passed to them). Returns the state and metrics (the last
+        step's loss; ``reward_epochs`` = epochs run, or steps / steps-per-epoch in ``steps``
+        mode).
         """
         state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
         if self.fit_mode == "steps":
-            return self._fit_steps(state, prefs, key)
-        return self._fit_epochs(state, prefs, key, stop_accuracy)
+            return self._fit_steps(state, prefs, key, hp)
+        return self._fit_epochs(state, prefs, key, stop_accuracy, hp)
 
-    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key):
+    def _update(self, st: RewardModelState, key: jax.Array, pairs, labels, weights, hp):
+        """One Adam step on a minibatch ``[E, B, 2, H, d]``, through the fit hooks."""
+        if not self.hooks:
+            return self.rm.update(st, pairs, labels, weights)
+        keys = jax.random.split(key, 2 * len(self.hooks))
+        for hook, k in zip(self.hooks, keys[::2]):
+            pairs, labels, weights = hook.batch(k, hp, self.rm, st, pairs, labels, weights)
+        losses = [functools.partial(hook.loss, k, hp, self.rm, st) for hook, k in zip(self.hooks, keys[1::2])]
+        return self.rm.update(st, pairs, labels, weights, extra_losses=losses)
+
+    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
 
         def step(st, k):
             idx = jax.random.randint(k, (e, b), 0, jnp.maximum(prefs.size, 1))
-            return rm.update(st, prefs.pairs[idx], prefs.label[idx], prefs.mask[idx].astype(jnp.float32))
+            return self._update(st, k, prefs.pairs[idx], prefs.label[idx],
+                                prefs.mask[idx].astype(jnp.float32), hp)
 
         state, metrics = jax.lax.scan(step, state, jax.random.split(key, self.updates_per_session))
         labelled = jnp.maximum(prefs.mask.sum(), 1)
         epochs = self.updates_per_session * b / labelled
         return state, {"reward_loss": metrics["reward_loss"][-1], "reward_epochs": epochs.astype(jnp.float32)}
 
-    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, stop_accuracy):
+    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, stop_accuracy, hp):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
         capacity = prefs.mask.shape[0]
@@ -129,7 +258,7 @@ class Feedback:
 
         def epoch(carry):
             st, k, ep, _, _ = carry
-            k, k_order = jax.random.split(k)
+            k, k_order, k_hooks = jax.random.split(k, 3)
             # Each member's own random order of the labelled slots (unlabelled ones sort last).
             u = jax.random.uniform(k_order, (e, capacity))
             order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
@@ -140,7 +269,7 @@ class Feedback:
                 pos = i * b + jnp.arange(b)
                 idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
                 w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
-                st, m = rm.update(st, prefs.pairs[idx], prefs.label[idx], w)
+                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], prefs.label[idx], w, hp)
                 return st, correct + m["reward_correct"], hard + m["reward_hard"], m["reward_loss"]
 
             zero = jnp.zeros((), jnp.float32)

@@ -32,7 +32,7 @@ class Program:
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
         state's reward model, preference buffer and label count."""
         st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session, hp.reward_stop_acc)
+        st, metrics = self.fb.session(st, segs, hp, key, session)
         return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:

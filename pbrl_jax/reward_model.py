@@ -158,10 +158,21 @@ class RewardModel:
                                   "reward_batch_acc": correct / jnp.maximum(hard.sum(), 1.0),
                                   "reward_correct": correct, "reward_hard": hard.sum()}
 
-    def update(self, state: RewardModelState, pairs, labels, weights):
-        """One Adam step on raw-feature pairs ``[E, B, 2, H, d]``."""
-        grads, metrics = jax.grad(self.loss, has_aux=True)(
-            state.params, self.normalize(state, pairs), labels, weights)
+    def update(self, state: RewardModelState, pairs, labels, weights, extra_losses=()):
+        """One Adam step on raw-feature pairs ``[E, B, 2, H, d]``. ``extra_losses``: callables
+        ``params -> (scalar, metrics)`` added to the Bradley–Terry loss (reward-fit hooks)."""
+        chex.assert_rank(pairs, 5)
+        chex.assert_equal_shape([labels, weights])
+        x = self.normalize(state, pairs)
+
+        def total(params):
+            loss, metrics = self.loss(params, x, labels, weights)
+            for extra in extra_losses:
+                term, m = extra(params)
+                loss, metrics = loss + term, {**metrics, **m}
+            return loss, metrics
+
+        grads, metrics = jax.grad(total, has_aux=True)(state.params)
         updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
         return state._replace(params=optax.apply_updates(state.params, updates),
                               opt_state=opt_state), metrics

@@ -4,6 +4,8 @@ distribution, and the reward model's indifference to the order of its preference
 Every property jits its function once at fixed shapes; hypothesis varies only traced values
 (keys, counts, teacher parameters), so no example recompiles."""
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -39,7 +41,8 @@ def run_sessions(key, teacher, used0, valid):
 
     def session(s, inp):
         k, i = inp
-        new, _ = FB.session(s, segs, teacher, jnp.float32(1e-3), k, i)
+        hp = SimpleNamespace(teacher=teacher, reward_lr=jnp.float32(1e-3), reward_stop_acc=0.97)
+        new, _ = FB.session(s, segs, hp, k, i)
         got = new.prefs.mask.sum() - s.prefs.mask.sum()
         return new, (new.labels_used, new.labels_used - s.labels_used, got, new.prefs.size)
 

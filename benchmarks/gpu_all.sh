@@ -88,10 +88,18 @@ $py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax._
 
 case "$part" in
   toy)
-    step steps_per_sec 300 $py benchmarks/steps_per_sec.py --num-envs 16 --iters 2 --repeats 1 \
-      --out "$out/steps_per_sec.json"
+    # The machinery at CPU toy sizes (tests/test_benchmarks.py): a benchmark JSON, a training run
+    # copied out of scratch, a step over its limit recorded as rc 124 while the next one still runs.
     step env_steps 300 $py benchmarks/env_steps_per_sec.py --num-envs 8 --steps 5 --repeats 1 \
       --tasks point_mass --out "$out/env_steps_per_sec.json"
+    step over_limit 1 sleep 5
+    # tests/test_cli.py's TINY config: in the suite its programs are already in the compile cache
+    step train_tiny 300 bash -c "train_copy tiny --set env=point_mass num_seeds=2 num_envs=8 episode_length=20 \
+      rollout_length=20 total_env_steps=1280 eval_every=4 num_eval_envs=4 'ppo.hidden=(16,16)' \
+      ppo.num_minibatches=2 ppo.epochs=2 'reward_model.hidden=(16,16)' reward_model.batch_size=8 \
+      reward_model.updates_per_session=5 feedback.budget=12 feedback.queries_per_session=5 \
+      feedback.session_every=2 feedback.segment_length=10 feedback.segments_per_iter=8 \
+      feedback.pool_capacity=32 feedback.candidates_factor=4"
     ;;
   default)
     step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \

@@ -1,0 +1,30 @@
+"""benchmarks/gpu_all.sh, the one command for every GPU figure, at CPU toy sizes: each step's
+result is written and packed as soon as it exists, a step over its limit is recorded (rc 124)
+and the next step still runs, and every benchmark JSON names its device, JAX version and command.
+Named to run after tests/test_cli.py, whose tiny programs it finds in the suite's compile cache."""
+
+import json
+import os
+import subprocess
+import sys
+import tarfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_gpu_all_toy_run(tmp_path):
+    out, tar = tmp_path / "res", tmp_path / "res.tgz"
+    env = {**os.environ, "PYTHON": sys.executable, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--tar", str(tar)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    steps = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
+    assert [(s["step"], s["rc"]) for s in steps] == [("env_steps", 0), ("over_limit", 124), ("train_tiny", 0)]
+    records = json.loads((out / "env_steps_per_sec.json").read_text())
+    assert records and all({"device", "jax_version", "command"} <= set(r) for r in records)
+    summary = json.loads((out / "tiny" / "summary.json").read_text())
+    assert summary["labels_used"] == 12
+    assert not (out / "tiny" / "checkpoints").exists()  # checkpoints stay in scratch, outside OUT
+    with tarfile.open(tar) as t:
+        names = t.getnames()
+    assert "res/tiny/summary.json" in names and "res/steps.jsonl" in names

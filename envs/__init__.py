@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from typing import Any
 
+# First: drops mujoco-mjx's and Brax's import notices (envs/_quiet.py says which, exactly).
+import envs._quiet  # noqa: F401  # isort: skip
 from brax.envs.base import Env
 
 from envs._common import merge_config, tolerance

@@ -1,8 +1,13 @@
 """Fixed-capacity device buffers for PbRL: a ring pool of recent segments and the labelled
-preference buffer. ``init``/``add`` pure functions over frozen pytrees; static shapes."""
+preference buffer. ``init``/``add`` pure functions over frozen pytrees; static shapes.
+
+Every ``add`` checks the shapes of what it writes (``chex.assert_shape``, at trace time: no
+cost in the compiled program), since a scatter into a buffer would otherwise broadcast a
+mis-shaped block (e.g. a per-segment ``[K]`` reward into ``[K, H]``) without an error."""
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -37,6 +42,9 @@ class SegmentPool:
     def add(self, x: jax.Array, gt_reward: jax.Array, valid: jax.Array) -> SegmentPool:
         """Append K segments (``[K, H, d]``, ``[K, H]``, ``[K]``), overwriting the oldest."""
         k = x.shape[0]
+        chex.assert_shape(x, (k,) + self.x.shape[1:])
+        chex.assert_shape(gt_reward, (k,) + self.gt_reward.shape[1:])
+        chex.assert_shape(valid, (k,))
         idx = (self.ptr + jnp.arange(k)) % self.capacity
         return self.replace(x=self.x.at[idx].set(x), gt_reward=self.gt_reward.at[idx].set(gt_reward),
                             valid=self.valid.at[idx].set(valid), ptr=(self.ptr + k) % self.capacity,
@@ -64,7 +72,12 @@ class PreferenceBuffer:
 
     def add(self, pairs: jax.Array, label: jax.Array, mask: jax.Array, num_asked: jax.Array):
         """Write a block of Q queries at ``size``; the first ``num_asked`` of them were asked
-        (``mask`` says which of those got a label); ``size`` advances by ``num_asked``."""
+        (``mask`` says which of those got a label); ``size`` advances by ``num_asked``.
+        Shapes: pairs ``[Q, 2, H, d]``, label and mask ``[Q]``, num_asked a scalar."""
+        q = pairs.shape[0]
+        chex.assert_shape(pairs, (q,) + self.pairs.shape[1:])
+        chex.assert_shape([label, mask], (q,))
+        chex.assert_shape(num_asked, ())
         start = (self.size, 0, 0, 0)
         return self.replace(
             pairs=jax.lax.dynamic_update_slice(self.pairs, pairs.astype(self.pairs.dtype), start),
@@ -109,6 +122,9 @@ class ReplayBuffer:
         """Write a block of T rows (T steps of every env: ``[T, N, ...]``, T ≤ C), overwriting
         the oldest."""
         t = obs.shape[0]
+        chex.assert_shape([obs, next_obs], (t,) + self.obs.shape[1:])
+        chex.assert_shape(action, (t,) + self.action.shape[1:])
+        chex.assert_shape([gt_reward, done, terminated], (t,) + self.gt_reward.shape[1:])
         idx = (self.ptr + jnp.arange(t)) % self.rows
         put = lambda buf, v: buf.at[idx].set(v.astype(buf.dtype))
         return self.replace(obs=put(self.obs, obs), action=put(self.action, action),

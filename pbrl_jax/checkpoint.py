@@ -93,6 +93,12 @@ def _target(tree: Any) -> dict[str, jax.ShapeDtypeStruct]:
             for i, x in enumerate(leaves) if int(np.prod(np.shape(x))) > 0}
 
 
+def due(chunk: int, every: int, num_chunks: int) -> bool:
+    """Whether a checkpoint is due after ``chunk`` (of ``num_chunks``; every ``every``, 0: only
+    after the last)."""
+    return chunk == num_chunks or (every > 0 and chunk % every == 0)
+
+
 class Checkpointer:
     """Saves a batch of runs every ``every`` chunks (0: only the last) and after the last chunk,
     keeping the newest ``keep``. Collects the save time and the checkpoint size."""
@@ -103,7 +109,7 @@ class Checkpointer:
         self.save_s, self.saved, self.last_step = 0.0, 0, None
 
     def due(self, chunk: int) -> bool:
-        return chunk == self.num_chunks or (self.every > 0 and chunk % self.every == 0)
+        return due(chunk, self.every, self.num_chunks)
 
     def save(self, chunk: int, arrays: dict[str, Any], meta: dict[str, Any]) -> None:
         """Save ``arrays`` (``{name: pytree}``, host or device arrays) and ``meta`` (JSON-able)

@@ -199,7 +199,7 @@ def _render(args) -> int:
     if os.environ["MUJOCO_GL"] == "egl":
         os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     try:
-        from pbrl_jax.api import render_run
+        from pbrl_jax.render import render_run
 
         path, ret, frames = render_run(args.run, seed=args.seed, out=args.out, width=args.width,
                                height=args.height, camera=args.camera, fps=args.fps)

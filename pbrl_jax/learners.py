@@ -1,77 +1,28 @@
 """One entry point for every learner: ``make_train(config, env)`` validates the config and
-builds the program of ``config.learner`` (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE). Every
-program has the same interface:
-``init(key, hp)``, ``chunk(state, hp, it0)`` (``eval_every`` iterations then an evaluation; ``it0``
-unbatched), ``evaluate``, ``evaluate_random``, ``train(key, hp)``, ``num_chunks``; its traced
-hparams come from ``config.hparams_from_config(config)``."""
+builds the program registered under ``config.learner`` (``program.register_learner``): ``"ppo"``
+→ PrefPPO (``prefppo.py``), ``"sac"`` → PEBBLE (``pebble.py``). The program interface and the
+registry live in ``program.py``; importing this module registers the built-in learners."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import ml_collections
 
-from pbrl_jax import rollout
-from pbrl_jax.feedback import FeedbackState, Segments
+from pbrl_jax import pebble, prefppo  # noqa: F401  (the built-in learners register themselves)
+from pbrl_jax.program import Program, learner_class, register_learner, registered_learners
+
+__all__ = ["Program", "build", "learner_class", "make_train", "register_learner", "registered_learners"]
 
 
-class Program:
-    """What every learner's program shares: evaluation, chunks and the whole run.
+def build(config: ml_collections.ConfigDict, env: Any = None):
+    """The program of an already validated ``config`` (the host loop validates once, at its
+    entry point). ``env``: a brax ``Env`` instance; default ``envs.make(config.env)``."""
+    if env is None:
+        import envs
 
-    A subclass sets ``config``, ``env``, ``act_dim``, ``agent`` (with ``mean_action(state, obs)``),
-    ``fb`` (a ``feedback.Feedback``) and ``num_chunks``, and defines ``init(key, hp)`` and
-    ``iteration(state, hp, it)``; its state has ``key``, ``agent``, ``reward``, ``prefs``,
-    ``labels_used`` and ``env_steps`` fields.
-    """
-
-    sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc")
-
-    def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
-        """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
-        state's reward model, preference buffer and label count."""
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
-        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
-
-    def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
-        c, agent = self.config, ts.agent
-        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
-                                c.num_eval_envs, c.episode_length)
-
-    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
-        """A uniform-random policy evaluated the same way (the baseline to beat)."""
-        c, a = self.config, self.act_dim
-        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
-        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
-
-    def chunk(self, ts, hp, it0: jax.Array):
-        """``eval_every`` iterations from iteration ``it0`` (keep it unbatched), then evaluate.
-
-        Returns the state and a flat dict of scalars: the chunk's mean training metrics —
-        NaN-aware for ``sparse_metrics``, which are NaN in iterations without a feedback session
-        (or, for PEBBLE, without updates), and plain for the rest, so a diverged loss still
-        shows — labels used, env steps and the evaluation.
-        """
-        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
-        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
-        out = {k: jnp.nanmean(v) if k in self.sparse_metrics else v.mean() for k, v in m.items()}
-        key, key_eval = jax.random.split(ts.key)
-        ts = ts.replace(key=key)
-        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
-        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
-        return ts, out
-
-    def train(self, key: jax.Array, hp):
-        """The whole run, pure: the final state and per-chunk metrics ``[num_chunks]``."""
-        ts = self.init(key, hp)
-        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
-        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
-
-    def __call__(self, key: jax.Array, hp):
-        return self.train(key, hp)
+        env = envs.make(config.env)
+    return learner_class(config.learner)(config, env)
 
 
 def make_train(config: ml_collections.ConfigDict, env: Any = None):
@@ -80,12 +31,4 @@ def make_train(config: ml_collections.ConfigDict, env: Any = None):
     from pbrl_jax.config import validate
 
     validate(config)
-    if env is None:
-        import envs
-
-        env = envs.make(config.env)
-    if config.learner == "sac":
-        from pbrl_jax.pebble import Train
-    else:
-        from pbrl_jax.prefppo import Train
-    return Train(config, env)
+    return build(config, env)

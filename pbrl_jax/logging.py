@@ -13,15 +13,24 @@ import pandas as pd
 
 
 def to_jsonable(obj):
+    """``obj`` as strict JSON: dicts, lists (tuples and arrays as lists), numpy scalars as
+    Python ones, non-finite floats as ``"inf"`` / ``"-inf"`` / ``"nan"`` (strict JSON has none;
+    ``config.config_from_dict`` reads them back), and anything else that is not JSON (a custom
+    env instance in a config) as its ``repr``. The one JSON conversion of configs, summaries
+    and infos (run directories and checkpoint metadata)."""
     if isinstance(obj, dict):
         return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
+    if isinstance(obj, np.generic):
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return str(obj)  # "inf"/"nan": strict JSON has no infinities
-    return obj
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return repr(obj)
 
 
 def write_json(path: str, obj) -> None:
@@ -31,14 +40,28 @@ def write_json(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
+DEFAULT_COLUMNS = ("eval_gt_return", "eval_success")
+
+
+def _baselines(random_return: float | None, baselines: dict[str, float] | None) -> dict[str, float]:
+    """``{column: random-policy value}`` drawn as a dashed line in that column's panel."""
+    out = dict(baselines or {})
+    if random_return is not None:
+        out.setdefault("eval_gt_return", random_return)
+    return out
+
+
 def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
-                title: str = "", columns: Sequence[str] = ("eval_gt_return", "eval_success")) -> None:
-    """Mean ± std across seeds of each column against env steps; one panel per column."""
+                title: str = "", columns: Sequence[str] = DEFAULT_COLUMNS,
+                baselines: dict[str, float] | None = None) -> None:
+    """Mean ± std across seeds of each column against env steps; one panel per column, with the
+    random policy's value (``baselines[column]``; ``random_return``: the GT return's) dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    baselines = _baselines(random_return, baselines)
     fig, axes = plt.subplots(1, len(columns), figsize=(5 * len(columns), 3.6))
     axes = np.atleast_1d(axes)
     g = df.groupby("env_steps")
@@ -47,8 +70,8 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
         x = mean.index.to_numpy()
         ax.plot(x, mean.to_numpy(), label=f"policy (mean of {df['seed'].nunique()} seeds)")
         ax.fill_between(x, (mean - std).to_numpy(), (mean + std).to_numpy(), alpha=0.25, label="± std")
-        if col == "eval_gt_return" and random_return is not None:
-            ax.axhline(random_return, color="gray", ls="--", label="random policy")
+        if col in baselines:
+            ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
         ax.set_xlabel("env steps per run")
         ax.set_ylabel(col.removeprefix("eval_").replace("_", " "))
         ax.grid(alpha=0.3)
@@ -69,13 +92,16 @@ def grid_label(key: tuple, columns: Sequence[str]) -> str:
 
 def plot_grid_curves(df: pd.DataFrame, path: str, group_columns: Sequence[str],
                      random_return: float | None = None, title: str = "",
-                     columns: Sequence[str] = ("eval_gt_return", "eval_success")) -> None:
+                     columns: Sequence[str] = DEFAULT_COLUMNS,
+                     baselines: dict[str, float] | None = None) -> None:
     """One line per grid point (mean across seeds, ± std band) of each column against env steps;
-    one panel per column."""
+    one panel per column, with the random policy's value dashed (as in ``plot_curves``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    baselines = _baselines(random_return, baselines)
 
     group_columns = list(group_columns)
     groups = df.groupby(group_columns, sort=False) if group_columns else [((), df)]
@@ -92,8 +118,8 @@ def plot_grid_curves(df: pd.DataFrame, path: str, group_columns: Sequence[str],
             ax.fill_between(x, (mean - std).to_numpy(), (mean + std).to_numpy(),
                             color=colors(i % colors.N), alpha=0.15)
     for ax, col in zip(axes, columns, strict=True):
-        if col == "eval_gt_return" and random_return is not None:
-            ax.axhline(random_return, color="gray", ls="--", label="random policy")
+        if col in baselines:
+            ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
         ax.set_xlabel("env steps per run")
         ax.set_ylabel(col.removeprefix("eval_").replace("_", " ") + " (mean ± std over seeds)")
         ax.grid(alpha=0.3)

@@ -33,7 +33,7 @@ from pbrl_jax.agents.sac import SAC, Batch, SACState
 from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
 from pbrl_jax.config import PEBBLEHParams, num_iterations, num_sessions, pebble_phases, updates_per_iter
 from pbrl_jax.feedback import Feedback, Segments
-from pbrl_jax.learners import Program
+from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
 
@@ -50,6 +50,7 @@ class TrainState:
     env_steps: jax.Array  # int32
 
 
+@register_learner("sac")
 class Train(Program):
     """The PEBBLE program for one config and env (static); call ``train(key, hparams)``."""
 

@@ -31,7 +31,7 @@ from pbrl_jax.agents.ppo import PPO, PPOState
 from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
 from pbrl_jax.config import HParams, num_iterations, num_sessions
 from pbrl_jax.feedback import Feedback, Segments
-from pbrl_jax.learners import Program
+from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
 
@@ -68,6 +68,7 @@ def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int)
     return x, tr.gt_reward[t_idx, env_idx[:, None]], valid
 
 
+@register_learner("ppo")
 class Train(Program):
     """The PrefPPO program for one config and env (static); call ``train(key, hparams)``."""
 

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from pbrl_jax import logging as plog
+from pbrl_jax import rows as prows
 
 # Two-sided 95% Student-t critical values t_{0.975, df} for df = 1 … 30, then a few larger df;
 # a df between two entries uses the smaller df's (larger, conservative) value.
@@ -33,22 +34,19 @@ def t975(df: int) -> float:
     return _T975[max(k for k in _T975 if k <= df)]
 
 
-# Metrics summarised per grid point: (column in the metrics table, name in the summary).
-SUMMARY_METRICS = (("eval_gt_return", "gt_return"), ("eval_success", "success"))
-
-
 @dataclasses.dataclass
 class Results:
     """What ``pbrl_jax.sweep`` returns.
 
     metrics: one row per run per evaluation (chunk 0 = before training): ``run``, one column per
       grid key (``teacher`` holds the preset name), ``seed``, ``chunk``, ``iteration``,
-      ``env_steps`` and ``labels_used`` (per run), ``eval_gt_return``, ``eval_success``,
-      ``reward_acc`` (NaN in chunks without a feedback session), the learner's training metrics,
-      ``wall_s``, ``diverged`` (the run turned non-finite in this chunk or earlier; later rows'
-      metrics are NaN).
-    runs: one row per run: ``run``, grid values, ``seed``, ``random_gt_return``, ``random_success``
-      (a uniform-random policy under the run's evaluation key).
+      ``env_steps`` and ``labels_used`` (per run), the evaluation metrics ``eval_gt_return``,
+      ``eval_success``, … (every ``eval_*`` column is summarised and plotted), ``reward_acc``
+      (NaN in chunks without a feedback session), the learner's training metrics, ``wall_s``,
+      ``diverged`` (the run turned non-finite in this chunk or earlier; later rows' metrics are
+      NaN).
+    runs: one row per run: ``run``, grid values, ``seed``, ``random_gt_return``, ``random_success``,
+      … (a uniform-random policy under the run's evaluation key; one per evaluation metric).
     grid: ``{key: values}`` in product order (empty: one grid point).
     config: the base config as a dict.
     info: device, JAX version, timings, throughput, memory estimate; checkpoints
@@ -70,6 +68,16 @@ class Results:
         return list(self.grid)
 
     @property
+    def metric_names(self) -> list[str]:
+        """The evaluation metrics summarised and plotted: ``eval_<name>`` columns, in order."""
+        return prows.eval_names(self.metrics.columns)
+
+    @property
+    def random_columns(self) -> list[str]:
+        """The random-policy baselines of ``runs`` (``random_<name>``)."""
+        return [c for c in self.runs.columns if str(c).startswith(prows.RANDOM_PREFIX)]
+
+    @property
     def final(self) -> pd.DataFrame:
         """The last evaluation of every run, with the run's last reward-model accuracy."""
         df = self.metrics
@@ -82,11 +90,12 @@ class Results:
     def summary(self) -> pd.DataFrame:
         """Final performance per grid point (B-Pref style): ``seeds``, ``env_steps``,
         ``labels_used`` (when some run turned non-finite: ``diverged``, their count, and
-        every statistic over the other runs of the grid point); for GT return and success the
-        mean, sample std (ddof=1) and the half-width of the 95% Student-t confidence interval of
-        the mean; the last reward-model
-        accuracy; the random-policy return. One row per grid point, in grid order."""
-        final = self.final.merge(self.runs[["run", "random_gt_return"]], on="run")
+        every statistic over the other runs of the grid point); for every evaluation metric
+        (``metric_names``: GT return, success, …) the mean, sample std (ddof=1,
+        ``rows.sample_std``) and the half-width of the 95% Student-t confidence interval of the
+        mean; the last reward-model accuracy; the random-policy baselines (``random_columns``).
+        One row per grid point, in grid order."""
+        final = self.final.merge(self.runs[["run", *self.random_columns]], on="run")
         any_diverged = "diverged" in final and bool(final["diverged"].any())
         cols = self.grid_columns
         groups = final.groupby(cols, sort=False) if cols else [((), final)]
@@ -100,13 +109,15 @@ class Results:
             n = len(g)
             row.update(seeds=n, env_steps=int(g["env_steps"].iloc[0]) if n else 0,
                        labels_used=float(g["labels_used"].mean()))
-            for col, name in SUMMARY_METRICS:
-                row[f"{name}_mean"] = float(g[col].mean())
-                row[f"{name}_std"] = float(g[col].std(ddof=1)) if n > 1 else math.nan
-                row[f"{name}_ci95"] = ci95(g[col].to_numpy())
+            for name in self.metric_names:
+                values = g[prows.EVAL_PREFIX + name].to_numpy()
+                row[f"{name}_mean"] = float(g[prows.EVAL_PREFIX + name].mean())
+                row[f"{name}_std"] = prows.sample_std(values)
+                row[f"{name}_ci95"] = ci95(values)
             if "reward_acc" in g:
                 row["reward_acc"] = float(g["reward_acc"].mean())
-            row["random_gt_return"] = float(g["random_gt_return"].mean())
+            for col in self.random_columns:
+                row[col] = float(g[col].mean())
             rows.append(row)
         return pd.DataFrame(rows)
 
@@ -115,7 +126,7 @@ class Results:
         s = self.summary()
         table = s[self.grid_columns].astype(str) if self.grid_columns else pd.DataFrame(index=s.index)
         table = table.assign(seeds=s["seeds"].astype(str))
-        for _, name in SUMMARY_METRICS:
+        for name in self.metric_names:
             m, sd, ci = s[f"{name}_mean"], s[f"{name}_std"], s[f"{name}_ci95"]
             label = name.replace("_", " ")
             table[f"{label} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd, strict=True)]
@@ -123,20 +134,25 @@ class Results:
         table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
         if "reward_acc" in s:
             table["reward acc"] = s["reward_acc"].map(lambda v: "–" if math.isnan(v) else f"{v:.2f}")
-        table["random return"] = s["random_gt_return"].map(lambda v: f"{v:.3g}")
+        for col in self.random_columns:
+            name = col.removeprefix(prows.RANDOM_PREFIX)
+            label = "return" if name == "gt_return" else name.replace("_", " ")
+            table[f"random {label}"] = s[col].map(lambda v: f"{v:.3g}")
         return plog.markdown_table(table)
 
     def plot(self, path: str, title: str | None = None) -> None:
-        """Learning curves (GT return and success vs env steps per run), one line per grid point
-        with a ± std band across seeds; saved as PNG."""
+        """Learning curves (every evaluation metric vs env steps per run), one line per grid
+        point with a ± std band across seeds, the random policy dashed; saved as PNG."""
         cfg = self.config
         env = cfg.get("env") if isinstance(cfg.get("env"), str) else "custom env"
         if title is None:
             seeds = int(self.runs["seed"].nunique())
             title = (f"{env} {cfg.get('learner', '')}: {len(self.runs) // max(seeds, 1)} grid points "
                      f"× {seeds} seeds")
-        plog.plot_grid_curves(self.metrics, path, self.grid_columns,
-                              random_return=float(self.runs["random_gt_return"].mean()), title=title)
+        plog.plot_grid_curves(self.metrics, path, self.grid_columns, title=title,
+                              columns=[prows.EVAL_PREFIX + n for n in self.metric_names],
+                              baselines={prows.EVAL_PREFIX + c.removeprefix(prows.RANDOM_PREFIX):
+                                         float(self.runs[c].mean()) for c in self.random_columns})
 
     # --- persistence ------------------------------------------------------------------------
     def save(self, out_dir: str) -> str:
@@ -183,4 +199,4 @@ def ci95(values: np.ndarray) -> float:
     """Half-width of the 95% Student-t confidence interval of the mean of ``values``."""
     values = np.asarray(values, np.float64)
     n = len(values)
-    return t975(n - 1) * float(np.std(values, ddof=1)) / math.sqrt(n) if n > 1 else math.nan
+    return t975(n - 1) * prows.sample_std(values) / math.sqrt(n) if n > 1 else math.nan

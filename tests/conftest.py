@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import pytest
 
 import pbrl_jax
+from pbrl_jax import prefppo
 from pbrl_jax.config import hparams_from_config
 
 jax.config.update("jax_platforms", "cpu")
@@ -99,3 +100,17 @@ class Tiny:
 @pytest.fixture(scope="session")
 def tiny():
     return Tiny()
+
+
+class ChunkTraces:
+    """Counts traces of PrefPPO's ``chunk`` (one per compile of a chunk program) while the
+    ``pytest.MonkeyPatch`` ``mp`` is active: 0 proves the compiled programs were reused."""
+
+    def __init__(self, mp):
+        self.count, original = 0, prefppo.Train.chunk
+
+        def counted(program, *args):
+            self.count += 1
+            return original(program, *args)
+
+        mp.setattr(prefppo.Train, "chunk", counted)

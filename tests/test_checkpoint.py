@@ -17,7 +17,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import tiny_config
+from conftest import ChunkTraces, tiny_config
 
 import pbrl_jax
 from pbrl_jax import checkpoint
@@ -34,7 +34,7 @@ import sys, time
 sys.path.insert(0, {tests!r})
 import jax
 jax.config.update("jax_platforms", "cpu")
-from conftest import tiny_config
+from conftest import ChunkTraces, tiny_config
 import pbrl_jax
 from pbrl_jax import checkpoint
 
@@ -109,8 +109,11 @@ def test_killed_run_resumes_bitwise(reference, killed, tmp_path):
     cli_copy = tmp_path / "cli"
     shutil.copytree(out, cli_copy)
 
-    resumed = pbrl_jax.resume(str(out), progress=False)
-    assert resumed.summary["resumed_from_chunk"] == 1 and resumed.summary["compile_s"] < 5.0
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        resumed = pbrl_jax.resume(str(out), progress=False)
+    assert resumed.summary["resumed_from_chunk"] == 1
+    assert traces.count == 0, "the resume compiled again instead of reusing the reference's programs"
     metrics = lambda df: df.drop(columns="wall_s").reset_index(drop=True)
     pd.testing.assert_frame_equal(metrics(resumed.metrics), metrics(reference.metrics), check_exact=True)
     assert_same_state(resumed.state, reference.state)
@@ -172,9 +175,11 @@ def test_cli_sweep_resume(reference, tmp_path, capsys):
     with ``pbrl sweep --resume`` rewrites the same results."""
     out = tmp_path / "sweep"
     config = checkpointed_config()
-    full = pbrl_jax.sweep(config, seeds=1, grid={"teacher": ["oracle", "mistake"]}, out_dir=str(out),
-                          progress=False)
-    assert full.info["checkpoints_saved"] == 2 and full.info["compile_s"] < 5.0
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        full = pbrl_jax.sweep(config, seeds=1, grid={"teacher": ["oracle", "mistake"]},
+                              out_dir=str(out), progress=False)
+    assert full.info["checkpoints_saved"] == 2 and traces.count == 0
     shutil.rmtree(out / "checkpoints" / "2")
     assert main(["sweep", "--resume", str(out), "--no-progress"]) == 0
     assert "checkpoints: 1 saved" in capsys.readouterr().out

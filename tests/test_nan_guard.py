@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import tiny_config
+from conftest import ChunkTraces, tiny_config
 
 import pbrl_jax
 from pbrl_jax import checkpoint
@@ -61,7 +61,9 @@ def test_a_diverging_run_is_stopped_and_the_other_kept(clean, tmp_path, capsys):
 def test_stop_sweep_ends_the_sweep_after_the_chunk(clean, capsys):
     config = tiny_config()
     config.on_nan = "stop_sweep"
-    results = pbrl_jax.sweep(config, seeds=1, grid=GRID, progress=False)
-    assert results.info["stopped_early"] and results.info["compile_s"] < 5.0
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        results = pbrl_jax.sweep(config, seeds=1, grid=GRID, progress=False)
+    assert results.info["stopped_early"] and traces.count == 0  # on_nan fixes no compile
     assert results.metrics["chunk"].max() == 1  # of 2
     assert "on_nan='stop_sweep': stopped after chunk 1 of 2" in capsys.readouterr().err

@@ -7,6 +7,7 @@ sweep's program cache)."""
 import importlib
 import json
 import os
+import socket
 import subprocess
 import sys
 
@@ -14,10 +15,10 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import stack
+from conftest import ChunkTraces, stack
 
 import pbrl_jax
-from pbrl_jax import prefppo, teachers
+from pbrl_jax import compiled, teachers
 from pbrl_jax.cli import main
 from pbrl_jax.config import ConfigError
 from pbrl_jax.results import Results, t975
@@ -44,17 +45,51 @@ r.save({out!r})
 """
 
 
-class ChunkTraces:
-    """Counts traces of the learner's ``chunk`` (one per compile of the chunk program)."""
+# Two processes on this host, one CPU device each, joined by jax.distributed (gloo collectives
+# on CPU): the multi-host path of ``pbrl sweep --distributed``. Each process gets its own out
+# dir so that what each one wrote can be told apart; the test saves each one's metrics itself.
+DISTRIBUTED = """
+import os, sys
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_platforms", "cpu")
+pid = int(sys.argv[1])
+jax.distributed.initialize(coordinator_address="127.0.0.1:{port}", num_processes=2, process_id=pid)
+from conftest import tiny_config
+import pbrl_jax
+assert jax.process_count() == 2 and len(jax.devices()) == 2, jax.devices()
+r = pbrl_jax.sweep(tiny_config(), seeds={seeds}, grid={{"teacher": {teachers!r}}}, progress=False,
+                   out_dir=os.path.join({out!r}, f"process{{pid}}"))
+r.metrics.to_csv(os.path.join({report!r}, f"metrics{{pid}}.csv"), index=False)
+"""
 
-    def __init__(self, mp):
-        self.count, original = 0, prefppo.Train.chunk
 
-        def counted(program, *args):
-            self.count += 1
-            return original(program, *args)
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
-        mp.setattr(prefppo.Train, "chunk", counted)
+
+@pytest.fixture(scope="module")
+def distributed_run(tmp_path_factory):
+    """The sweep over 2 processes (``jax.distributed.initialize``, coordinator on 127.0.0.1),
+    started with the other compiles so that they overlap."""
+    tmp = tmp_path_factory.mktemp("distributed")
+    out, report = tmp / "out", tmp / "report"
+    report.mkdir()
+    code = DISTRIBUTED.format(tests=TESTS_DIR, port=_free_port(), seeds=SEEDS, teachers=TEACHERS,
+                              out=str(out), report=str(report))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    procs = []
+    for pid in range(2):
+        with open(tmp / f"log{pid}.txt", "w") as f:
+            procs.append(subprocess.Popen([sys.executable, "-c", code, str(pid)], cwd=REPO, env=env,
+                                          stdout=f, stderr=subprocess.STDOUT))
+    yield procs, out, report, tmp
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +110,7 @@ def multi_device_run(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def swept(tiny, multi_device_run):
+def swept(tiny, multi_device_run, distributed_run):
     """2 teachers × 2 seeds of the tiny config, compiled afresh; (results, chunk traces)."""
     sweep_lib.clear_cache()
     with pytest.MonkeyPatch.context() as mp:
@@ -158,6 +193,30 @@ def test_three_devices_match_one(swept, multi_device_run):
                                    err_msg=col)
 
 
+def test_two_processes_match_one_and_only_process_0_writes(swept, distributed_run):
+    """The 2-process sweep (one CPU device each): every process ends with the single-process
+    sweep's metrics; process 0 wrote the results and checkpoints, process 1 wrote nothing."""
+    results, _ = swept
+    procs, out, report, tmp = distributed_run
+    for pid, proc in enumerate(procs):
+        assert proc.wait(timeout=600) == 0, (tmp / f"log{pid}.txt").read_text()[-3000:]
+    for pid in range(2):
+        metrics = pd.read_csv(report / f"metrics{pid}.csv")
+        assert len(metrics) == len(results.metrics)
+        for col in COMPARED:
+            np.testing.assert_allclose(metrics[col], results.metrics[col], rtol=1e-4, atol=1e-5,
+                                       err_msg=f"process {pid} {col}")
+    assert sorted(os.listdir(out)) == ["process0"]  # process 1 created nothing
+    written = set(os.listdir(out / "process0"))
+    assert {"metrics.csv", "runs.csv", "summary.csv", "summary.md", "info.json", "curves.png",
+            "checkpoints"} <= written
+    info = json.loads((out / "process0" / "info.json").read_text())
+    assert info["num_processes"] == 2 and info["num_devices"] == 2 and info["checkpoints_saved"] == 1
+    saved = Results.load(str(out / "process0"))
+    labels = ["run", "teacher", "seed"]
+    pd.testing.assert_frame_equal(saved.runs[labels], results.runs[labels])
+
+
 def test_bad_grids_are_refused_before_compiling(tiny):
     with pytest.raises(ConfigError, match="'num_envs' is a static config field") as e:
         pbrl_jax.sweep(tiny.config, grid={"num_envs": [8, 16]})
@@ -179,7 +238,8 @@ def test_summary_plot_save_load(swept, tmp_path):
         g = final[final["teacher"] == teacher]["eval_gt_return"].to_numpy()
         assert row.gt_return_mean == pytest.approx(g.mean())
         assert row.gt_return_std == pytest.approx(g.std(ddof=1))
-        assert row.gt_return_ci95 == pytest.approx(t975(SEEDS - 1) * g.std(ddof=1) / np.sqrt(SEEDS))
+        # 2 seeds a, b: std |a − b| / √2, CI half-width t(1) · std / √2 = 12.706 · |a − b| / 2
+        assert row.gt_return_ci95 == pytest.approx(12.706 * abs(g[0] - g[1]) / 2)
         assert row.labels_used == 12 and row.env_steps == 8 * 20 * 8
     assert t975(1) == 12.706 and t975(35) == t975(30) and t975(10_000) == 1.96
     table = results.to_markdown()
@@ -200,7 +260,7 @@ def test_memory_guard_refuses_oversized_sweeps(tiny, swept, monkeypatch):
     state, chunk = results.info["state_bytes_per_device"], results.info["program_bytes_per_device"]["chunk"]
     assert chunk > state > 0
     # a limit below the train state: refused before compiling (another static config, not cached)
-    monkeypatch.setattr(sweep_lib, "device_memory_limit", lambda: state // 2)
+    monkeypatch.setattr(compiled, "device_memory_limit", lambda: state // 2)
     small = pbrl_jax.default_config()
     small.update(tiny.config.to_dict())
     small.num_eval_envs = 8
@@ -208,7 +268,7 @@ def test_memory_guard_refuses_oversized_sweeps(tiny, swept, monkeypatch):
         pbrl_jax.sweep(small, seeds=SEEDS, grid={"teacher": TEACHERS}, progress=False)
     assert f"{state // 2} bytes" in str(e.value)
     # a limit the state fits but the compiled chunk program does not
-    monkeypatch.setattr(sweep_lib, "device_memory_limit", lambda: state + 1)
+    monkeypatch.setattr(compiled, "device_memory_limit", lambda: state + 1)
     with pytest.raises(ConfigError, match="chunk program needs .* per device"):
         pbrl_jax.sweep(tiny.config, seeds=SEEDS, grid={"teacher": TEACHERS}, progress=False)
 

@@ -1,0 +1,107 @@
+"""The base every learner's program shares, and the registry of learners.
+
+A learner is a ``Program`` subclass registered under its ``config.learner`` name:
+
+    @register_learner("ppo")
+    class Train(Program):
+        def __init__(self, config, env): ...
+        def init(self, key, hp): ...          # -> train state
+        def iteration(self, state, hp, it): ...  # -> (state, metrics)
+
+``learners.make_train(config, env)`` finds the class by name (``learner_class``), so a new
+learner registers itself in its own module and no dispatcher is edited. Every program then has
+the same interface: ``init(key, hp)``, ``chunk(state, hp, it0)`` (``eval_every`` iterations,
+then an evaluation; ``it0`` unbatched), ``evaluate``, ``evaluate_random``, ``train(key, hp)``,
+``num_chunks``; its traced hparams come from ``config.hparams_from_config(config)``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pbrl_jax import rollout
+from pbrl_jax.feedback import FeedbackState, Segments
+
+_LEARNERS: dict[str, type] = {}  # config.learner name -> Program subclass
+
+
+def register_learner(name: str):
+    """Class decorator: make ``cls`` the program of ``config.learner == name`` (re-registering a
+    name replaces it)."""
+    def register(cls: type) -> type:
+        if not (isinstance(cls, type) and issubclass(cls, Program)):
+            raise TypeError(f"register_learner({name!r}) expects a Program subclass, got {cls!r}")
+        _LEARNERS[name] = cls
+        return cls
+
+    return register
+
+
+def learner_class(name: str) -> type:
+    """The program class registered under ``name`` (``KeyError`` listing the registered ones)."""
+    try:
+        return _LEARNERS[name]
+    except KeyError:
+        raise KeyError(f"no learner registered as {name!r}; registered: {sorted(_LEARNERS)}") from None
+
+
+def registered_learners() -> list[str]:
+    return sorted(_LEARNERS)
+
+
+class Program:
+    """What every learner's program shares: evaluation, chunks and the whole run.
+
+    A subclass sets ``config``, ``env``, ``act_dim``, ``agent`` (with ``mean_action(state, obs)``),
+    ``fb`` (a ``feedback.Feedback``) and ``num_chunks``, and defines ``init(key, hp)`` and
+    ``iteration(state, hp, it)``; its state has ``key``, ``agent``, ``reward``, ``prefs``,
+    ``labels_used`` and ``env_steps`` fields.
+    """
+
+    sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc")
+
+    def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
+        """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
+        state's reward model, preference buffer and label count."""
+        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
+        st, metrics = self.fb.session(st, segs, hp.teacher, hp.reward_lr, key, session)
+        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+
+    def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
+        c, agent = self.config, ts.agent
+        return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
+                                c.num_eval_envs, c.episode_length)
+
+    def evaluate_random(self, key: jax.Array) -> dict[str, jax.Array]:
+        """A uniform-random policy evaluated the same way (the baseline to beat)."""
+        c, a = self.config, self.act_dim
+        policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
+
+    def chunk(self, ts, hp, it0: jax.Array):
+        """``eval_every`` iterations from iteration ``it0`` (keep it unbatched), then evaluate.
+
+        Returns the state and a flat dict of scalars: the chunk's mean training metrics —
+        NaN-aware for ``sparse_metrics``, which are NaN in iterations without a feedback session
+        (or, for PEBBLE, without updates), and plain for the rest, so a diverged loss still
+        shows — labels used, env steps and the evaluation.
+        """
+        its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
+        out = {k: jnp.nanmean(v) if k in self.sparse_metrics else v.mean() for k, v in m.items()}
+        key, key_eval = jax.random.split(ts.key)
+        ts = ts.replace(key=key)
+        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
+        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
+        return ts, out
+
+    def train(self, key: jax.Array, hp):
+        """The whole run, pure: the final state and per-chunk metrics ``[num_chunks]``."""
+        ts = self.init(key, hp)
+        starts = jnp.arange(self.num_chunks, dtype=jnp.int32) * self.config.eval_every
+        return jax.lax.scan(lambda s, it0: self.chunk(s, hp, it0), ts, starts)
+
+    def __call__(self, key: jax.Array, hp):
+        return self.train(key, hp)

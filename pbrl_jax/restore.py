@@ -1,0 +1,83 @@
+"""Resuming from a checkpoint: what a resume may change (``resume_inputs``) and the one path
+that reads the runs' arrays back (``restore_runs``), used by the host loop's resume and by
+``pbrl render``. The orbax layer itself is ``checkpoint.py``. Host code; nothing is traced.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+
+from pbrl_jax import checkpoint
+from pbrl_jax.config import (
+    HOST_FIELDS,
+    ConfigError,
+    _get,
+    config_from_dict,
+    flat_keys,
+    hparams_from_config,
+    traced_fields,
+)
+from pbrl_jax.grid import expand_grid, stack_hparams
+from pbrl_jax.logging import to_jsonable
+
+
+def config_differences(given: ml_collections.ConfigDict, saved: ml_collections.ConfigDict) -> list[str]:
+    """Fields (other than ``HOST_FIELDS``) where ``given`` differs from ``saved``, static first."""
+    a, b = _json_fields(given), _json_fields(saved)
+    traced = set(traced_fields(saved)) | {"seed", "num_seeds"}
+    diffs = [k for k in sorted(set(a) | set(b)) if k not in HOST_FIELDS
+             and json.dumps(a.get(k)) != json.dumps(b.get(k))]
+    static = [k for k in diffs if k not in traced]
+    return ([f"{k} (static): {a.get(k, '<missing>')!r}, checkpoint has {b.get(k, '<missing>')!r}"
+             for k in static]
+            + [f"{k}: {a.get(k, '<missing>')!r}, checkpoint has {b.get(k, '<missing>')!r}"
+               for k in diffs if k not in static])
+
+
+def _json_fields(c: ml_collections.ConfigDict) -> dict[str, Any]:
+    """``{dotted key: JSON value}`` of every leaf field of ``c`` (as the checkpoint stores them)."""
+    return {k: to_jsonable(_get(c, k)) for k in flat_keys(c)}
+
+
+def resume_inputs(path: str, kind: str, config, grid, seeds):
+    """(config, grid, seeds, saved) for resuming the ``kind`` ("train"/"sweep") checkpointed in
+    ``path``; refuses a given config, grid or seed count that differs from the checkpoint's.
+    ``saved`` is ``{"step", "meta", "path"}`` of the latest complete checkpoint."""
+    step = checkpoint.latest_step(path)
+    if step is None:
+        raise ConfigError(f"--resume {path!r}: no complete checkpoint in {checkpoint.directory(path)!r}")
+    meta = checkpoint.read_meta(path, step)
+    if meta.get("kind") != kind:
+        raise ConfigError(f"--resume {path!r} holds a {meta.get('kind')!r} checkpoint; resume it with "
+                          f"pbrl {meta.get('kind')} --resume (or pbrl_jax.resume)")
+    saved_config = config_from_dict(meta["config"])
+    problems = []
+    if config is not None:
+        problems += [f"config field {d}" for d in config_differences(config, saved_config)]
+        for k in HOST_FIELDS:  # host-only fields may change on resume (e.g. checkpoint_every)
+            if k in flat_keys(config):
+                saved_config[k] = config[k]
+    if grid is not None and expand_grid(saved_config, grid)[0] != meta["grid"]:
+        problems.append(f"grid {grid!r}, checkpoint has {meta['grid']!r}")
+    if seeds is not None and seeds != meta["seeds"]:
+        problems.append(f"seeds {seeds}, checkpoint has {meta['seeds']}")
+    if problems:
+        raise ConfigError(f"cannot resume {path!r}: what was given differs from the checkpoint "
+                          "(omit it to use the checkpoint's):\n  - " + "\n  - ".join(problems))
+    return saved_config, meta["grid"], meta["seeds"], {"step": step, "meta": meta, "path": path}
+
+
+def restore_runs(path: str, step: int, program, num_runs: int) -> tuple[Any, Any, np.ndarray]:
+    """The arrays of checkpoint ``step`` in ``path``: (train state, hparams, raw seed keys) of
+    its ``num_runs`` runs as host numpy pytrees (leading axis = run), shaped like ``program``'s
+    (``jax.eval_shape`` of its vmapped ``init``: nothing is computed)."""
+    hps = stack_hparams([hparams_from_config(program.config)] * num_runs)  # shapes only
+    keys = np.zeros((num_runs, 2), np.uint32)
+    target = jax.eval_shape(jax.vmap(program.init), keys, hps)
+    restored = checkpoint.restore(path, {"state": target, "hp": hps, "keys": keys}, step)
+    return restored["state"], restored["hp"], restored["keys"]

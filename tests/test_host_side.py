@@ -1,0 +1,284 @@
+"""Host side without compiling: the layout of ``pbrl_jax`` (no import cycle, short host-loop
+functions, a learner registry), summaries that carry every ``eval_*`` metric with one std
+definition (hand-computed numbers), one JSON conversion, buffer writes that refuse mis-shaped
+blocks, and third-party import notices dropped without hiding real warnings."""
+
+import ast
+import math
+import os
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from pbrl_jax import learners, program, rows
+from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer, SegmentPool
+from pbrl_jax.logging import to_jsonable
+from pbrl_jax.results import Results
+
+TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(TESTS_DIR)
+PACKAGE = os.path.join(REPO, "pbrl_jax")
+MAX_MODULE_LINES = 400
+MAX_HOST_LOOP_FUNCTION_LINES = 80
+# Over the limit for a reason given elsewhere: config.py is split into per-component configs
+# by its own piece of issue 14 (not this layout).
+LONG_MODULES = {"config.py"}
+
+
+def _modules() -> dict[str, str]:
+    """``{dotted module name: path}`` of every module in ``pbrl_jax``."""
+    out = {}
+    for root, _, files in os.walk(PACKAGE):
+        for f in files:
+            if f.endswith(".py"):
+                rel = os.path.relpath(os.path.join(root, f), REPO)[:-3].replace(os.sep, ".")
+                out[rel.removesuffix(".__init__")] = os.path.join(root, f)
+    return out
+
+
+def _module_level_imports(path: str, name: str, known: set[str]) -> set[str]:
+    """``pbrl_jax`` modules that ``name`` imports at module level (not inside functions)."""
+    tree = ast.parse(open(path).read())
+    package = name if path.endswith("__init__.py") else name.rsplit(".", 1)[0]
+    out = set()
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name in known}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + [base])
+            for a in node.names:
+                full = f"{base}.{a.name}"
+                out.add(full if full in known else base)
+    return {m for m in out if m in known and m != name}
+
+
+def test_no_import_cycle_in_the_package():
+    modules = _modules()
+    graph = {m: _module_level_imports(p, m, set(modules)) for m, p in modules.items()}
+    graph.pop("pbrl_jax")  # the package's __init__ re-exports; it imports, nothing needs it
+    for deps in graph.values():
+        deps.discard("pbrl_jax")
+    state = {}
+
+    def visit(m, path):
+        if state.get(m) == "done":
+            return
+        assert state.get(m) != "open", "import cycle: " + " -> ".join(path + [m])
+        state[m] = "open"
+        for d in sorted(graph.get(m, ())):
+            visit(d, path + [m])
+        state[m] = "done"
+
+    for m in sorted(graph):
+        visit(m, [])
+    # the cycle this layout broke: the program base no longer lives in the dispatcher
+    assert "pbrl_jax.learners" not in graph["pbrl_jax.prefppo"] | graph["pbrl_jax.pebble"]
+
+
+def test_modules_and_host_loop_functions_are_short():
+    for name, path in _modules().items():
+        lines = open(path).read().count("\n")
+        if os.path.basename(path) not in LONG_MODULES:
+            assert lines <= MAX_MODULE_LINES, f"{name}: {lines} lines"
+    tree = ast.parse(open(os.path.join(PACKAGE, "hostloop.py")).read())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef):
+            length = node.end_lineno - node.lineno + 1
+            assert length <= MAX_HOST_LOOP_FUNCTION_LINES, f"hostloop.{node.name}: {length} lines"
+
+
+def test_a_new_learner_registers_itself():
+    """A toy learner registered by name is what ``learners.build`` makes for that name; the
+    built-in ones are registered by importing ``learners``."""
+    from pbrl_jax import pebble, prefppo
+
+    assert program.learner_class("ppo") is prefppo.Train and program.learner_class("sac") is pebble.Train
+
+    @program.register_learner("toy")
+    class Toy(program.Program):
+        def __init__(self, config, env):
+            self.config, self.env = config, env
+
+    try:
+        config = ml_collections.ConfigDict({"learner": "toy"})
+        env = object()
+        built = learners.build(config, env)
+        assert type(built) is Toy and built.config is config and built.env is env
+        assert "toy" in program.registered_learners()
+    finally:
+        program._LEARNERS.pop("toy")
+    with pytest.raises(KeyError, match="registered: \\['ppo', 'sac'\\]"):
+        program.learner_class("toy")
+    with pytest.raises(TypeError, match="Program subclass"):
+        program.register_learner("bad")(object)
+
+
+# --- summaries over seeds: every eval_* metric, one std ------------------------------------------
+def _fake_metrics() -> pd.DataFrame:
+    """Two grid points (teacher a, b) × 3 seeds, chunks 0 and 1, both success metrics."""
+    recs = []
+    final = {"a": ([1.0, 2.0, 3.0], [0.0, 0.5, 1.0], [0.0, 0.0, 1.0]),
+             "b": ([4.0, 4.0, 7.0], [1.0, 1.0, 1.0], [0.5, 0.5, 0.5])}
+    for g, teacher in enumerate("ab"):
+        for s in range(3):
+            ret, succ, at_end = (v[s] for v in final[teacher])
+            for chunk in (0, 1):
+                recs.append({"run": 3 * g + s, "teacher": teacher, "seed": s, "chunk": chunk,
+                             "iteration": 4 * chunk, "env_steps": 100.0 * chunk,
+                             "labels_used": 10.0 * chunk,
+                             "eval_gt_return": ret if chunk else 0.0,
+                             "eval_success": succ if chunk else 0.0,
+                             "eval_success_at_end": at_end if chunk else 0.0,
+                             "reward_acc": 0.75 if chunk else math.nan, "wall_s": 1.0,
+                             "diverged": False})
+    return pd.DataFrame(recs)
+
+
+def _fake_results() -> Results:
+    runs = pd.DataFrame({"run": range(6), "teacher": list("aaabbb"), "seed": [0, 1, 2] * 2,
+                         "random_gt_return": [0.5, 1.5, 1.0, 2.0, 2.0, 2.0],
+                         "random_success": [0.0, 0.0, 0.3, 0.0, 0.0, 0.6],
+                         "random_success_at_end": [0.0, 0.0, 0.0, 0.0, 0.0, 0.3]})
+    return Results(metrics=_fake_metrics(), runs=runs, grid={"teacher": ["a", "b"]},
+                   config={"env": "point_mass", "learner": "ppo"}, info={})
+
+
+def test_sweep_summary_carries_every_eval_metric_with_hand_computed_statistics():
+    s = _fake_results().summary().set_index("teacher")
+    # teacher a: returns 1, 2, 3 → mean 2, sample std 1, 95% CI half-width t(2) · 1 / √3
+    assert s.loc["a", "gt_return_mean"] == 2.0 and s.loc["a", "gt_return_std"] == pytest.approx(1.0)
+    assert s.loc["a", "gt_return_ci95"] == pytest.approx(4.303 / math.sqrt(3))
+    # success 0, 0.5, 1 → std 0.5; success at end 0, 0, 1 → mean 1/3, std √(1/3)
+    assert s.loc["a", "success_std"] == pytest.approx(0.5)
+    assert s.loc["a", "success_ci95"] == pytest.approx(4.303 * 0.5 / math.sqrt(3))
+    assert s.loc["a", "success_at_end_mean"] == pytest.approx(1 / 3)
+    assert s.loc["a", "success_at_end_std"] == pytest.approx(math.sqrt(1 / 3))
+    # teacher b: returns 4, 4, 7 → mean 5, std √3; success at end constant → std 0, CI 0
+    assert s.loc["b", "gt_return_mean"] == 5.0 and s.loc["b", "gt_return_std"] == pytest.approx(math.sqrt(3))
+    assert s.loc["b", "success_at_end_std"] == 0.0 and s.loc["b", "success_at_end_ci95"] == 0.0
+    # random baselines per grid point, one per metric
+    assert s.loc["a", "random_gt_return"] == 1.0 and s.loc["b", "random_success"] == pytest.approx(0.2)
+    assert s.loc["b", "random_success_at_end"] == pytest.approx(0.1)
+    assert list(s.loc["a", ["seeds", "env_steps", "labels_used", "reward_acc"]]) == [3, 100, 10.0, 0.75]
+    table = _fake_results().to_markdown()
+    for header in ("gt return (mean ± std)", "success (mean ± std)", "success at end (mean ± std)",
+                   "success at end 95% CI", "random return", "random success", "random success at end"):
+        assert f"| {header} " in table, header
+    assert "| a       | 3     | 2 ± 1 " in table
+
+
+def test_plots_have_a_panel_per_eval_metric(tmp_path):
+    """3 eval metrics → 3 panels: figure width 3 × 5.5 in (grid) / 3 × 5 in (run) at 110 dpi."""
+    results = _fake_results()
+    results.plot(str(tmp_path / "curves.png"))
+    with Image.open(tmp_path / "curves.png") as im:
+        assert im.size[0] == round(3 * 5.5 * 110)
+    from pbrl_jax import logging as plog
+
+    df = rows.seed_table(_fake_metrics().drop(columns=["teacher", "seed"]).iloc[:6])
+    plog.plot_curves(df, str(tmp_path / "curve.png"),
+                     columns=[f"eval_{n}" for n in rows.eval_names(df.columns)])
+    with Image.open(tmp_path / "curve.png") as im:
+        assert im.size[0] == round(3 * 5 * 110)
+
+
+def test_train_summary_numbers_hand_computed():
+    """summary.json's metric block: final_* mean and sample std (ddof=1, as Results) of the
+    finite seeds' last evaluation, random_* means; a new eval metric appears without an edit."""
+    metrics = _fake_metrics()
+    table = rows.seed_table(metrics[metrics["teacher"] == "a"].drop(columns=["teacher", "seed"]))
+    table.loc[(table["seed"] == 2) & (table["chunk"] == 1), "diverged"] = True  # seed 2 left out
+    random = {"random_gt_return": np.array([0.5, 1.5, 1.0], np.float32),
+              "random_success": np.array([0.0, 0.0, 0.3], np.float32),
+              "random_success_at_end": np.array([0.0, 0.0, 0.0], np.float32)}
+    out = rows.final_summary(table, random)
+    assert list(out) == ["final_gt_return", "final_gt_return_std", "final_success", "final_success_std",
+                         "final_success_at_end", "final_success_at_end_std", "random_gt_return",
+                         "random_success", "random_success_at_end"]
+    # seeds 0, 1: returns 1, 2 → mean 1.5, std |1 − 2| / √2; success 0, 0.5; at end 0, 0
+    assert out["final_gt_return"] == 1.5 and out["final_gt_return_std"] == pytest.approx(1 / math.sqrt(2))
+    assert out["final_success"] == 0.25 and out["final_success_std"] == pytest.approx(0.5 / math.sqrt(2))
+    assert out["final_success_at_end"] == 0.0 and out["final_success_at_end_std"] == 0.0
+    assert out["random_gt_return"] == 1.0 and out["random_success"] == pytest.approx(0.1)
+    one_seed = rows.final_summary(table[table["seed"] == 0], {})
+    assert one_seed["final_gt_return"] == 1.0 and math.isnan(one_seed["final_gt_return_std"])
+
+
+def test_one_json_conversion():
+    class Custom:
+        def __repr__(self):
+            return "Custom()"
+
+    d = {"a": (1, 2.5), "inf": float("inf"), "ninf": -np.inf, "nan": np.float32("nan"),
+         "np": np.int64(3), "arr": np.arange(2), "flag": np.bool_(True), "env": Custom(), "none": None}
+    assert to_jsonable(d) == {"a": [1, 2.5], "inf": "inf", "ninf": "-inf", "nan": "nan", "np": 3,
+                              "arr": [0, 1], "flag": True, "env": "Custom()", "none": None}
+
+
+# --- buffer writes refuse mis-shaped blocks -------------------------------------------------------
+def test_buffer_adds_check_shapes():
+    pool = SegmentPool.create(capacity=6, horizon=3, dim=2)
+    pool = pool.add(jnp.ones((2, 3, 2)), jnp.ones((2, 3)), jnp.ones(2, bool))
+    assert int(pool.count) == 2
+    with pytest.raises(AssertionError):  # a per-segment reward would broadcast over H
+        pool.add(jnp.ones((3, 3, 2)), jnp.ones((3,)), jnp.ones(3, bool))
+    with pytest.raises(AssertionError):
+        pool.add(jnp.ones((2, 3, 2)), jnp.ones((2, 3)), jnp.ones(1, bool))
+    prefs = PreferenceBuffer.create(capacity=4, horizon=3, dim=2)
+    prefs = prefs.add(jnp.ones((2, 2, 3, 2)), jnp.ones(2), jnp.ones(2, bool), jnp.int32(2))
+    assert int(prefs.size) == 2
+    with pytest.raises(AssertionError):  # one label for the whole block would broadcast
+        prefs.add(jnp.ones((2, 2, 3, 2)), jnp.ones(()), jnp.ones(2, bool), jnp.int32(2))
+    with pytest.raises(AssertionError):
+        prefs.add(jnp.ones((2, 2, 3, 2)), jnp.ones(2), jnp.ones(2, bool), jnp.ones(2, jnp.int32))
+    replay = ReplayBuffer.create(rows=5, num_envs=2, obs_dim=3, act_dim=1)
+    t = 2
+    ok = dict(obs=jnp.ones((t, 2, 3)), action=jnp.ones((t, 2, 1)), next_obs=jnp.ones((t, 2, 3)),
+              gt_reward=jnp.ones((t, 2)), done=jnp.zeros((t, 2), bool), terminated=jnp.zeros((t, 2), bool))
+    assert int(replay.add(**ok).count) == t
+    with pytest.raises(AssertionError):  # a reward per step, not per env, would broadcast
+        replay.add(**{**ok, "gt_reward": jnp.ones((t, 1))})
+    with pytest.raises(AssertionError):
+        replay.add(**{**ok, "action": jnp.ones((t, 2))})
+
+
+# --- third-party import notices -------------------------------------------------------------------
+NOTICES = """
+import importlib, sys, warnings
+sys.path.insert(0, {repo!r})
+from pbrl_jax.cli import main
+assert main(["train", "--set", "num_envs=0"]) == 2  # validation imports envs (MuJoCo, MJX, Brax)
+from brax.io import mjcf
+XML = '<mujoco><worldbody><body><joint type="hinge"/><geom size=".1" mass="1"/></body></worldbody></mujoco>'
+mjcf.loads(XML)
+warnings.warn("a real warning")
+print("CONTROL", flush=True)  # the same calls without the filters print the notices
+warnings.resetwarnings()
+mjcf.loads(XML)
+import mujoco.mjx.warp
+importlib.reload(mujoco.mjx.warp)
+"""
+
+
+def test_import_notices_are_dropped_and_real_warnings_kept():
+    env = {**os.environ, "PYTHONPATH": REPO, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", NOTICES.format(repo=REPO)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stdout_ours, stdout_control = proc.stdout.split("CONTROL\n")
+    cut = proc.stderr.index("UserWarning: a real warning")  # a real warning is shown
+    stderr_ours, stderr_control = proc.stderr[:cut], proc.stderr[cut:]
+    assert "num_envs must be a positive number" in stderr_ours  # the CLI's own message too
+    for notice in ("Failed to import warp:", "Failed to import mujoco_warp:"):
+        assert notice not in stdout_ours + stderr_ours
+        assert notice in stdout_control  # the same import unfiltered: the test has teeth
+    brax = "are not actively being maintained"
+    assert brax not in stdout_ours + stderr_ours and brax in stderr_control

@@ -4,6 +4,7 @@ import json
 import os
 
 import pandas as pd
+import pytest
 
 from pbrl_jax.cli import main
 
@@ -28,6 +29,10 @@ def test_pbrl_train_writes_the_run_directory(tmp_path, capsys):
     assert summary["env_steps"] == 8 * 20 * 8
     df = pd.read_csv(out / "metrics.csv")
     assert len(df) == 2 * 3  # an initial evaluation and 2 chunks, per seed
+    # std over seeds is the sample std (ddof=1, as Results.summary): 2 seeds a, b → |a − b| / √2
+    a, b = df[df["chunk"] == 2].sort_values("seed")["eval_gt_return"]
+    assert summary["final_gt_return_std"] == pytest.approx(abs(a - b) / 2**0.5)
+    assert "random_success" in summary and "final_success_std" in summary
     assert set(df["seed"]) == {0, 1}
     config = json.loads((out / "config.json").read_text())
     assert config["teacher"]["eps_mistake"] == 0.1

@@ -19,6 +19,7 @@ from conftest import ChunkTraces, stack
 
 import pbrl_jax
 from pbrl_jax import compiled, teachers
+from pbrl_jax import config as config_lib
 from pbrl_jax.cli import main
 from pbrl_jax.config import ConfigError
 from pbrl_jax.results import Results, t975
@@ -62,6 +63,19 @@ r = pbrl_jax.sweep(tiny_config(), seeds={seeds}, grid={{"teacher": {teachers!r}}
                    out_dir=os.path.join({out!r}, f"process{{pid}}"))
 r.metrics.to_csv(os.path.join({report!r}, f"metrics{{pid}}.csv"), index=False)
 """
+
+
+class Validations:
+    """Counts ``config.validate`` calls (each runs ``key_problems`` once) while ``mp`` is active."""
+
+    def __init__(self, mp):
+        self.count, original = 0, config_lib.key_problems
+
+        def counted(c):
+            self.count += 1
+            return original(c)
+
+        mp.setattr(config_lib, "key_problems", counted)
 
 
 def _free_port() -> int:
@@ -153,9 +167,10 @@ def test_a_sweep_row_is_reproduced_by_train(tiny, swept, tmp_path):
     config.teacher = pbrl_jax.config.teacher_config("mistake")
     config.num_seeds = 4
     with pytest.MonkeyPatch.context() as mp:
-        traces = ChunkTraces(mp)
+        traces, validations = ChunkTraces(mp), Validations(mp)
         run = pbrl_jax.train(config, out_dir=str(tmp_path / "run"), progress=False)
     assert traces.count == 0, "the sweep's compiled programs were not reused"
+    assert validations.count == 1  # once, at the entry point
     for s in range(SEEDS):
         single = run.metrics[run.metrics["seed"] == s].sort_values("chunk")
         for col in COMPARED:
@@ -167,10 +182,11 @@ def test_one_compile_for_the_grid_and_for_later_grids(tiny, swept):
     results, traces = swept
     assert traces == 1  # 2 teachers × 2 seeds: the chunk program was traced once
     with pytest.MonkeyPatch.context() as mp:
-        later = ChunkTraces(mp)
+        later, validations = ChunkTraces(mp), Validations(mp)
         other = pbrl_jax.sweep(tiny.config, seeds=SEEDS, progress=False,
                                grid={"reward_model.learning_rate": [3e-4, 1e-3]})
     assert later.count == 0 and other.info["compile_s"] < 5.0
+    assert validations.count == 1 + 2  # the config once, then each of the 2 grid points
     assert list(other.summary()["reward_model.learning_rate"]) == [3e-4, 1e-3]
     # same keys, same teacher (oracle), same reward lr → the same run as the sweep's oracle row
     base = other.metrics[other.metrics["reward_model.learning_rate"] == 3e-4]

@@ -42,12 +42,12 @@ def _modules() -> dict[str, str]:
     return out
 
 
-def _module_level_imports(path: str, name: str, known: set[str]) -> set[str]:
-    """``pbrl_jax`` modules that ``name`` imports at module level (not inside functions)."""
+def _imports(path: str, name: str, known: set[str]) -> set[str]:
+    """``pbrl_jax`` modules that ``name`` imports, at module level or inside a function."""
     tree = ast.parse(open(path).read())
     package = name if path.endswith("__init__.py") else name.rsplit(".", 1)[0]
     out = set()
-    for node in tree.body:
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names if a.name in known}
         elif isinstance(node, ast.ImportFrom):
@@ -62,7 +62,7 @@ def _module_level_imports(path: str, name: str, known: set[str]) -> set[str]:
 
 def test_no_import_cycle_in_the_package():
     modules = _modules()
-    graph = {m: _module_level_imports(p, m, set(modules)) for m, p in modules.items()}
+    graph = {m: _imports(p, m, set(modules)) for m, p in modules.items()}
     graph.pop("pbrl_jax")  # the package's __init__ re-exports; it imports, nothing needs it
     for deps in graph.values():
         deps.discard("pbrl_jax")
@@ -79,8 +79,10 @@ def test_no_import_cycle_in_the_package():
 
     for m in sorted(graph):
         visit(m, [])
-    # the cycle this layout broke: the program base no longer lives in the dispatcher
+    # the cycle this layout broke (learners → prefppo inside make_train, prefppo → learners for
+    # the Program base): the base and the registry live in program.py
     assert "pbrl_jax.learners" not in graph["pbrl_jax.prefppo"] | graph["pbrl_jax.pebble"]
+    assert graph["pbrl_jax.program"] <= {"pbrl_jax.rollout", "pbrl_jax.feedback"}
 
 
 def test_modules_and_host_loop_functions_are_short():

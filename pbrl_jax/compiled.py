@@ -8,8 +8,9 @@ real runs ``0, 1, …`` and are dropped from the results) and laid over a 1-D
 ``shard_map`` of the vmapped learner, so every device trains its block of runs with no
 communication. Multi-host (``jax.distributed.initialize()`` first): ``jax.devices()`` lists
 every host's devices and the mesh spans them all; inputs are built with
-``jax.make_array_from_callback`` (each process places only its own shards, ``to_global``) and
-outputs gathered with ``multihost_utils.process_allgather`` (``fetch``).
+``jax.make_array_from_callback`` (each process places only its own shards, ``to_global``),
+outputs gathered with ``multihost_utils.process_allgather`` (``fetch``), and the processes meet
+at a barrier after compiling (``sync_processes``), before their first collective.
 
 **Cache.** Compiled programs are kept (in this process, the last ``CACHE_SIZE``) per static
 config: the config minus its traced fields, seed, seed count and host fields, plus the env,
@@ -28,6 +29,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import dataclasses
+import itertools
 import json
 import math
 from typing import Any
@@ -72,6 +74,25 @@ def to_global(x: np.ndarray, sharding: NamedSharding) -> jax.Array:
 def put_runs(tree: Any, num_padded: int, sharding: NamedSharding) -> Any:
     """A host pytree with a leading run axis, padded to ``num_padded`` runs and sharded."""
     return jax.tree.map(lambda x: to_global(pad(np.asarray(x), num_padded), sharding), tree)
+
+
+BARRIER_TIMEOUT_S = 3600  # how long a process waits for the others to finish compiling
+_barriers = itertools.count()  # every process calls sync_processes in the same order
+
+
+def sync_processes(what: str) -> None:
+    """Wait until every process has got here (multi-host; a no-op in one process).
+
+    A barrier of the coordination service, not a device collective: processes may arrive far
+    apart (compiles of uneven length), and gloo, JAX's CPU collectives, gives up setting up its
+    first collective after 30 s. (``jax._src.distributed`` is private; orbax's barriers use the
+    same client.)"""
+    if jax.process_count() == 1:
+        return
+    from jax._src import distributed
+
+    distributed.global_state.client.wait_at_barrier(f"pbrl_jax/{what}/{next(_barriers)}",
+                                                    BARRIER_TIMEOUT_S * 1000)
 
 
 def fetch(tree):

@@ -142,6 +142,7 @@ def run_batch(plan: Plan, progress: bool = True, desc: str = "train", on_chunk=N
     t_compile = time.time()
     cp = compiled.compiled_programs(config, plan.env, hp, key_init, num_padded)
     compile_s = time.time() - t_compile
+    compiled.sync_processes("compiled")  # multi-host: nobody starts its collectives alone
     # Memory guard, part 2 (compiled, nothing allocated yet): every program must fit.
     compiled.check_memory({"train state": cp.state_bytes,
                            **{f"{k} program": v for k, v in cp.program_bytes.items()}}, num_padded)

@@ -39,6 +39,7 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     c.num_seeds = 2  # runs trained at once by jax.vmap
     c.num_envs = 64  # parallel envs per run
     c.episode_length = 100  # fixed time limit (env steps)
+    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
     c.rollout_length = 50  # env steps per env per PPO iteration
     c.total_env_steps = 600_000  # per run; rounded up to whole evaluation chunks
     c.eval_every = 20  # PPO iterations between evaluations (one host sync per chunk)
@@ -56,6 +57,16 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     c.ppo.gamma = 0.97  # traced
     c.ppo.gae_lambda = 0.95  # traced
     c.ppo.value_coef = 0.5  # traced
+
+    # B-Pref's PrefPPO: unsupervised state-entropy PPO before the first query (learned reward only
+    # unless ground_truth_pretrain), then the first session and a value-head reset.
+    c.prefppo = ml_collections.ConfigDict()
+    c.prefppo.pretrain_steps = 32_000  # env steps per run on the k-NN bonus (B-Pref: 32k; 0: off)
+    c.prefppo.knn_k = 5  # the bonus is the distance to the k-th nearest pre-training state
+    c.prefppo.knn_samples = 1024  # pre-training states the neighbours are searched among, per iteration
+    c.prefppo.entropy_scale = 1.0  # traced: weight of the normalised bonus
+    c.prefppo.reset_value = True  # re-initialise the value head when pre-training ends (B-Pref)
+    c.prefppo.ground_truth_pretrain = False  # pre-train reward_source=ground_truth runs too (off: plain PPO)
 
     c.reward_model = ml_collections.ConfigDict()
     c.reward_model.ensemble_size = 3
@@ -99,6 +110,7 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.num_seeds = 2
     c.num_envs = 16
     c.episode_length = 100
+    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
     c.rollout_length = 10  # env steps per env per iteration
     c.total_env_steps = 100_000  # per run; rounded up to whole evaluation chunks
     c.eval_every = 25  # iterations between evaluations
@@ -118,6 +130,7 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.sac.init_temperature = 0.1  # traced
     c.sac.tau = 0.005  # traced
     c.sac.gamma = 0.99  # traced
+    c.sac.target_update_every = 2  # gradient updates per Polyak step of the target critics (PEBBLE: 2)
 
     c.pebble = ml_collections.ConfigDict()
     c.pebble.random_steps = 1_000  # env steps per run of uniform actions, no updates
@@ -126,6 +139,8 @@ def pebble_config() -> ml_collections.ConfigDict:
     c.pebble.knn_samples = 1024  # buffered states the neighbours are searched among, per batch
     c.pebble.entropy_scale = 1.0  # traced: weight of the normalised bonus
     c.pebble.reset_critic = True  # re-initialise the critics when pre-training ends
+    c.pebble.reset_update = 100  # extra SAC updates right after the critic reset (PEBBLE: 100)
+    c.pebble.ground_truth_pretrain = False  # GT-SAC also pre-trains and resets (off: plain SAC)
 
     c.reward_model = ml_collections.ConfigDict()
     c.reward_model.ensemble_size = 3
@@ -179,6 +194,7 @@ PPO_TRACED_FIELDS = (
                                   "value_coef")]
     + ["reward_model.learning_rate"]
     + [f"teacher.{f}" for f in ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")]
+    + ["prefppo.entropy_scale"]
 )
 
 
@@ -202,6 +218,7 @@ class HParams:
     ppo: PPOHParams
     reward_lr: jax.Array
     teacher: teachers.TeacherParams
+    entropy_scale: jax.Array  # weight of the k-NN bonus during pre-training
 
 
 @struct.dataclass
@@ -231,6 +248,7 @@ def hparams_from_config(c: ml_collections.ConfigDict) -> HParams | PEBBLEHParams
                        gae_lambda=f32(c.ppo.gae_lambda), value_coef=f32(c.ppo.value_coef)),
         reward_lr=f32(c.reward_model.learning_rate),
         teacher=teacher,
+        entropy_scale=f32(c.prefppo.entropy_scale),
     )
 
 
@@ -248,16 +266,33 @@ def num_sessions(c) -> int:
     return math.ceil(c.feedback.budget / c.feedback.queries_per_session)
 
 
+def pretrains(c) -> bool:
+    """Whether a run has the unsupervised pre-training phase: learned-reward runs, and
+    ground-truth runs only with ``<learner block>.ground_truth_pretrain`` (the GT baselines of
+    B-Pref, its PPO and SAC upper bounds, are the plain algorithms)."""
+    block = c.pebble if c.learner == "sac" else c.prefppo
+    return c.reward_source == "learned" or block.ground_truth_pretrain
+
+
 def pebble_phases(c) -> tuple[int, int]:
-    """(first iteration with SAC updates, first iteration after pre-training = first session)."""
+    """(first iteration with SAC updates, first iteration after pre-training = first session).
+    Without pre-training (``pretrains(c)`` False) the two are equal."""
     per_iter = c.num_envs * c.rollout_length
     random_iters = math.ceil(c.pebble.random_steps / per_iter)
-    return random_iters, random_iters + math.ceil(c.pebble.pretrain_steps / per_iter)
+    pretrain = math.ceil(c.pebble.pretrain_steps / per_iter) if pretrains(c) else 0
+    return random_iters, random_iters + pretrain
+
+
+def prefppo_pretrain_iters(c) -> int:
+    """PPO iterations of k-NN state-entropy pre-training (0 if ``pretrains(c)`` is False)."""
+    per_iter = c.num_envs * c.rollout_length
+    return math.ceil(c.prefppo.pretrain_steps / per_iter) if pretrains(c) else 0
 
 
 def first_session(c) -> int:
-    """Iteration of the first feedback session (PEBBLE: when pre-training ends)."""
-    return pebble_phases(c)[1] if c.learner == "sac" else c.feedback.first_session
+    """Iteration of the first feedback session: when pre-training ends (PEBBLE), or
+    ``feedback.first_session`` iterations after it (PrefPPO)."""
+    return pebble_phases(c)[1] if c.learner == "sac" else prefppo_pretrain_iters(c) + c.feedback.first_session
 
 
 def updates_per_iter(c) -> int:
@@ -273,18 +308,21 @@ _COMMON_POSITIVE = ["num_seeds", "num_envs", "episode_length", "rollout_length",
                     "reward_model.learning_rate", "keep_checkpoints"]
 _POSITIVE = {
     "ppo": ["ppo.epochs", "ppo.num_minibatches", "feedback.segments_per_iter",
-            "feedback.pool_capacity", "ppo.learning_rate", "ppo.max_grad_norm"],
+            "feedback.pool_capacity", "ppo.learning_rate", "ppo.max_grad_norm",
+            "prefppo.knn_k", "prefppo.knn_samples"],
     "sac": ["sac.batch_size", "sac.buffer_capacity", "feedback.query_window", "pebble.knn_k",
             "pebble.knn_samples", "sac.actor_lr", "sac.critic_lr", "sac.alpha_lr",
-            "sac.init_temperature", "sac.utd", "sac.tau"],
+            "sac.init_temperature", "sac.utd", "sac.tau", "sac.target_update_every"],
 }
 _FLOAT_FIELDS = ("learning_rate", "_lr", "init_temperature", "utd", "tau", "max_grad_norm")
 _UNIT = {"ppo": ["ppo.gamma", "ppo.gae_lambda"], "sac": ["sac.gamma", "sac.tau"]}
-_NON_NEGATIVE = {"ppo": ["ppo.entropy_coef", "ppo.clip_eps", "ppo.value_coef", "feedback.first_session"],
-                 "sac": ["pebble.random_steps", "pebble.pretrain_steps", "pebble.entropy_scale"]}
+_NON_NEGATIVE = {"ppo": ["ppo.entropy_coef", "ppo.clip_eps", "ppo.value_coef", "feedback.first_session",
+                         "prefppo.pretrain_steps", "prefppo.entropy_scale"],
+                 "sac": ["pebble.random_steps", "pebble.pretrain_steps", "pebble.entropy_scale",
+                         "pebble.reset_update"]}
 _COMMON_NON_NEGATIVE = ["checkpoint_every", "teacher.eps_skip", "teacher.eps_equal"]
 _INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebble.pretrain_steps",
-                         "checkpoint_every")
+                         "checkpoint_every", "prefppo.pretrain_steps", "pebble.reset_update")
 _CHOICES = {"reward_source": REWARD_SOURCES, "feedback.query_method": queries.METHODS, "on_nan": ON_NAN}
 
 
@@ -430,6 +468,15 @@ def _relations(c, bad: set[str]) -> list[str]:
         rel(fbf("pool_capacity", "segments_per_iter"), lambda: fb.segments_per_iter > fb.pool_capacity,
             lambda: f"feedback.segments_per_iter ({fb.segments_per_iter}) is larger than "
                     f"feedback.pool_capacity ({fb.pool_capacity}): one iteration would overwrite itself")
+        rel(("prefppo.knn_k", "prefppo.knn_samples"), lambda: c.prefppo.knn_k >= c.prefppo.knn_samples,
+            lambda: f"prefppo.knn_k ({c.prefppo.knn_k}) must be smaller than prefppo.knn_samples "
+                    f"({c.prefppo.knn_samples})")
+        rel(("prefppo.pretrain_steps", "prefppo.ground_truth_pretrain", "reward_source", "num_envs",
+             "rollout_length", "total_env_steps", "eval_every"),
+            lambda: prefppo_pretrain_iters(c) >= num_iterations(c),
+            lambda: f"prefppo.pretrain_steps ({c.prefppo.pretrain_steps}) takes {prefppo_pretrain_iters(c)} "
+                    f"iterations, not fewer than the run's {num_iterations(c)} (total_env_steps = "
+                    f"{c.total_env_steps})")
         rel(("num_envs", "rollout_length", "ppo.num_minibatches"),
             lambda: (c.num_envs * c.rollout_length) % c.ppo.num_minibatches,
             lambda: f"num_envs × rollout_length ({c.num_envs * c.rollout_length}) must be divisible by "
@@ -467,8 +514,8 @@ def _relations(c, bad: set[str]) -> list[str]:
                     f"(total_env_steps = {c.total_env_steps})")
     schedule = ("num_envs", "rollout_length", "total_env_steps", "eval_every") + fbf(
         "budget", "queries_per_session", "session_every") + (
-        ("feedback.first_session",) if c.learner == "ppo" else
-        ("pebble.random_steps", "pebble.pretrain_steps"))
+        ("feedback.first_session", "prefppo.pretrain_steps", "prefppo.ground_truth_pretrain")
+        if c.learner == "ppo" else ("pebble.random_steps", "pebble.pretrain_steps"))
     if c.get("reward_source") == "learned":
         def late():
             last = first_session(c) + (num_sessions(c) - 1) * fb.session_every

@@ -36,7 +36,8 @@ class Program:
         return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic (mean-action) policy; ground-truth return and final-step success."""
+        """Deterministic (mean-action) policy: ground-truth return, success at any step and at the
+        last step (``rollout.evaluate``)."""
         c, agent = self.config, ts.agent
         return rollout.evaluate(self.env, lambda k, o: self.agent.mean_action(agent, o), key,
                                 c.num_eval_envs, c.episode_length)

@@ -7,7 +7,12 @@ vmappable function; ``init`` / ``chunk`` / ``evaluate`` serve the host loop.
 One iteration: unroll ``rollout_length`` steps of ``num_envs`` envs (uniform random actions
 during the first ``random_steps``) into the replay buffer → a feedback session if one is due
 (segments drawn from the newest ``query_window`` buffer rows) → at the end of pre-training, a
-critic reset → ``round(utd × rollout_length)`` SAC updates (none during the random phase).
+critic reset and ``pebble.reset_update`` extra SAC updates → ``round(utd × rollout_length)`` SAC
+updates (none during the random phase).
+
+The ground-truth baseline (``reward_source = "ground_truth"``) is plain SAC by default — random
+steps, then SAC on the true reward, with no entropy pre-training, critic reset or extra updates
+(B-Pref's SAC upper bound); ``pebble.ground_truth_pretrain = True`` gives it PEBBLE's phases.
 
 Rewards of SAC batches are computed when the batch is sampled, from the *current* reward:
 the k-NN state-entropy bonus during pre-training, then the reward ensemble's mean (or the
@@ -63,7 +68,8 @@ class Train(Program):
         self.obs_dim, self.act_dim = env.observation_size, env.action_size
         self.learned = c.reward_source == "learned"
         self.agent = SAC(self.obs_dim, self.act_dim, hidden=tuple(c.sac.hidden), activation=c.sac.activation,
-                         log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max)
+                         log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max,
+                         target_update_every=c.sac.target_update_every)
         self.rm = RewardModel(self.obs_dim + self.act_dim, ensemble_size=c.reward_model.ensemble_size,
                               hidden=tuple(c.reward_model.hidden), activation=c.reward_model.activation,
                               batch_size=c.reward_model.batch_size)
@@ -73,7 +79,10 @@ class Train(Program):
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
         self.updates_per_iter = updates_per_iter(c)
-        self.random_iters, self.pretrain_end = pebble_phases(c)
+        self.random_iters, self.pretrain_end = pebble_phases(c)  # equal without pre-training
+        self.pretraining = self.pretrain_end > self.random_iters
+        # iteration of the critic reset (and its extra updates), or None
+        self.reset_at = self.pretrain_end if c.pebble.reset_critic and self.pretraining else None
         self.buffer_rows = c.sac.buffer_capacity // c.num_envs
 
     # --- init ------------------------------------------------------------------------------
@@ -81,7 +90,7 @@ class Train(Program):
         c = self.config
         key, key_env, key_agent, key_rm = jax.random.split(key, 4)
         return TrainState(
-            key=key, env=rollout.reset(self.env, key_env, c.num_envs),
+            key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes),
             agent=self.agent.init(key_agent, hp.sac), reward=self.rm.init(key_rm, hp.reward_lr),
             buffer=ReplayBuffer.create(self.buffer_rows, c.num_envs, self.obs_dim, self.act_dim),
             prefs=self.fb.create_prefs(self.obs_dim + self.act_dim),
@@ -113,24 +122,49 @@ class Train(Program):
                 return self.rm.predict(ts.reward, step_features(obs, action))[0], stats
             return buf.gt_reward[row, env], stats
 
-        reward, entropy_stats = jax.lax.cond(it < self.pretrain_end, intrinsic, extrinsic, entropy_stats)
+        if self.pretraining:
+            reward, entropy_stats = jax.lax.cond(it < self.pretrain_end, intrinsic, extrinsic, entropy_stats)
+        else:  # plain SAC (the GT baseline): the k-NN bonus is never computed
+            reward, entropy_stats = extrinsic(entropy_stats)
         discount = 1.0 - buf.terminated[row, env].astype(jnp.float32)
         batch = Batch(obs=obs, action=action, reward=reward, next_obs=next_obs, discount=discount)
         return batch, entropy_stats
 
-    def sac_updates(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array):
-        """``updates_per_iter`` SAC updates; returns the state and the last update's metrics."""
+    def num_updates(self, it: jax.Array) -> jax.Array:
+        """SAC updates in iteration ``it`` (after the random phase): ``updates_per_iter``, plus
+        ``pebble.reset_update`` in the iteration of the critic reset (PEBBLE's
+        ``update_after_reset``)."""
+        n = self.updates_per_iter
+        if self.reset_at is None:
+            return n  # a Python int: the loop below is a fixed-length scan
+        return n + jnp.where(it == self.reset_at, self.config.pebble.reset_update, 0).astype(jnp.int32)
 
-        def step(carry, k):
-            agent, stats = carry
-            key_batch, key_update = jax.random.split(k)
+    def sac_updates(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array):
+        """``num_updates(it)`` SAC updates (a loop whose trip count depends only on the unbatched
+        ``it``); returns the state and the mean metrics over the updates."""
+
+        def step(i, carry):
+            agent, stats, total = carry
+            key_batch, key_update = jax.random.split(jax.random.fold_in(key, i))
             batch, stats = self.sample_batch(ts, hp, key_batch, it, stats)  # reads buffer, reward
             agent, m = self.agent.update(agent, hp.sac, batch, key_update)
-            return (agent, stats), {**m, "batch_reward": batch.reward.mean()}
+            m = {**m, "batch_reward": batch.reward.mean()}
+            return agent, stats, jax.tree.map(jnp.add, total, m)
 
-        keys = jax.random.split(key, self.updates_per_iter)
-        (agent, stats), m = jax.lax.scan(step, (ts.agent, ts.entropy_stats), keys)
-        return ts.replace(agent=agent, entropy_stats=stats), jax.tree.map(lambda v: v.mean(), m)
+        n = self.num_updates(it)
+        zeros = self._zero_metrics(ts, hp, key, it)
+        agent, stats, total = jax.lax.fori_loop(0, n, step, (ts.agent, ts.entropy_stats, zeros))
+        return ts.replace(agent=agent, entropy_stats=stats), jax.tree.map(lambda v: v / n, total)
+
+    def _zero_metrics(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, it: jax.Array):
+        """Zeros shaped like one update's metrics (the loop's running sums start here)."""
+
+        def one(agent, stats):
+            batch, _ = self.sample_batch(ts, hp, key, it, stats)
+            return {**self.agent.update(agent, hp.sac, batch, key)[1], "batch_reward": batch.reward.mean()}
+
+        shapes = jax.eval_shape(one, ts.agent, ts.entropy_stats)
+        return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     # --- feedback --------------------------------------------------------------------------
     def recent_segments(self, ts: TrainState, key: jax.Array) -> Segments:
@@ -169,9 +203,9 @@ class Train(Program):
             metrics.update(fb_metrics)
         else:
             metrics.update(Feedback.skipped_metrics())  # same columns as a learned-reward run
-        if c.pebble.reset_critic and self.pretrain_end > self.random_iters:
+        if self.reset_at is not None:
             reset = lambda ts: ts.replace(agent=self.agent.reset_critic(ts.agent, key_reset, hp.sac))
-            ts = jax.lax.cond(it == self.pretrain_end, reset, lambda ts: ts, ts)
+            ts = jax.lax.cond(it == self.reset_at, reset, lambda ts: ts, ts)
 
         def no_updates(ts, *_):
             shapes = jax.eval_shape(lambda: self.sac_updates(ts, hp, key_upd, it)[1])

@@ -5,6 +5,15 @@ plugs in: a fixed time limit ``episode_length`` (done, with ``truncated`` set, a
 auto-reset to *fresh* random states. Fresh states are drawn once per unroll (one batched reset
 per ``T`` steps, not per step), so every episode starts from a new random reset at a cost of
 1/T of a step.
+
+Staggered episodes (``reset(..., stagger=True)``, the trainer's default): each env's episode clock
+starts at a uniform random ``t ∈ [0, episode_length)``, so truncations are spread over time
+instead of every env ending on the same step. Without it, a rollout of ``T`` steps always covers
+the same episode times in every env (e.g. times 0–49 or 50–99 for T = 50, episode 100), so PPO
+batches alternate between halves of the episode and segments cut from one rollout can only
+start at some episode times. The price: each env's *first* episode is shorter (episode_length −
+t₀ steps from a fresh reset, then truncated and bootstrapped like any time limit); from the
+second episode on, an env's clock equals its steps since reset and the phases stay uniform.
 """
 
 from __future__ import annotations
@@ -36,8 +45,15 @@ class Transition:
     success: jax.Array  # [N] the env's success metric after this step (0 if it has none)
 
 
-def reset(env, key: jax.Array, num_envs: int) -> EnvCarry:
-    return EnvCarry(state=fresh_states(env, key, num_envs), t=jnp.zeros((num_envs,), jnp.int32))
+def reset(env, key: jax.Array, num_envs: int, episode_length: int = 0, stagger: bool = False) -> EnvCarry:
+    """``num_envs`` fresh episodes. ``stagger``: each env's clock starts at an independent
+    uniform ``t ∈ [0, episode_length)`` (else every clock starts at 0)."""
+    key_state, key_t = jax.random.split(key)
+    if stagger:
+        t = jax.random.randint(key_t, (num_envs,), 0, episode_length, jnp.int32)
+    else:
+        t = jnp.zeros((num_envs,), jnp.int32)
+    return EnvCarry(state=fresh_states(env, key_state, num_envs), t=t)
 
 
 def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
@@ -81,9 +97,18 @@ def _where_batch(cond: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def evaluate(env, policy, key: jax.Array, num_envs: int, episode_length: int) -> dict[str, jax.Array]:
-    """One episode of ``num_envs`` envs from fresh resets: mean ground-truth return and mean
-    success at the episode's last step (scalars)."""
+    """One episode of ``num_envs`` envs from fresh resets (clocks at 0, never staggered).
+
+    Returns scalars: ``gt_return`` (mean ground-truth return), ``success`` (fraction of episodes
+    with success at *any* step — the Meta-World / PEBBLE / B-Pref metric; steps after an env's
+    own termination are not counted) and ``success_at_end`` (success at the last step).
+    """
     key_reset, key_run = jax.random.split(key)
     carry = reset(env, key_reset, num_envs)
     _, tr = unroll(env, policy, carry, key_run, episode_length, episode_length)
-    return {"gt_return": tr.gt_reward.sum(0).mean(), "success": tr.success[-1].mean()}
+    done = tr.done.astype(jnp.int32)
+    ended_before = jnp.cumsum(done, 0) - done  # [T, N] episode ends before this step
+    in_episode = ended_before == 0
+    success_any = jnp.max(jnp.where(in_episode, tr.success, 0.0), axis=0)
+    return {"gt_return": tr.gt_reward.sum(0).mean(), "success": success_any.mean(),
+            "success_at_end": tr.success[-1].mean()}

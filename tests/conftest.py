@@ -36,6 +36,8 @@ def tiny_config():
     c.feedback.segments_per_iter = 8
     c.feedback.pool_capacity = 32
     c.feedback.candidates_factor = 4
+    c.prefppo.pretrain_steps = 8 * 20  # one iteration of k-NN pre-training: sessions at 1, 3, 5
+    c.prefppo.knn_samples = 32
     return c
 
 

@@ -116,27 +116,31 @@ def test_cut_segments_stay_inside_episodes():
 
 
 def test_gae_matches_python_loop():
+    """Terminations bootstrap nothing; time-limit truncations bootstrap from the value of the
+    pre-reset observation (``next_values``); the advantage recursion stops at every episode end."""
     rng = np.random.default_rng(1)
     t_len, n, gamma, lam = 9, 3, 0.9, 0.8
     reward = rng.normal(size=(t_len, n)).astype(np.float32)
-    values = rng.normal(size=(t_len + 1, n)).astype(np.float32)
+    values = rng.normal(size=(t_len, n)).astype(np.float32)
+    next_values = rng.normal(size=(t_len, n)).astype(np.float32)
     done = rng.random((t_len, n)) < 0.3
     trunc = done & (rng.random((t_len, n)) < 0.5)
-    adv, ret = gae(jnp.asarray(reward), jnp.asarray(values), jnp.asarray(done), jnp.asarray(trunc),
-                   gamma, lam)
+    assert (trunc.sum(), (done & ~trunc).sum()) == (3, 5)  # both kinds of ending occur
+    adv, ret = gae(jnp.asarray(reward), jnp.asarray(values), jnp.asarray(next_values), jnp.asarray(done),
+                   jnp.asarray(trunc), gamma, lam)
     expected = np.zeros((t_len, n))
     for e in range(n):
         acc = 0.0
         for t in reversed(range(t_len)):
-            if trunc[t, e]:
-                acc = 0.0  # time-limit: drop the step (brax convention)
-            elif done[t, e]:
+            if trunc[t, e]:  # time limit: bootstrap from the obs the episode was cut at
+                acc = reward[t, e] + gamma * next_values[t, e] - values[t, e]
+            elif done[t, e]:  # terminal: nothing after it
                 acc = reward[t, e] - values[t, e]
             else:
-                acc = reward[t, e] + gamma * values[t + 1, e] - values[t, e] + gamma * lam * acc
+                acc = reward[t, e] + gamma * next_values[t, e] - values[t, e] + gamma * lam * acc
             expected[t, e] = acc
     np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(ret, expected + values[:-1], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, expected + values, rtol=1e-5, atol=1e-5)
 
 
 def test_running_norm_matches_numpy():

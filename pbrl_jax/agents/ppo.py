@@ -98,17 +98,28 @@ class PPO:
     def value(self, state: PPOState, obs: jax.Array) -> jax.Array:
         return self.critic.apply(state.critic, state.obs_norm(obs))[..., 0]
 
+    def reset_value_head(self, state: PPOState, key: jax.Array) -> PPOState:
+        """Re-initialise the critic's output layer (B-Pref's ``reset_value`` after unsupervised
+        pre-training); hidden layers and optimiser state are kept."""
+        fresh = self.critic.init(key, jnp.zeros((1, self.obs_dim)))["params"]
+        head = f"Dense_{len(self.critic.hidden)}"
+        critic = {**state.critic, "params": {**state.critic["params"], head: fresh[head]}}
+        return state.replace(critic=critic)
+
     # --- learning ------------------------------------------------------------------------
     def update(self, state: PPOState, hp: PPOHParams, key: jax.Array, obs: jax.Array,
                action: jax.Array, reward: jax.Array, done: jax.Array, truncated: jax.Array,
-               last_obs: jax.Array) -> tuple[PPOState, dict[str, jax.Array]]:
+               next_obs: jax.Array) -> tuple[PPOState, dict[str, jax.Array]]:
         """One PPO update on a rollout. obs ``[T, N, o]``, action ``[T, N, a]`` (as sampled,
-        before the env's clipping), reward/done/truncated ``[T, N]``, last_obs ``[N, o]`` (obs after the last
-        step, for bootstrapping). Returns the new state and mean losses."""
+        before the env's clipping), reward/done/truncated ``[T, N]``, next_obs ``[T, N, o]`` (the
+        obs after each step, before any reset: bootstraps the last step and time-limit
+        truncations). Returns the new state and mean losses."""
         # Normalise with the statistics the rollout was collected under, then update them.
-        values = self.value(state, jnp.concatenate([obs, last_obs[None]], 0))  # [T+1, N]
+        t_len = obs.shape[0]
+        both = self.value(state, jnp.concatenate([obs, next_obs], 0))  # [2T, N]
+        values, next_values = both[:t_len], both[t_len:]
         old_logp = _log_prob(self.mean_action(state, obs), state.log_std, action)
-        adv, returns = gae(reward, values, done, truncated, hp.gamma, hp.gae_lambda)
+        adv, returns = gae(reward, values, next_values, done, truncated, hp.gamma, hp.gae_lambda)
 
         batch = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
                              (obs, action, old_logp, adv, returns))
@@ -156,20 +167,24 @@ def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Arr
     return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
 
 
-def gae(reward, values, done, truncated, gamma, lam):
-    """Generalised advantage estimation over ``[T, N]``; ``values`` is ``[T+1, N]``.
+def gae(reward, values, next_values, done, truncated, gamma, lam):
+    """Generalised advantage estimation over ``[T, N]``.
 
-    At a terminal step nothing is bootstrapped; at a time-limit truncation the step's delta is
-    dropped (as brax's PPO does), since the obs after it is already the next episode's.
+    ``values[t]`` = V(obs_t), ``next_values[t]`` = V(next_obs_t), the value of the observation
+    right after step t *before* any reset. δ_t = r_t + γ·(1 − terminated_t)·V(next_obs_t) − V(obs_t):
+    a terminal step bootstraps nothing; a time-limit truncation bootstraps from the pre-reset
+    observation (the episode did not really end; Pardo et al. 2018). The advantage recursion
+    A_t = δ_t + γλ·(1 − done_t)·A_{t+1} stops at every episode end, terminal or truncated.
     """
-    not_done = 1.0 - done.astype(jnp.float32)
-    keep = 1.0 - truncated.astype(jnp.float32)
-    deltas = (reward + gamma * not_done * values[1:] - values[:-1]) * keep
+    done_f = done.astype(jnp.float32)
+    terminated = done_f * (1.0 - truncated.astype(jnp.float32))
+    deltas = reward + gamma * (1.0 - terminated) * next_values - values
+    not_done = 1.0 - done_f
 
     def backward(acc, x):
-        delta, nd, kp = x
-        acc = delta + gamma * lam * nd * acc * kp
+        delta, nd = x
+        acc = delta + gamma * lam * nd * acc
         return acc, acc
 
-    _, adv = jax.lax.scan(backward, jnp.zeros_like(values[0]), (deltas, not_done, keep), reverse=True)
-    return adv, adv + values[:-1]
+    _, adv = jax.lax.scan(backward, jnp.zeros_like(values[0]), (deltas, not_done), reverse=True)
+    return adv, adv + values

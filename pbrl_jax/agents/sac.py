@@ -1,7 +1,9 @@
 """SAC: tanh-Gaussian actor, twin Q critics with Polyak-averaged targets, learned temperature.
 
 Pure functions over a frozen ``SACState``. Static: widths, activation, log-std range, target
-entropy (−|A|). Traced (``SACHParams``): learning rates, initial temperature, τ, γ.
+entropy (−|A|), target-update period. Traced (``SACHParams``): learning rates, initial
+temperature, τ, γ. Every update steps the critics, the actor and the temperature; the targets
+take a Polyak step on updates 0, k, 2k, … (k = ``target_update_every``; PEBBLE's SAC: k = 2).
 
 The twin critics are one MLP's parameters stacked on a leading axis of 2 and applied with
 ``jax.vmap`` (one call returns ``[2, B]``).
@@ -40,6 +42,7 @@ class SACState:
     actor_opt: Any
     critic_opt: Any
     alpha_opt: Any
+    step: jax.Array  # int32: gradient updates done so far (schedules the target updates)
 
 
 class Batch(NamedTuple):
@@ -55,13 +58,15 @@ class Batch(NamedTuple):
 
 class SAC:
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (256, 256),
-                 activation: str = "relu", log_std_min: float = -5.0, log_std_max: float = 2.0):
+                 activation: str = "relu", log_std_min: float = -5.0, log_std_max: float = 2.0,
+                 target_update_every: int = 1):
         act = ACTIVATIONS[activation]
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.actor = MLP(hidden=tuple(hidden), out_dim=2 * act_dim, activation=act)
         self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
         self.target_entropy = -float(act_dim)
+        self.target_update_every = target_update_every
         self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)
 
     # --- init ------------------------------------------------------------------------------
@@ -79,7 +84,8 @@ class SAC:
         return SACState(actor=actor, critic=critic, target_critic=target, log_alpha=log_alpha,
                         actor_opt=with_learning_rate(self.tx.init(actor), hp.actor_lr),
                         critic_opt=critic_opt,
-                        alpha_opt=with_learning_rate(self.tx.init(log_alpha), hp.alpha_lr))
+                        alpha_opt=with_learning_rate(self.tx.init(log_alpha), hp.alpha_lr),
+                        step=jnp.zeros((), jnp.int32))
 
     def reset_critic(self, state: SACState, key: jax.Array, hp: SACHParams) -> SACState:
         """Re-initialise critics, targets and critic optimiser (PEBBLE, after pre-training)."""
@@ -137,7 +143,8 @@ class SAC:
 
     # --- one gradient update ---------------------------------------------------------------
     def update(self, state: SACState, hp: SACHParams, batch: Batch, key: jax.Array):
-        """One critic, actor and temperature step, then a Polyak step of the targets."""
+        """One critic, actor and temperature step, then a Polyak step of the targets if
+        ``state.step`` is a multiple of ``target_update_every``."""
         key_critic, key_actor = jax.random.split(key)
         grads, m_critic = jax.grad(self.critic_loss, has_aux=True)(state.critic, state, hp, batch, key_critic)
         updates, critic_opt = self.tx.update(grads, state.critic_opt, state.critic)
@@ -153,7 +160,9 @@ class SAC:
         updates, alpha_opt = self.tx.update(grad_alpha, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, updates)
 
-        target = optax.incremental_update(critic, state.target_critic, hp.tau)
+        polyak = optax.incremental_update(critic, state.target_critic, hp.tau)
+        due = state.step % self.target_update_every == 0
+        target = jax.tree.map(lambda new, old: jnp.where(due, new, old), polyak, state.target_critic)
         state = state.replace(actor=actor, actor_opt=actor_opt, log_alpha=log_alpha,
-                              alpha_opt=alpha_opt, target_critic=target)
+                              alpha_opt=alpha_opt, target_critic=target, step=state.step + 1)
         return state, {**m_critic, **m_actor, "alpha": jnp.exp(log_alpha)}

@@ -106,9 +106,14 @@ def evaluate(env, policy, key: jax.Array, num_envs: int, episode_length: int) ->
     key_reset, key_run = jax.random.split(key)
     carry = reset(env, key_reset, num_envs)
     _, tr = unroll(env, policy, carry, key_run, episode_length, episode_length)
-    done = tr.done.astype(jnp.int32)
-    ended_before = jnp.cumsum(done, 0) - done  # [T, N] episode ends before this step
-    in_episode = ended_before == 0
-    success_any = jnp.max(jnp.where(in_episode, tr.success, 0.0), axis=0)
+    success_any, success_at_end = episode_success(tr.success, tr.done)
     return {"gt_return": tr.gt_reward.sum(0).mean(), "success": success_any.mean(),
-            "success_at_end": tr.success[-1].mean()}
+            "success_at_end": success_at_end.mean()}
+
+
+def episode_success(success: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per-env success of the first episode of ``[T, N]`` steps that all start at t = 0: (reached
+    at any step up to and including the env's first episode end ``[N]``, at the last step ``[N]``)."""
+    done = done.astype(jnp.int32)
+    in_first = (jnp.cumsum(done, 0) - done) == 0  # no episode end before this step
+    return jnp.max(jnp.where(in_first, success, 0.0), axis=0), success[-1]

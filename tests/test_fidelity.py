@@ -1,0 +1,192 @@
+"""Fidelity to the published algorithms (issue 11): success at any step, staggered episodes
+(segment starts cover the whole episode), PrefPPO's k-NN pre-training, against hand-built
+cases and brute-force Python/numpy references."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from pbrl_jax import rollout
+from pbrl_jax.agents.ppo import PPO, PPOHParams
+from pbrl_jax.buffers import ReplayBuffer
+from pbrl_jax.prefppo import cut_segments
+
+
+class Clock:
+    """A brax-style env whose observation is its own clock: obs = [steps since reset]. Success
+    after a step depends on the action (a < −0.5: only at k = 3; |a| ≤ 0.5: only at
+    k = ``last``; a > 0.5: never); 0.2 < a < 0.3 terminates at k = 2 (after success at k = 1)."""
+
+    observation_size, action_size = 1, 1
+
+    def __init__(self, last: int = 20):
+        self.last = last
+
+    def reset(self, rng):
+        zero = jnp.zeros(())
+        return State(pipeline_state=zero, obs=zero[None], reward=zero, done=zero,
+                     metrics={"success": zero}, info={})
+
+    def step(self, state, action):
+        k = state.pipeline_state + 1
+        a = action[0]
+        mid, end, term = a < -0.5, jnp.abs(a) <= 0.5, (a > 0.2) & (a < 0.3)
+        success = (mid & (k == 3)) | (end & ~term & (k == self.last)) | (term & (k == 1))
+        return state.replace(pipeline_state=k, obs=k[None], reward=jnp.zeros(()),
+                             done=(term & (k == 2)).astype(jnp.float32),
+                             metrics={"success": success.astype(jnp.float32)})
+
+
+# --- item 3: success at any step ----------------------------------------------------------------
+def test_episode_success_on_a_hand_built_trajectory():
+    # 4 envs × 5 steps. env 0: success mid-episode only; env 1: at the last step only; env 2:
+    # never; env 3: terminates at step 1, "succeeds" at step 3 in its next episode (not counted)
+    success = np.zeros((5, 4), np.float32)
+    success[2, 0] = success[4, 1] = success[3, 3] = 1.0
+    done = np.zeros((5, 4), bool)
+    done[1, 3] = True
+    any_step, at_end = rollout.episode_success(jnp.asarray(success), jnp.asarray(done))
+    np.testing.assert_array_equal(any_step, [1, 1, 0, 0])
+    np.testing.assert_array_equal(at_end, [0, 1, 0, 0])
+
+
+def test_evaluate_reports_success_at_any_step_and_at_the_end():
+    length = 8
+    env = Clock(last=length)
+    kinds = jnp.array([-1.0, -1.0, 0.0, 1.0, 1.0, 0.25])  # mid, mid, end, never, never, terminates
+    policy = lambda key, obs: jnp.broadcast_to(kinds[:, None], obs.shape)
+    out = jax.jit(rollout.evaluate, static_argnums=(0, 1, 3, 4))(env, policy, jax.random.PRNGKey(0), 6, length)
+    # any step: envs 0, 1 (k = 3), 2 (k = 8) and 5 (k = 1, before its termination at k = 2)
+    np.testing.assert_allclose(float(out["success"]), 4 / 6, rtol=1e-6)
+    np.testing.assert_allclose(float(out["success_at_end"]), 1 / 6, rtol=1e-6)
+
+
+# --- item 6: staggered episodes -----------------------------------------------------------------
+L, T, H, N = 20, 10, 5, 16  # episode, rollout, segment, envs
+
+
+def _clock_rollouts(stagger: bool, num: int):
+    """``num`` consecutive rollouts of the Clock env; returns the transitions of each."""
+    env = Clock(last=L)
+    policy = lambda key, obs: jnp.zeros(obs.shape[:-1] + (1,))
+    carry = rollout.reset(env, jax.random.PRNGKey(0), N, L, stagger)
+    unroll = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, T, L))
+    out = []
+    for i in range(num):
+        carry, tr = unroll(carry, jax.random.PRNGKey(i + 1))
+        out.append(tr)
+    return out
+
+
+def _window_starts(k: np.ndarray, done: np.ndarray, horizon: int) -> set[int]:
+    """Brute force: episode times (steps since reset) at which a window of ``horizon`` steps with
+    no episode end before its last step can start, over ``[rows, envs]`` arrays."""
+    starts = set()
+    for e in range(k.shape[1]):
+        for s in range(k.shape[0] - horizon + 1):
+            if not done[s: s + horizon - 1, e].any():
+                starts.add(int(k[s, e]))
+    return starts
+
+
+def test_staggered_reset_draws_uniform_clocks():
+    carry = rollout.reset(Clock(), jax.random.PRNGKey(3), 4000, L, True)
+    t = np.asarray(carry.t)
+    assert t.min() == 0 and t.max() == L - 1
+    np.testing.assert_allclose(np.bincount(t, minlength=L) / t.size, 1 / L, atol=0.015)
+    assert not np.asarray(rollout.reset(Clock(), jax.random.PRNGKey(3), 8, L, False).t).any()
+
+
+@pytest.mark.parametrize("stagger", [True, False])
+def test_prefppo_segment_starts_cover_the_whole_episode(stagger):
+    """cut_segments' starts are exactly the brute-force set of episode-internal windows; with
+    staggered clocks (after the first episode) that is every start time 0 … L − H."""
+    warmup = L // T  # after L steps every env has been truncated once: clock = steps since reset
+    trs = _clock_rollouts(stagger, warmup + 2)[warmup:]
+    cut = jax.jit(cut_segments, static_argnums=(2, 3))
+    brute, sampled = set(), set()
+    for i, tr in enumerate(trs):
+        k, done = np.asarray(tr.obs[..., 0]), np.asarray(tr.done)
+        brute |= _window_starts(k, done, H)
+        x, _, valid = cut(jax.random.PRNGKey(10 + i), tr, 2000, H)
+        sampled |= set(np.asarray(x[:, 0, 0])[np.asarray(valid)].astype(int).tolist())
+    assert sampled == brute
+    if stagger:
+        assert brute == set(range(L - H + 1))
+    else:  # synchronised envs: rollouts cover episode times 0–9 or 10–19, so 6–9 never start
+        assert brute == set(range(0, T - H + 1)) | set(range(T, L - H + 1))
+
+
+@pytest.mark.parametrize("stagger", [True, False])
+def test_pebble_buffer_segment_starts_cover_the_whole_episode(stagger):
+    """Replay-buffer segments from a query window shorter than an episode: with staggered
+    clocks every start time is reachable (brute force over the window's rows)."""
+    window = 12
+    trs = _clock_rollouts(stagger, 4)
+    buf = ReplayBuffer.create(40, N, 1, 1)
+    for tr in trs:
+        buf = buf.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, tr.done & ~tr.truncated)
+    k = np.concatenate([np.asarray(tr.obs[..., 0]) for tr in trs])[-window:]
+    done = np.concatenate([np.asarray(tr.done) for tr in trs])[-window:]
+    brute = _window_starts(k, done, H)
+    x, _, valid = jax.jit(buf.segments, static_argnums=(1, 2, 3))(jax.random.PRNGKey(5), 2000, H, window)
+    sampled = set(np.asarray(x[:, 0, 0])[np.asarray(valid)].astype(int).tolist())
+    assert sampled == brute
+    assert (brute == set(range(L - H + 1))) == stagger
+
+
+# --- item 8: PrefPPO's unsupervised pre-training ------------------------------------------------
+def test_value_head_reset_keeps_hidden_layers():
+    ppo = PPO(3, 2, hidden=(8, 8))
+    state = ppo.init(jax.random.PRNGKey(0), PPOHParams())
+    new = ppo.reset_value_head(state, jax.random.PRNGKey(7))
+    old_p, new_p = state.critic["params"], new.critic["params"]
+    for layer in ("Dense_0", "Dense_1"):
+        np.testing.assert_array_equal(old_p[layer]["kernel"], new_p[layer]["kernel"])
+    assert not np.allclose(old_p["Dense_2"]["kernel"], new_p["Dense_2"]["kernel"])
+    assert jax.tree.structure(new.critic) == jax.tree.structure(state.critic)
+    np.testing.assert_array_equal(new.actor["params"]["Dense_0"]["kernel"],
+                                  state.actor["params"]["Dense_0"]["kernel"])
+
+
+def _bonus_reference(obs, stored, rows, envs, k, scale):
+    """Numpy: k-th nearest distance of every obs [T, N, o] among stored[rows, envs], over the
+    std of those bonuses (RunningMeanStd from its prior: mean 0, var 1, count 1e-4)."""
+    ref = stored[rows, envs].astype(np.float64)
+    q = obs.reshape(-1, obs.shape[-1]).astype(np.float64)
+    dist = np.sqrt(((q[:, None] - ref[None]) ** 2).sum(-1))
+    bonus = np.sort(dist, 1)[:, k - 1]
+    n, prior = bonus.size, 1e-4
+    total = prior + n
+    var = (prior + bonus.var() * n + bonus.mean() ** 2 * prior * n / total) / total
+    return scale * bonus.reshape(obs.shape[:2]) / np.sqrt(var)
+
+
+def test_pretraining_reward_is_the_knn_bonus_and_the_first_session_follows(tiny):
+    """Iteration 0 of the tiny run (one pre-training iteration): the PPO reward is the
+    normalised k-NN bonus of the rollout's observations (brute-force numpy), linear in the traced
+    scale, no labels are asked; iteration 1 runs the first session on the learned reward."""
+    p, hp = tiny.program, tiny.hparams
+    assert p.pretrain_iters == 1 and p.first_session == 1
+    iteration = jax.jit(p.iteration)
+    ts0 = p.init(jax.random.PRNGKey(0), hp)
+    ts1, m0 = iteration(ts0, hp, jnp.int32(0))
+    c = tiny.config
+    obs = np.asarray(ts1.pretrain_obs)  # the pre-training rollout, stored
+    assert obs.shape == (c.rollout_length, c.num_envs, p.obs_dim) and np.abs(obs).sum() > 0
+    key_knn = jax.random.split(ts0.key, 7)[5]  # the iteration's k-NN key (see Train.iteration)
+    rows, envs = map(np.asarray, p.reference_index(key_knn, jnp.int32(0)))
+    assert rows.max() < c.rollout_length  # neighbours come from pre-training states only
+    expected = _bonus_reference(obs, obs, rows, envs, c.prefppo.knn_k, 1.0)
+    np.testing.assert_allclose(float(m0["train_reward"]), expected.mean(), rtol=1e-4)
+    reward, _ = jax.jit(p.intrinsic_reward)(ts0, hp, key_knn, jnp.int32(0), jnp.asarray(obs))
+    np.testing.assert_allclose(np.asarray(reward), expected, rtol=1e-4, atol=1e-5)
+    _, m_half = iteration(ts0, hp.replace(entropy_scale=jnp.float32(0.5)), jnp.int32(0))
+    np.testing.assert_allclose(float(m_half["train_reward"]), 0.5 * float(m0["train_reward"]), rtol=1e-5)
+    assert int(ts1.labels_used) == 0 and np.isnan(float(m0["reward_acc"]))
+    ts2, m1 = iteration(ts1, hp, jnp.int32(1))
+    assert int(ts2.labels_used) == c.feedback.queries_per_session and np.isfinite(float(m1["reward_acc"]))
+    np.testing.assert_array_equal(ts2.pretrain_obs, ts1.pretrain_obs)  # no longer written
+

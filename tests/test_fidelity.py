@@ -57,7 +57,8 @@ def test_evaluate_reports_success_at_any_step_and_at_the_end():
     env = Clock(last=length)
     kinds = jnp.array([-1.0, -1.0, 0.0, 1.0, 1.0, 0.25])  # mid, mid, end, never, never, terminates
     policy = lambda key, obs: jnp.broadcast_to(kinds[:, None], obs.shape)
-    out = jax.jit(rollout.evaluate, static_argnums=(0, 1, 3, 4))(env, policy, jax.random.PRNGKey(0), 6, length)
+    evaluate = jax.jit(rollout.evaluate, static_argnums=(0, 1, 3, 4))
+    out = evaluate(env, policy, jax.random.PRNGKey(0), 6, length)
     # any step: envs 0, 1 (k = 3), 2 (k = 8) and 5 (k = 1, before its termination at k = 2)
     np.testing.assert_allclose(float(out["success"]), 4 / 6, rtol=1e-6)
     np.testing.assert_allclose(float(out["success_at_end"]), 1 / 6, rtol=1e-6)

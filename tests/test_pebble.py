@@ -85,6 +85,30 @@ def test_sac_update_polyak_targets_and_temperature():
     assert np.isfinite(float(metrics["critic_loss"])) and np.isfinite(float(metrics["actor_loss"]))
 
 
+def test_targets_take_a_polyak_step_every_second_update():
+    """PEBBLE's critic_target_update_frequency = 2: updates 0, 2, 4 move the targets by τ
+    towards the critics of that moment; updates 1, 3 leave them (hand-computed recursion)."""
+    sac = SAC(3, 2, hidden=(8,), target_update_every=2)
+    hp = SACHParams(tau=0.25)
+    state = sac.init(jax.random.PRNGKey(0), hp)
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    from pbrl_jax.agents.sac import Batch
+
+    batch = Batch(obs=jax.random.normal(k[0], (16, 3)), action=jnp.tanh(jax.random.normal(k[1], (16, 2))),
+                  reward=jax.random.normal(k[2], (16,)), next_obs=jax.random.normal(k[1], (16, 3)),
+                  discount=jnp.ones(16))
+    update = jax.jit(sac.update)
+    expected = jax.tree.map(np.asarray, state.target_critic)
+    for i in range(5):
+        state, _ = update(state, hp, batch, jax.random.PRNGKey(10 + i))
+        if i % 2 == 0:
+            expected = jax.tree.map(lambda c, t: 0.25 * np.asarray(c) + 0.75 * t, state.critic, expected)
+        for a, b in zip(jax.tree.leaves(state.target_critic), jax.tree.leaves(expected), strict=True):
+            np.testing.assert_allclose(np.asarray(a), b, rtol=1e-5, atol=1e-6, err_msg=f"update {i}")
+        assert int(state.step) == i + 1
+    assert not np.allclose(jax.tree.leaves(state.critic)[0], jax.tree.leaves(state.target_critic)[0])
+
+
 def test_reset_critic_reinitialises_critic_and_targets_only():
     sac = SAC(3, 2, hidden=(8,))
     hp = SACHParams()
@@ -224,6 +248,60 @@ def test_tiny_pebble_learns_and_spends_exactly_the_budget(tiny_pebble):
     assert int(ts.prefs.size) == tiny_pebble.config.feedback.budget
     assert np.all(np.diff(np.asarray(m["labels_used"])) >= 0)
     assert np.isfinite(np.asarray(m["critic_loss"][1:])).all()
+
+
+def test_reset_iteration_runs_the_extra_updates(tiny_pebble):
+    """Every iteration after the random phase runs round(utd × rollout_length) updates; the
+    critic-reset iteration runs pebble.reset_update more (PEBBLE's update_after_reset)."""
+    ts, _ = tiny_pebble.run
+    p, c = tiny_pebble.program, tiny_pebble.config
+    assert p.reset_at == p.pretrain_end and c.pebble.reset_update == 100
+    expected = (p.num_iterations - p.random_iters) * p.updates_per_iter + c.pebble.reset_update
+    assert int(ts.agent.step) == expected
+    assert int(p.num_updates(jnp.int32(p.pretrain_end))) == p.updates_per_iter + 100
+    assert int(p.num_updates(jnp.int32(p.pretrain_end + 1))) == p.updates_per_iter
+
+
+def _primitives(jaxpr) -> set[str]:
+    """Every primitive in a closed jaxpr, sub-jaxprs (cond branches, loops) included."""
+    out = set()
+    for eqn in jaxpr.eqns:
+        out.add(eqn.primitive.name)
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                if hasattr(sub, "jaxpr"):
+                    out |= _primitives(sub.jaxpr if hasattr(sub.jaxpr, "eqns") else sub.jaxpr.jaxpr)
+                elif hasattr(sub, "eqns"):
+                    out |= _primitives(sub)
+    return out
+
+
+@pytest.mark.parametrize("keep_phases", [False, True])
+def test_ground_truth_sac_is_plain_sac_by_default(tiny_pebble, keep_phases):
+    """reward_source=ground_truth: no k-NN bonus anywhere in the program (no top_k), no critic
+    reset or extra updates, GT rewards from the first update; pebble.ground_truth_pretrain
+    restores PEBBLE's phases (the old behaviour)."""
+    c = apply_overrides(tiny_pebble_config(), ["reward_source='ground_truth'",
+                                               f"pebble.ground_truth_pretrain={keep_phases}"])
+    p = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    ts = _state_with_data(tiny_pebble)
+    jaxpr = jax.make_jaxpr(p.iteration)(ts, hp, jnp.int32(p.random_iters))
+    learned = jax.make_jaxpr(tiny_pebble.program.iteration)(ts, tiny_pebble.hparams, jnp.int32(0))
+    assert "top_k" in _primitives(learned.jaxpr)  # the detector sees PEBBLE's k-NN bonus
+    assert ("top_k" in _primitives(jaxpr.jaxpr)) == keep_phases
+    assert (p.reset_at is not None) == keep_phases
+    # top-level conds: the random phase, plus the critic reset only when the phases are kept
+    assert [e.primitive.name for e in jaxpr.jaxpr.eqns].count("cond") == 1 + keep_phases
+    assert (p.pretrain_end == p.random_iters) != keep_phases
+    first_update = p.random_iters
+    assert int(p.num_updates(jnp.int32(tiny_pebble.program.pretrain_end))) == (
+        p.updates_per_iter + (100 if keep_phases else 0))
+    if not keep_phases:  # the first SAC batch is already rewarded by the ground truth
+        batch, _ = jax.jit(p.sample_batch)(ts, hp, jax.random.PRNGKey(3), jnp.int32(first_update),
+                                           ts.entropy_stats)
+        row, env = ts.buffer.sample_index(jax.random.split(jax.random.PRNGKey(3))[0], c.sac.batch_size)
+        np.testing.assert_array_equal(batch.reward, ts.buffer.gt_reward[row, env])
 
 
 def test_second_pebble_train_does_not_recompile(tiny_pebble):

@@ -8,8 +8,11 @@ Base: configs/arm_reach_prefppo_gpu.py (reference-sized reward ensemble 3 × 256
 
 - 1,024 envs per run (48 × 1,024 = 49,152 envs stepping at once; the GPU config has 4 × 4,096);
 - 80 PPO iterations of 1,024 × 50 = 4,096,000 env steps per run, 197M for the table;
-  sessions every 4 iterations, the last (20th) at iteration 76;
-- 16 minibatches of 3,200 steps (4 epochs), 128 evaluation episodes every 10 iterations.
+  sessions every 4 iterations, the last (20th) at iteration 77;
+- 16 minibatches of 3,200 steps (4 epochs), 128 evaluation episodes every 10 iterations;
+- B-Pref's unsupervised pre-training: 32,000 env steps (rounded up to one iteration of 51,200)
+  of PPO on the k-NN state-entropy bonus, then the first session (iteration 1) and a value-head
+  reset.
 
 Expected cost (an estimate, not yet measured): 1–2 min compile, then ~2–4 min if the 48 runs
 together step ≥ 1M env steps/s. Memory: the segment pools (8,192 × 25 steps per run) dominate the
@@ -41,5 +44,6 @@ def get_config():
     c.ppo.num_minibatches = 16
     c.feedback.budget = 1000
     c.feedback.queries_per_session = 50
-    c.feedback.session_every = 4  # sessions at iterations 0, 4, …, 76
+    c.feedback.session_every = 4  # sessions at iterations 1, 5, …, 77 (after pre-training)
+    c.prefppo.pretrain_steps = 32_000  # B-Pref's unsupervised steps (also the default)
     return c

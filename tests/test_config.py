@@ -136,6 +136,25 @@ BAD = [
     ("sac", {"feedback__budget": 40_000}, "the label budget needs 1000 sessions"),
     ("ppo", {"feedback__budget": 30},
      "feedback.budget (30) is smaller than feedback.queries_per_session (40)"),
+    # issue 11: staggered episodes, PrefPPO pre-training, PEBBLE's schedule
+    ("ppo", {"stagger_episodes": 1}, "stagger_episodes must be a bool, got int 1"),
+    ("sac", {"stagger_episodes": "yes"}, "stagger_episodes must be a bool, got str 'yes'"),
+    ("ppo", {"prefppo__pretrain_steps": -1}, "prefppo.pretrain_steps must be an integer ≥ 0"),
+    ("ppo", {"prefppo__pretrain_steps": 100.0}, "prefppo.pretrain_steps must be an integer, got float"),
+    ("ppo", {"prefppo__pretrain_steps": 700_000},
+     "prefppo.pretrain_steps (700000) takes 219 iterations, not fewer than the run's 200"),
+    ("ppo", {"feedback__session_every": 22}, "the label budget needs 10 sessions, the last at iteration 208"),
+    ("ppo", {"prefppo__knn_k": 0}, "prefppo.knn_k must be a positive number"),
+    ("ppo", {"prefppo__knn_samples": 0}, "prefppo.knn_samples must be a positive number"),
+    ("ppo", {"prefppo__knn_k": 1024}, "prefppo.knn_k (1024) must be smaller than prefppo.knn_samples (1024)"),
+    ("ppo", {"prefppo__entropy_scale": -1.0}, "prefppo.entropy_scale must be ≥ 0"),
+    ("ppo", {"prefppo__reset_value": 1}, "prefppo.reset_value must be a bool, got int 1"),
+    ("ppo", {"prefppo__ground_truth_pretrain": "no"}, "prefppo.ground_truth_pretrain must be a bool"),
+    ("sac", {"prefppo": {"pretrain_steps": 0}}, "unknown config key 'prefppo.pretrain_steps' for learner 'sac'"),
+    ("sac", {"sac__target_update_every": 0}, "sac.target_update_every must be a positive number"),
+    ("sac", {"sac__target_update_every": 2.0}, "sac.target_update_every must be an integer, got float 2.0"),
+    ("sac", {"pebble__reset_update": -1}, "pebble.reset_update must be an integer ≥ 0"),
+    ("sac", {"pebble__ground_truth_pretrain": 0}, "pebble.ground_truth_pretrain must be a bool, got int 0"),
 ]
 
 

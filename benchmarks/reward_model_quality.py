@@ -15,9 +15,12 @@ with the ground-truth reward, the share of steps with |r̂| > 0.95 (tanh saturat
 accuracy on held-out oracle pairs (pairs with equal true returns left out).
 
 Variants (same data, labels, keys and fit):
-- ``before``: σ = std + 1e-3, no clipping, statistics replaced each session (the old model);
-- ``floor_clip``: fix 1 only (σ = 1 below ``std_floor``, inputs clipped to ± ``input_clip``);
-- ``after``: fixes 1 and 2 (and function-preserving renormalisation), the current model.
+- ``legacy``: σ = std + 1e-3, no clipping, statistics re-fitted each session (the model before
+  the standardisation fixes);
+- ``refit`` (the default): σ = 1 below ``std_floor``, inputs clipped to ± ``input_clip``,
+  statistics re-fitted each session (``reward_model.renormalize = "refit"``);
+- ``preserve``: the same, with the function-preserving first-layer correction at each re-fit
+  (``renormalize = "preserve"``).
 
 Writes a JSON record per variant × seed plus a summary (mean ± std over seeds) to ``--out``.
 """
@@ -62,12 +65,7 @@ class LegacyRewardModel(RewardModel):
         return (x - state.x_mean) / state.x_std
 
 
-class NoPreserveRewardModel(RewardModel):
-    def set_normalizer(self, state, x, weights, preserve=True):
-        return super().set_normalizer(state, x, weights, preserve=False)
-
-
-VARIANTS = {"before": LegacyRewardModel, "floor_clip": NoPreserveRewardModel, "after": RewardModel}
+VARIANTS = {"legacy": (LegacyRewardModel, False), "refit": (RewardModel, False), "preserve": (RewardModel, True)}
 
 
 def scripted_push(env, obs: jax.Array) -> jax.Array:
@@ -121,7 +119,8 @@ def run(variant: str, seed: int, args, data) -> dict:
     d = test_x.shape[-1]
     rm_cfg = ml_collections.ConfigDict(dict(ensemble_size=3, hidden=(128, 128, 128), activation="leaky_relu",
                                             batch_size=64, std_floor=0.01, input_clip=10.0))
-    model = VARIANTS[variant].from_config(d, rm_cfg)
+    model_cls, preserve = VARIANTS[variant]
+    model = model_cls.from_config(d, rm_cfg)
     fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
                   ml_collections.ConfigDict(dict(fit="steps", max_epochs=1, updates_per_session=args.updates)))
     capacity = args.sessions * args.labels_per_session
@@ -140,7 +139,7 @@ def run(variant: str, seed: int, args, data) -> dict:
         label = (r1 > r0).astype(np.float32)
         if k > 0:  # accuracy on the labels so far, just before and just after the renormalisation
             acc_old_before.append(_accuracy(model, state, prefs))
-        state = renorm(state, jnp.asarray(x), jnp.ones(len(x), bool), jnp.asarray(k > 0))
+        state = renorm(state, jnp.asarray(x), jnp.ones(len(x), bool), jnp.asarray(preserve and k > 0))
         if k > 0:
             acc_old_after.append(_accuracy(model, state, prefs))
         prefs = prefs.add(jnp.asarray(pairs), jnp.asarray(label), jnp.ones(q, bool), jnp.int32(q))

@@ -19,7 +19,7 @@ from flax import struct
 from pbrl_jax import queries, teachers
 from pbrl_jax.agents.ppo import PPOHParams
 from pbrl_jax.agents.sac import SACHParams
-from pbrl_jax.feedback import FEEDBACK_SOURCES, FIT_MODES, REWARD_FIT_HOOKS
+from pbrl_jax.feedback import FEEDBACK_SOURCES, FIT_MODES, RENORMALIZE, REWARD_FIT_HOOKS
 
 REWARD_SOURCES = ("learned", "ground_truth")
 LEARNERS = ("ppo", "sac")  # ppo → PrefPPO, sac → PEBBLE
@@ -169,6 +169,8 @@ def reward_model_config() -> ml_collections.ConfigDict:
     r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
     r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
     r.fit_hooks = ()  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order
+    r.renormalize = "refit"  # each session's input statistics: "refit" | "preserve" | "freeze"
+    #                          (feedback.RENORMALIZE; README "Methods" has the measured trade-off)
     r.std_floor = 0.01  # input features with a smaller std are centred, not scaled
     r.input_clip = 10.0  # standardised inputs are clipped to ± this
     r.learning_rate = 3e-4  # traced
@@ -339,7 +341,7 @@ _COMMON_NON_NEGATIVE = ["checkpoint_every", "teacher.eps_skip", "teacher.eps_equ
 _INTEGER_NON_NEGATIVE = ("feedback.first_session", "pebble.random_steps", "pebble.pretrain_steps",
                          "checkpoint_every", "prefppo.pretrain_steps", "pebble.reset_update")
 _CHOICES = {"reward_source": REWARD_SOURCES, "feedback.query_method": queries.METHODS, "on_nan": ON_NAN,
-            "reward_model.fit": FIT_MODES}
+            "reward_model.fit": FIT_MODES, "reward_model.renormalize": RENORMALIZE}
 
 
 def _is_number(v) -> bool:

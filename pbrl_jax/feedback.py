@@ -52,6 +52,11 @@ class FeedbackState(NamedTuple):
 
 
 FIT_MODES = ("epochs", "steps")
+# How each session's input statistics meet the learned reward (reward_model.renormalize):
+# refit = re-standardise on the session's segments, then fit (the step alone changes r̂);
+# preserve = the same statistics, with the first layer rescaled so r̂ is unchanged by the step;
+# freeze = standardise once, at the first session, and keep those statistics.
+RENORMALIZE = ("refit", "preserve", "freeze")
 
 
 class Queries(NamedTuple):
@@ -144,6 +149,7 @@ class Feedback:
         self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
         self.hooks = tuple(REWARD_FIT_HOOKS[name](reward_config) for name in reward_config.get("fit_hooks", ()))
         self.fit_mode = reward_config.fit
+        self.renormalize = reward_config.get("renormalize", "refit")
         self.max_epochs = reward_config.max_epochs
         self.updates_per_session = reward_config.updates_per_session
         self.num_candidates = feedback_config.candidates_factor * feedback_config.queries_per_session
@@ -194,9 +200,14 @@ class Feedback:
         return st._replace(prefs=prefs, labels_used=st.labels_used + num_asked)
 
     def fit(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
-        """Re-fit the input statistics on ``segs`` (function-preserving from the second session
-        on: only new labels change r̂), then train the ensemble on every label so far."""
-        reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=session > 0)
+        """Update the input statistics from ``segs`` by ``self.renormalize`` (``RENORMALIZE``),
+        then train the ensemble on every label so far."""
+        if self.renormalize == "freeze":
+            fresh = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=False)
+            reward = jax.tree.map(lambda a, b: jnp.where(session == 0, a, b), fresh, st.reward)
+        else:
+            preserve = (session > 0) & (self.renormalize == "preserve")
+            reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=preserve)
         reward, fit = self.fit_reward(reward, st.prefs, key, hp.reward_lr, hp.reward_stop_acc, hp)
         metrics = {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(reward, st.prefs),
                    "reward_epochs": fit["reward_epochs"]}

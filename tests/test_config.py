@@ -39,6 +39,7 @@ def bad(**changes):
     ({"reward_model__stop_accuracy": 1.2}, "reward_model.stop_accuracy must be in [0, 1]"),
     ({"reward_model__std_floor": 0.0}, "reward_model.std_floor must be a positive number"),
     ({"reward_model__input_clip": -1.0}, "reward_model.input_clip must be a positive number"),
+    ({"reward_model__renormalize": "never"}, "reward_model.renormalize must be one of ('refit', 'preserve'"),
     ({"feedback__source": "human"}, "feedback.source must be one of ('scripted',"),
     ({"reward_model__fit_hooks": ("nope",)}, "reward_model.fit_hooks names unknown hooks ('nope',)"),
 ])

@@ -1,3 +1,5 @@
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -202,3 +204,38 @@ def test_fit_steps_mode_runs_a_fixed_number_of_steps():
         model.init(jax.random.PRNGKey(1), 1e-3))
     assert _adam_steps(st) == 7
     np.testing.assert_allclose(float(m["reward_epochs"]), 7 * B_FIT / 9, rtol=1e-6)
+
+
+def test_renormalize_modes_of_a_session_fit():
+    """refit: the statistics follow each session's segments; freeze: they stay those of the
+    first session; preserve: they follow and r̂ on old data is unchanged by the step."""
+    import ml_collections
+
+    from pbrl_jax.buffers import PreferenceBuffer
+    from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+
+    model = RewardModel(D_FIT, ensemble_size=E_FIT, hidden=(8,), batch_size=B_FIT)
+    k0, k1 = jax.random.split(jax.random.PRNGKey(21))
+    seg0 = Segments(x=jax.random.normal(k0, (8, H_FIT, D_FIT)), gt=jnp.zeros((8, H_FIT)),
+                    valid=jnp.ones(8, bool), count=jnp.int32(8))
+    seg1 = seg0._replace(x=jax.random.normal(k1, (8, H_FIT, D_FIT)) * 2.0 + 1.0)
+    prefs = PreferenceBuffer.create(4, H_FIT, D_FIT)  # no labels: the fit is a no-op
+    hp = types.SimpleNamespace(reward_lr=jnp.float32(1e-3), reward_stop_acc=0.97)
+    stats = {}
+    for mode in ("refit", "freeze", "preserve"):
+        fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
+                      ml_collections.ConfigDict(dict(fit="epochs", max_epochs=2, updates_per_session=1,
+                                                     renormalize=mode)))
+        st = FeedbackState(reward=model.init(jax.random.PRNGKey(0), 1e-3), prefs=prefs, labels_used=jnp.int32(0))
+        st, _ = fb.fit(st, seg0, hp, jax.random.PRNGKey(1), jnp.int32(0))
+        before = model.apply(st.reward, seg0.x)
+        st, _ = fb.fit(st, seg1, hp, jax.random.PRNGKey(2), jnp.int32(1))
+        stats[mode] = (np.asarray(st.reward.x_mean), np.asarray(model.apply(st.reward, seg0.x) - before))
+    first = np.asarray(seg0.x).reshape(-1, D_FIT).mean(0)
+    second = np.asarray(seg1.x).reshape(-1, D_FIT).mean(0)
+    np.testing.assert_allclose(stats["freeze"][0], first, atol=1e-5)
+    np.testing.assert_allclose(stats["refit"][0], second, atol=1e-5)
+    np.testing.assert_allclose(stats["preserve"][0], second, atol=1e-5)
+    assert np.abs(stats["freeze"][1]).max() == 0.0
+    assert np.abs(stats["preserve"][1]).max() < 1e-4
+    assert np.abs(stats["refit"][1]).max() > 1e-2

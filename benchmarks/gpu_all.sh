@@ -14,12 +14,13 @@
 # device, the JAX version and the command.
 #
 # default: 1. PrefPPO vs raw MJX vs GT-PPO steps/s on arm_reach at 4096 and 16384 envs;
-#          2. raw env steps/s of every arm task at 4096 envs, Brax's own `reacher` (MJX) beside them;
-#          3. GT-PPO calibration of the five manipulation tasks, short budget (4 seeds × 2048 envs,
-#             3M env steps per seed).
-# --full 1: GT-PPO calibration at 20M env steps per seed (configs/arm_tasks_gt_ppo_gpu.py).
-# --full 2: PbRL on manipulation (PrefPPO, PEBBLE on arm_push and arm_button_press, 2,000 oracle
-#           labels, 4 seeds) with their GT baselines.
+#          2. raw env steps/s of arm_reach and of Brax's own `reacher` (MJX) at 4096 envs;
+#          3. GT-PPO calibration of arm_push and arm_pick_place, short budget (2 seeds × 2048 envs,
+#             4M env steps per seed).
+# --full 1: raw env steps/s of every arm task; GT-PPO calibration at 20M env steps per seed
+#           (configs/arm_tasks_gt_ppo_gpu.py) of push, pick-place, button.
+# --full 2: the same calibration of drawer and door; PrefPPO on arm_push and arm_button_press
+#           (configs/arm_tasks_prefppo_gpu.py).
 # --full 3: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
 #           B-Pref six-teacher × 8-seed table.
 set -uo pipefail
@@ -104,24 +105,28 @@ case "$part" in
   default)
     step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
       --num-envs 4096 16384 --out "$out/steps_per_sec_gpu.json"
-    step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
-      --tasks arm_reach $tasks brax:reacher --out "$out/env_steps_per_sec_gpu.json"
-    for task in $tasks; do
-      step "calib_short_$task" 50 bash -c "train_copy calib_short/$task --config configs/arm_tasks_gt_ppo_gpu.py \
-        --set env=$task total_env_steps=3072000 eval_every=10"
+    step env_steps_ref 80 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
+      --tasks arm_reach brax:reacher --out "$out/env_steps_per_sec_ref_gpu.json"
+    for task in arm_push arm_pick_place; do
+      step "calib_short_$task" 100 bash -c "train_copy calib_short/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+        --set env=$task num_seeds=2 total_env_steps=4096000 eval_every=10"
     done
     ;;
   full1)
-    for task in $tasks; do
-      step "calib_$task" 115 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+    step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
+      --tasks arm_reach $tasks brax:reacher --out "$out/env_steps_per_sec_gpu.json"
+    for task in arm_push arm_pick_place arm_button_press; do
+      step "calib_$task" 150 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
         --set env=$task"
     done
     ;;
   full2)
+    for task in arm_drawer_open arm_door_open; do
+      step "calib_$task" 150 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+        --set env=$task"
+    done
     for task in arm_push arm_button_press; do
       step "prefppo_$task" 140 bash -c "train_copy pbrl/prefppo_$task --config configs/arm_tasks_prefppo_gpu.py \
-        --set env=$task"
-      step "pebble_$task" 140 bash -c "train_copy pbrl/pebble_$task --config configs/arm_tasks_pebble_gpu.py \
         --set env=$task"
     done
     ;;

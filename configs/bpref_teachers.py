@@ -46,4 +46,6 @@ def get_config():
     c.feedback.queries_per_session = 50
     c.feedback.session_every = 4  # sessions at iterations 1, 5, …, 77 (after pre-training)
     c.prefppo.pretrain_steps = 32_000  # B-Pref's unsupervised steps (also the default)
+    c.reward_model.fit = "epochs"  # B-Pref's reward schedule: ≤ 50 epochs (its PrefPPO scripts' re-update)
+    c.reward_model.max_epochs = 50
     return c

@@ -18,4 +18,6 @@ SEEDS = 8
 def get_config():
     c = load_config(os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_reach_pebble_gpu.py"))
     c.num_seeds = SEEDS
+    c.reward_model.fit = "epochs"  # B-Pref's reward schedule, early stop at 97 % training accuracy
+    c.reward_model.max_epochs = 50
     return c

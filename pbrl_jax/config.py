@@ -163,9 +163,14 @@ def reward_model_config() -> ml_collections.ConfigDict:
     r.hidden = (128, 128, 128)  # the reference uses 3 × 256 (the GPU configs do)
     r.activation = "leaky_relu"
     r.batch_size = 64  # pairs per member per step (reference: 128)
-    r.fit = "epochs"  # "epochs": B-Pref's schedule (below); "steps": updates_per_session steps
+    # "epochs": B-Pref's schedule (≤ max_epochs passes over all labels, stop above stop_accuracy;
+    # the B-Pref configs use it); "steps": updates_per_session minibatch steps. The CPU defaults
+    # take "steps": at their 400 labels the epoch schedule stops at 97 % training accuracy with a
+    # 10–30× higher loss, and default PrefPPO reached 73 ± 20 GT return (success 0.67) with it vs
+    # 91.5 ± 0.2 (1.00) with steps (README, Methods).
+    r.fit = "steps"
     r.max_epochs = 50  # epochs mode: at most this many passes over all labels per session
-    #                    (B-Pref's reward_update; its scripts use 50 on DMC, 10 on Meta-World)
+    #                    (B-Pref's reward_update: 50 in its PrefPPO scripts, 10–200 for PEBBLE)
     r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
     r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
     r.fit_hooks = ()  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order

@@ -100,7 +100,7 @@ case "$part" in
       ppo.num_minibatches=2 ppo.epochs=2 'reward_model.hidden=(16,16)' reward_model.batch_size=8 \
       reward_model.updates_per_session=5 feedback.budget=12 feedback.queries_per_session=5 \
       feedback.session_every=2 feedback.segment_length=10 feedback.segments_per_iter=8 \
-      feedback.pool_capacity=32 feedback.candidates_factor=4"
+      feedback.pool_capacity=32 feedback.candidates_factor=4 prefppo.pretrain_steps=160 prefppo.knn_samples=32"
     ;;
   default)
     step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \

@@ -1,6 +1,7 @@
-"""Compiled programs of one static config: the learner's ``init`` / ``evaluate`` / guarded
-``chunk`` / ``evaluate_random``, vmapped over the run axis, sharded over every device, compiled
-ahead of time behind a memory guard and cached. Host code (it builds and compiles programs).
+"""Compiled programs of one static config: the learner's ``init`` / ``evaluate_either`` (the
+policy's or the random baseline's evaluation) / guarded ``chunk``, vmapped over the run axis,
+sharded over every device, compiled ahead of time behind a memory guard and cached. Host code
+(it builds and compiles programs).
 
 **Devices.** The ``R`` runs are padded to a multiple of the device count (padded runs repeat
 real runs ``0, 1, …`` and are dropped from the results) and laid over a 1-D
@@ -108,14 +109,14 @@ def fetch(tree):
 # --- compiled programs -------------------------------------------------------------------------
 @dataclasses.dataclass
 class Compiled:
-    """The four sharded, compiled programs of one static config at one padded run count."""
+    """The three sharded, compiled programs of one static config at one padded run count."""
 
     program: Any  # the learner's program (``learners.build``)
     init: Any  # (key_init [R], hp [R]) -> state [R]
-    evaluate: Any  # (state [R], key [R]) -> eval metrics [R]
+    evaluate: Any  # (state [R], key [R], use_random scalar bool) -> eval metrics [R] of the policy
+    #               (False) or of the uniform-random baseline (True): ``Program.evaluate_either``
     chunk: Any  # (state [R] (donated), hp [R], active [R], it0 scalar int32)
     #            -> (state [R], metrics [R], finite flags [R]); see ``guarded_chunk``
-    evaluate_random: Any  # (key [R]) -> random-policy eval metrics [R]
     state_bytes: int  # per device, of the train state (eval_shape)
     program_bytes: dict[str, int]  # per device, XLA's memory_analysis of each program
 
@@ -150,6 +151,26 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         _CACHE.move_to_end(key)
         return _CACHE[key][0]
     program = learners.build(config, env)  # validated by the entry point
+    lowered = lowered_programs(program, hp, keys, num_padded)
+    _, state_bytes = lowered.pop("state")
+    lowered = {k: low() for k, low in lowered.items()}
+    # XLA compiles release the GIL: compile the programs side by side (biggest first).
+    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+        futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
+        compiled = {k: f.result() for k, f in futures.items()}
+    estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
+    out = Compiled(program=program, state_bytes=int(state_bytes), program_bytes=estimates, **compiled)
+    _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return out
+
+
+def lowered_programs(program, hp: Any, keys: jax.Array, num_padded: int) -> dict[str, Any]:
+    """The sharded programs of ``program`` at ``num_padded`` runs, each as a thunk that traces and
+    lowers it: ``{"chunk", "init", "evaluate"}`` (biggest first), plus ``"state"``: (the vmapped
+    train state's shapes, its bytes per device), checked against the device memory before
+    anything is lowered (memory guard, part 1). ``benchmarks/compile_s.py`` times each."""
     devices = jax.devices()
     sharding = runs_sharding()
     mesh = sharding.mesh
@@ -170,10 +191,11 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         return jax.jit(wrapped, out_shardings=sharding, donate_argnums=donate)
 
     init = sharded(program.init, 2)
-    evaluate = sharded(program.evaluate, 2)
+    # The policy's and the random baseline's evaluations are one program (``use_random``
+    # unbatched): the env's step and reset compile once for both.
+    evaluate = sharded(program.evaluate_either, 2)
     chunk = sharded(lambda ts, hp, active, it0: guarded_chunk(program, ts, hp, active, it0), 3,
                     donate=(0,))
-    evaluate_random = sharded(program.evaluate_random, 1)
 
     # Memory guard, part 1 (before any compile): the train state alone must fit.
     state_shape = jax.eval_shape(init, keys, hp)
@@ -181,20 +203,12 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
     check_memory({"train state (before compiling)": state_bytes}, num_padded)
 
     it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=NamedSharding(mesh, P()))
+    use_random = jax.ShapeDtypeStruct((), jnp.bool_, sharding=NamedSharding(mesh, P()))
     active = jax.ShapeDtypeStruct((num_padded,), jnp.bool_, sharding=sharding)
-    lowered = {"chunk": chunk.lower(state_shape, hp, active, it0), "init": init.lower(keys, hp),
-               "evaluate": evaluate.lower(state_shape, keys),
-               "evaluate_random": evaluate_random.lower(keys)}
-    # XLA compiles release the GIL: compile the four programs side by side (biggest first).
-    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-        futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
-        compiled = {k: f.result() for k, f in futures.items()}
-    estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
-    out = Compiled(program=program, state_bytes=int(state_bytes), program_bytes=estimates, **compiled)
-    _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused
-    while len(_CACHE) > CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return out
+    return {"state": (state_shape, state_bytes),
+            "chunk": lambda: chunk.lower(state_shape, hp, active, it0),
+            "init": lambda: init.lower(keys, hp),
+            "evaluate": lambda: evaluate.lower(state_shape, keys, use_random)}
 
 
 # --- memory guard -----------------------------------------------------------------------------

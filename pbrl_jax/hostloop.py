@@ -190,10 +190,10 @@ def _fresh(plan: Plan, cp, hp, key_init, key_eval0, key_random, num_padded: int,
            t_start: float) -> _Loop:
     """A new batch: the random-policy baseline, the initial state and its evaluation (chunk 0)."""
     num_runs = len(plan.keys)
-    random_eval = compiled.fetch(cp.evaluate_random(key_random))
-    random = {f"{rows.RANDOM_PREFIX}{k}": np.asarray(v)[:num_runs] for k, v in random_eval.items()}
     state = cp.init(key_init, hp)
-    first = compiled.fetch(cp.evaluate(state, key_eval0))
+    random_eval = compiled.fetch(cp.evaluate(state, key_random, np.bool_(True)))  # ignores the state
+    random = {f"{rows.RANDOM_PREFIX}{k}": np.asarray(v)[:num_runs] for k, v in random_eval.items()}
+    first = compiled.fetch(cp.evaluate(state, key_eval0, np.bool_(False)))
     zeros = np.zeros(num_padded)
     first_rows = rows.chunk_rows({"env_steps": zeros, "labels_used": zeros,
                                   **{f"{rows.EVAL_PREFIX}{k}": v for k, v in first.items()}},

@@ -81,6 +81,20 @@ class Program:
         policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
         return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
 
+    def evaluate_either(self, ts, key: jax.Array, use_random: jax.Array) -> dict[str, jax.Array]:
+        """``evaluate(ts, key)`` if ``use_random`` is False, ``evaluate_random(key)`` if True, as one
+        program: one evaluation rollout whose policy is a ``lax.cond`` on ``use_random`` (keep it
+        unbatched, so it stays a cond under ``vmap``). The host loop compiles this instead of the
+        two, so the env's step and reset compile once for both."""
+        c, agent, a = self.config, ts.agent, self.act_dim
+
+        def policy(k, o):
+            return jax.lax.cond(
+                use_random, lambda: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0),
+                lambda: self.agent.mean_action(agent, o))
+
+        return rollout.evaluate(self.env, policy, key, c.num_eval_envs, c.episode_length)
+
     def chunk(self, ts, hp, it0: jax.Array):
         """``eval_every`` iterations from iteration ``it0`` (keep it unbatched), then evaluate.
 

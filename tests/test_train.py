@@ -186,3 +186,19 @@ def test_tiny_prefppo_run_learns_from_preferences_only():
     assert int(state.labels_used) == 200
     print(f"final {final:.1f} vs random {random_return:.1f}")
     assert final - random_return > 0.3 * abs(random_return), (final, random_return)
+
+def test_evaluate_either_is_evaluate_and_evaluate_random(tiny):
+    """The host loop's one evaluation program (policy or random baseline, chosen by an unbatched
+    flag, vmapped over runs as the sweep runs it) gives exactly what the two separate ones give."""
+    _, _, state, _ = tiny.two_seed_run
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    p = tiny.program
+    either = jax.jit(jax.vmap(p.evaluate_either, in_axes=(0, 0, None)))
+    policy = jax.jit(jax.vmap(p.evaluate))(state, keys)
+    random = jax.jit(jax.vmap(p.evaluate_random))(keys)
+    for want, flag in ((policy, False), (random, True)):
+        got = either(state, keys, jnp.bool_(flag))
+        assert set(got) == set(want)
+        for k in want:
+            np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=f"{k} {flag}")
+    assert not np.array_equal(np.asarray(policy["gt_return"]), np.asarray(random["gt_return"]))

@@ -1,0 +1,211 @@
+"""What one PrefPPO feedback session costs, alone and inside the compiled chunk (issue 12).
+
+    python benchmarks/session_cost.py                   # default config, 2 and 1 seeds
+    python benchmarks/session_cost.py --num-seeds 2 --repeats 5
+
+At the default config's shapes, ``--num-seeds`` seeds vmapped, everything timed in one process
+(best of ``--repeats``, calls interleaved so machine noise hits every timing alike):
+
+- ``matmul``: a square f32 matmul (``--matmul-n``), the reference FLOP rate of this machine;
+- ``session_alone``: ``program.feedback(ts, hp, key, session)`` jitted and vmapped over seeds;
+- ``iters_with_session`` / ``iters_without``: ``--iters`` PPO iterations (``program.iteration``
+  under ``lax.scan``, the chunk's loop) from an ``it0`` where one session is due vs none is; the
+  difference is the session's cost inside the chunk, and ``in_chunk_over_alone`` its ratio to
+  ``session_alone``;
+- ``fit_alone``: ``Feedback.fit_reward`` (``updates_per_session`` Adam steps) jitted and vmapped,
+  with its FLOPs counted analytically (forward + backward of the E-member MLP over
+  E × batch × 2 × H steps per Adam step, backward = 2 × forward less the unneeded input gradient
+  of the first layer) and by XLA (``cost_analysis``), and the achieved rate over the matmul's.
+
+Writes a JSON list of records (device, jax version, command in each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding  # noqa: E402
+from jax.sharding import PartitionSpec as P  # noqa: E402
+
+import pbrl_jax  # noqa: E402
+from pbrl_jax import compiled, grid  # noqa: E402
+from pbrl_jax.config import hparams_from_config  # noqa: E402
+
+
+def interleaved_best(calls: dict, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Best-of-``repeats`` wall seconds and process CPU seconds (all threads, user + system) of
+    each ``name: (fn, make_args)``, one warm-up call each first and the timed calls interleaved
+    (round-robin) so load on a shared machine hits all alike. CPU time is the steadier figure
+    where other processes share the cores. ``make_args()`` is called outside the timing (fresh
+    copies for donated inputs)."""
+    for fn, make_args in calls.values():
+        jax.block_until_ready(fn(*make_args()))
+    wall = {k: float("inf") for k in calls}
+    cpu = dict(wall)
+    for _ in range(repeats):
+        for k, (fn, make_args) in calls.items():
+            args = jax.block_until_ready(make_args())
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn(*args))
+            wall[k] = min(wall[k], time.perf_counter() - t)
+            cpu[k] = min(cpu[k], time.process_time() - c)
+    return wall, cpu
+
+
+def mlp_flops(d: int, hidden: tuple[int, ...], rows: int) -> tuple[int, int]:
+    """(forward, forward + backward) matmul FLOPs of a d → hidden → 1 MLP over ``rows`` rows.
+    Backward: weight gradients (= forward) plus input gradients of every layer but the first."""
+    dims = (d, *hidden, 1)
+    layers = list(zip(dims[:-1], dims[1:], strict=True))
+    fwd = sum(2 * rows * a * b for a, b in layers)
+    input_grads = sum(2 * rows * a * b for a, b in layers[1:])
+    return fwd, 2 * fwd + input_grads
+
+
+def xla_flops(fn, *args) -> float | None:
+    try:
+        cost = fn.lower(*args).compile().cost_analysis()
+    except Exception:
+        return None
+    if isinstance(cost, list):
+        cost = cost[0]
+    return float(cost.get("flops", float("nan"))) if cost else None
+
+
+def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> dict:
+    fb = config.feedback
+    # The sweep's own compiled programs (shard_map of vmap, NaN guard, donated state): the
+    # chunk a `pbrl train` runs.
+    hps = grid.stack_hparams([hparams_from_config(config)] * num_seeds)
+    keys = np.asarray(grid.seed_keys(config, num_seeds))
+    mesh = Mesh(np.array(jax.devices()), (compiled.RUN_AXIS,))
+    runs = NamedSharding(mesh, P(compiled.RUN_AXIS))
+    put = lambda tree: jax.tree.map(lambda x: compiled.to_global(np.asarray(x), runs), tree)
+    hp, key_init = put(hps), put(keys)
+    t = time.perf_counter()
+    cp = compiled.compiled_programs(config, None, hp, key_init, num_seeds)
+    compile_s = time.perf_counter() - t
+    program = cp.program
+    active = put(np.ones(num_seeds, bool))
+    # A realistic state: the first chunk behind it (full pool, sessions 0 and 1 done).
+    state = cp.init(key_init, hp)
+    state, _, _ = jax.block_until_ready(cp.chunk(state, hp, active, np.int32(0)))
+    it_first = config.eval_every  # the state's next iteration
+    sessions = [fb.first_session + k * fb.session_every for k in range(program.num_sessions)]
+    # Chunks of eval_every iterations holding exactly one session, and none.
+    in_chunk = lambda i: sum(i * config.eval_every <= s < (i + 1) * config.eval_every for s in sessions)
+    chunk_with = next(i for i in range(1, program.num_chunks) if in_chunk(i) == 1)
+    chunk_without = next(i for i in range(program.num_chunks) if in_chunk(i) == 0)
+    it_with = np.int32(chunk_with * config.eval_every)
+    it_without = np.int32(chunk_without * config.eval_every)
+    it_session = next(s for s in sessions if s >= it_first)  # PPO-iteration windows
+    session_idx = sessions.index(it_session)
+    it_none = it_session + 1
+    assert iters < fb.session_every, "the no-session window must hold no session"
+
+    def iterate(ts, hp, it0):
+        its = it0 + jnp.arange(iters, dtype=jnp.int32)
+        ts, m = jax.lax.scan(lambda s, it: program.iteration(s, hp, it), ts, its)
+        return ts, m["policy_loss"].mean()
+
+    run_iters = jax.jit(jax.vmap(iterate, in_axes=(0, 0, None)))
+    session_alone = jax.jit(jax.vmap(program.feedback, in_axes=(0, 0, 0, None)))
+    fb_keys = jax.random.split(jax.random.PRNGKey(1), num_seeds)
+    fit = jax.jit(jax.vmap(program.fb.fit_reward))
+    lr = hp.reward_lr
+    n = matmul_n
+    a = jax.random.normal(jax.random.PRNGKey(2), (n, n), jnp.float32)
+    matmul = jax.jit(lambda a, b: a @ b)
+    fresh = lambda: jax.tree.map(jnp.copy, state)  # the chunk donates its state
+    same = lambda *args: lambda: args
+    calls = {
+        "matmul": (matmul, same(a, a)),
+        "session_alone": (session_alone, same(state, hp, fb_keys, jnp.int32(session_idx))),
+        "fit_alone": (fit, same(state.reward, state.prefs, fb_keys, lr)),
+        "iters_with_session": (run_iters, same(state, hp, jnp.int32(it_session))),
+        "iters_without": (run_iters, same(state, hp, jnp.int32(it_none))),
+        "chunk_with_session": (cp.chunk, lambda: (fresh(), hp, active, it_with)),
+        "chunk_without": (cp.chunk, lambda: (fresh(), hp, active, it_without)),
+    }
+    best, cpu = interleaved_best(calls, repeats)
+
+    rm = config.reward_model
+    d = program.obs_dim + program.act_dim
+    rows_per_step = rm.ensemble_size * rm.batch_size * 2 * fb.segment_length
+    _, fwd_bwd = mlp_flops(d, tuple(rm.hidden), rows_per_step)
+    fit_flops = num_seeds * rm.updates_per_session * fwd_bwd
+    matmul_rate = 2 * n**3 / best["matmul"]
+    in_iters = best["iters_with_session"] - best["iters_without"]
+    in_chunk = best["chunk_with_session"] - best["chunk_without"]
+    # cost_analysis counts a while loop's body once: the fit's is one Adam step.
+    xla_step = xla_flops(fit, state.reward, state.prefs, fb_keys, lr)
+    return {
+        "num_seeds": num_seeds, "iters": iters, "it_with_session": it_session, "it_without": it_none,
+        "chunk_with_session_it0": int(it_with), "chunk_without_it0": int(it_without),
+        "eval_every": config.eval_every,
+        "programs_compile_s": compile_s,
+        **{f"{k}_s": v for k, v in best.items()},
+        **{f"{k}_cpu_s": v for k, v in cpu.items()},
+        "session_in_iters_s": in_iters, "in_iters_over_alone": in_iters / best["session_alone"],
+        "session_in_chunk_s": in_chunk, "in_chunk_over_alone": in_chunk / best["session_alone"],
+        "in_chunk_over_alone_cpu": (cpu["chunk_with_session"] - cpu["chunk_without"]) / cpu["session_alone"],
+        "in_iters_over_alone_cpu": (cpu["iters_with_session"] - cpu["iters_without"]) / cpu["session_alone"],
+        "matmul_n": n, "matmul_flops_per_s": matmul_rate,
+        "fit_flops_analytic": fit_flops,
+        "fit_flops_xla": None if xla_step is None else xla_step * rm.updates_per_session,
+        "fit_flops_per_s": fit_flops / best["fit_alone"],
+        "fit_over_flop_bound": best["fit_alone"] / (fit_flops / matmul_rate),
+        "fit_share_of_session": best["fit_alone"] / best["session_alone"],
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--num-seeds", type=int, nargs="+", default=[2, 1])
+    p.add_argument("--iters", type=int, default=3, help="PPO iterations per timed window")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--matmul-n", type=int, default=2048)
+    p.add_argument("--label", default="", help="free text stored in each record (e.g. before/after)")
+    p.add_argument("--out", default=None,
+                   help="JSON path (default benchmarks/results/session_cost_<device>.json)")
+    args = p.parse_args(argv)
+    device = jax.devices()[0]
+    out = args.out or os.path.join("benchmarks", "results",
+                                   f"session_cost_{device.device_kind.replace(' ', '_')}.json")
+    command = "python benchmarks/session_cost.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    config = pbrl_jax.default_config()
+    records = []
+    for seeds in args.num_seeds:
+        r = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
+             "num_envs": config.num_envs, "label": args.label, **bench(config, seeds, args.iters,
+                                                                      args.repeats, args.matmul_n),
+             "command": command, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+        records.append(r)
+        print(f"seeds {seeds}: session alone {r['session_alone_s']:.3f} s, in the chunk "
+              f"{r['session_in_chunk_s']:.3f} s (×{r['in_chunk_over_alone']:.2f}; chunk "
+              f"{r['chunk_without_s']:.2f} s without, {r['chunk_with_session_s']:.2f} s with), in "
+              f"{r['iters']} iterations {r['session_in_iters_s']:.3f} s (×{r['in_iters_over_alone']:.2f}); "
+              f"by CPU time ×{r['in_chunk_over_alone_cpu']:.2f} in the chunk, "
+              f"×{r['in_iters_over_alone_cpu']:.2f} in the iterations; "
+              f"fit {r['fit_alone_s']:.3f} s = {r['fit_flops_per_s'] / 1e9:.1f} GFLOP/s vs matmul "
+              f"{r['matmul_flops_per_s'] / 1e9:.1f} (×{r['fit_over_flop_bound']:.2f} of the bound; "
+              f"{r['fit_share_of_session']:.0%} of the session)", flush=True)
+        with open(out + ".tmp", "w") as f:
+            json.dump(records, f, indent=2)
+        os.replace(out + ".tmp", out)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -65,7 +65,8 @@ class LegacyRewardModel(RewardModel):
         return (x - state.x_mean) / state.x_std
 
 
-VARIANTS = {"legacy": (LegacyRewardModel, False), "refit": (RewardModel, False), "preserve": (RewardModel, True)}
+VARIANTS = {"legacy": (LegacyRewardModel, False), "refit": (RewardModel, False),
+            "preserve": (RewardModel, True)}  # (model class, function-preserving re-fit)
 
 
 def scripted_push(env, obs: jax.Array) -> jax.Array:
@@ -122,7 +123,8 @@ def run(variant: str, seed: int, args, data) -> dict:
     model_cls, preserve = VARIANTS[variant]
     model = model_cls.from_config(d, rm_cfg)
     fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
-                  ml_collections.ConfigDict(dict(fit="steps", max_epochs=1, updates_per_session=args.updates)))
+                  ml_collections.ConfigDict(dict(fit="steps", max_epochs=1,
+                                                 updates_per_session=args.updates)))
     capacity = args.sessions * args.labels_per_session
     rng = np.random.default_rng(seed)
     state = model.init(jax.random.PRNGKey(seed), jnp.float32(3e-4))
@@ -155,7 +157,7 @@ def run(variant: str, seed: int, args, data) -> dict:
     acc = float(((pb > pa) == (rb > ra))[keep].mean())
     return {"variant": variant, "seed": seed, "per_step_corr": corr, "saturated_share": saturated,
             "heldout_pair_acc": acc, "held_out_pairs": int(keep.sum()),
-            "old_label_acc_drop_by_renorm": float(np.mean(np.array(acc_old_before) - np.array(acc_old_after)))}
+            "old_label_acc_drop_by_renorm": float(np.mean(np.subtract(acc_old_before, acc_old_after)))}
 
 
 def _accuracy(model, state, prefs) -> float:
@@ -204,8 +206,8 @@ def main(argv=None) -> int:
     summary = {}
     for variant in args.variants:
         rs = [r for r in records if r["variant"] == variant]
-        summary[variant] = {k: {"mean": float(np.mean([r[k] for r in rs])), "std": float(np.std([r[k] for r in rs], ddof=1))
-                                if len(rs) > 1 else 0.0}
+        summary[variant] = {k: {"mean": float(np.mean([r[k] for r in rs])),
+                                "std": float(np.std([r[k] for r in rs], ddof=1)) if len(rs) > 1 else 0.0}
                             for k in ("per_step_corr", "saturated_share", "heldout_pair_acc",
                                       "old_label_acc_drop_by_renorm")}
     out = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,

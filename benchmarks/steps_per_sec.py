@@ -192,7 +192,8 @@ def main(argv=None) -> int:
         records = main_sac(base, args, command, out)
         return _write(records, out)
     num_seeds = args.num_seeds[0]
-    out = args.out or os.path.join("benchmarks", "results", f"steps_per_sec_{device_name.replace(' ', '_')}.json")
+    out = args.out or os.path.join("benchmarks", "results",
+                                   f"steps_per_sec_{device_name.replace(' ', '_')}.json")
     records = []
     for n in args.num_envs or [64, 256]:
         cfg = type(base)(base.to_dict())  # an unlocked copy

@@ -15,8 +15,8 @@ import jax
 import ml_collections
 import pandas as pd
 
-from pbrl_jax import compile_cache as _compile_cache
 from pbrl_jax import checkpoint, hostloop, rows
+from pbrl_jax import compile_cache as _compile_cache
 from pbrl_jax import logging as plog
 from pbrl_jax.render import draw_planar, load_run_state, policy_episode, render_run  # noqa: F401
 

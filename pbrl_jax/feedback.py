@@ -20,10 +20,9 @@ Two extension points, each a registry that a new component adds itself to (no ed
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import functools
 import math
+from typing import NamedTuple
 
 import chex
 import jax
@@ -147,7 +146,8 @@ class Feedback:
     def __init__(self, rm: RewardModel, feedback_config, reward_config):
         self.rm, self.fb = rm, feedback_config
         self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
-        self.hooks = tuple(REWARD_FIT_HOOKS[name](reward_config) for name in reward_config.get("fit_hooks", ()))
+        self.hooks = tuple(REWARD_FIT_HOOKS[name](reward_config)
+                           for name in reward_config.get("fit_hooks", ()))
         self.fit_mode = reward_config.fit
         self.renormalize = reward_config.get("renormalize", "refit")
         self.max_epochs = reward_config.max_epochs
@@ -240,9 +240,10 @@ class Feedback:
         if not self.hooks:
             return self.rm.update(st, pairs, labels, weights)
         keys = jax.random.split(key, 2 * len(self.hooks))
-        for hook, k in zip(self.hooks, keys[::2]):
+        for hook, k in zip(self.hooks, keys[::2], strict=True):
             pairs, labels, weights = hook.batch(k, hp, self.rm, st, pairs, labels, weights)
-        losses = [functools.partial(hook.loss, k, hp, self.rm, st) for hook, k in zip(self.hooks, keys[1::2])]
+        losses = [functools.partial(hook.loss, k, hp, self.rm, st)
+                  for hook, k in zip(self.hooks, keys[1::2], strict=True)]
         return self.rm.update(st, pairs, labels, weights, extra_losses=losses)
 
     def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp):
@@ -280,7 +281,8 @@ class Feedback:
                 pos = i * b + jnp.arange(b)
                 idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
                 w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
-                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], prefs.label[idx], w, hp)
+                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], prefs.label[idx],
+                                     w, hp)
                 return st, correct + m["reward_correct"], hard + m["reward_hard"], m["reward_loss"]
 
             zero = jnp.zeros((), jnp.float32)

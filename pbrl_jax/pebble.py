@@ -60,8 +60,8 @@ class Train(Program):
     """The PEBBLE program for one config and env (static); call ``train(key, hparams)``."""
 
     # NaN in iterations without a session, and in the random phase (no updates)
-    sparse_metrics = ("reward_loss", "reward_acc", "reward_epochs", "critic_loss", "q_mean", "actor_loss", "entropy",
-                      "alpha", "batch_reward")
+    sparse_metrics = ("reward_loss", "reward_acc", "reward_epochs", "critic_loss", "q_mean", "actor_loss",
+                      "entropy", "alpha", "batch_reward")
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
         self.config, self.env = config, env

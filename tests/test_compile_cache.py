@@ -3,11 +3,11 @@
 
 import jax
 import pytest
+from conftest import tiny_config
 
 import pbrl_jax
 from pbrl_jax import compile_cache
 from pbrl_jax.compile_cache import CacheEvents
-from conftest import tiny_config
 
 
 @pytest.fixture

@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from conftest import tiny_config
 
 import pbrl_jax
-from conftest import tiny_config
 from pbrl_jax import teachers
 from pbrl_jax.feedback import (
     Feedback,
@@ -61,8 +61,9 @@ H, D, S, Q = 4, 3, 16, 4
 
 def _session(source, hooks):
     rm = RewardModel(D, ensemble_size=2, hidden=(8,), batch_size=4)
-    fb = Feedback(rm, ml_collections.ConfigDict(dict(budget=8, queries_per_session=Q, candidates_factor=2,
-                                                     query_method="uniform", segment_length=H, source=source)),
+    fb_config = dict(budget=8, queries_per_session=Q, candidates_factor=2, query_method="uniform",
+                     segment_length=H, source=source)
+    fb = Feedback(rm, ml_collections.ConfigDict(fb_config),
                   ml_collections.ConfigDict(dict(fit="steps", max_epochs=1, updates_per_session=50,
                                                  fit_hooks=hooks, toy_weight=10.0)))
 

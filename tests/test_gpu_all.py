@@ -14,7 +14,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def test_gpu_all_toy_run(tmp_path):
     out, tar = tmp_path / "res", tmp_path / "res.tgz"
-    env = {**os.environ, "PYTHON": sys.executable, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    path = ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")
+    env = {**os.environ, "PYTHON": sys.executable, "PYTHONPATH": path}
     proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--tar", str(tar)], cwd=ROOT,
                           env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]

@@ -116,7 +116,8 @@ def test_renormalising_preserves_the_learned_reward(rm):
     model, state = rm
     k1, k2 = jax.random.split(jax.random.PRNGKey(11))
     old = jax.random.normal(k1, (32, 6, 3)) * jnp.array([2.0, 0.3, 1.0]) + 1.0
-    new = jax.random.normal(k2, (32, 6, 3)) * jnp.array([3.0, 0.2, 1.5]) + 1.0 + 0.7 * jnp.array([2.0, 0.3, 1.0])
+    scale = jnp.array([2.0, 0.3, 1.0])
+    new = jax.random.normal(k2, (32, 6, 3)) * jnp.array([3.0, 0.2, 1.5]) + 1.0 + 0.7 * scale
     st_old = model.set_normalizer(state, old, jnp.ones(32, bool), preserve=False)
     before = np.asarray(model.apply(st_old, old))
     st_new = model.set_normalizer(st_old, new, jnp.ones(32, bool), preserve=True)
@@ -140,7 +141,8 @@ def _fit_setup(fit="epochs", max_epochs=5, updates=7):
 
     model = RewardModel(D_FIT, ensemble_size=E_FIT, hidden=(8,), batch_size=B_FIT)
     fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
-                  ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs, updates_per_session=updates)))
+                  ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs,
+                                                 updates_per_session=updates)))
     key_x, key_y = jax.random.split(jax.random.PRNGKey(3))
     pairs = jax.random.normal(key_x, (CAP_FIT, 2, H_FIT, D_FIT))
     label = (pairs[:, 1, :, 0].sum(-1) > pairs[:, 0, :, 0].sum(-1)).astype(jnp.float32)
@@ -226,7 +228,8 @@ def test_renormalize_modes_of_a_session_fit():
         fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
                       ml_collections.ConfigDict(dict(fit="epochs", max_epochs=2, updates_per_session=1,
                                                      renormalize=mode)))
-        st = FeedbackState(reward=model.init(jax.random.PRNGKey(0), 1e-3), prefs=prefs, labels_used=jnp.int32(0))
+        st = FeedbackState(reward=model.init(jax.random.PRNGKey(0), 1e-3), prefs=prefs,
+                           labels_used=jnp.int32(0))
         st, _ = fb.fit(st, seg0, hp, jax.random.PRNGKey(1), jnp.int32(0))
         before = model.apply(st.reward, seg0.x)
         st, _ = fb.fit(st, seg1, hp, jax.random.PRNGKey(2), jnp.int32(1))

@@ -61,27 +61,20 @@ step() {
   pack
 }
 
-# train_copy RUN_DIR ARGS...: `pbrl train` into scratch, then copy the small files into OUT/RUN_DIR.
-train_copy() {
-  local dir=$1
-  shift
-  $py -m pbrl_jax.cli train --no-progress --out "$scratch/$dir" "$@"
-  local rc=$?
-  mkdir -p "$out/$dir"
-  cp "$scratch/$dir"/{summary.json,metrics.csv,curve.png,config.json} "$out/$dir/" 2>/dev/null
-  return $rc
-}
-
-sweep_copy() {
-  local dir=$1
-  shift
-  $py -m pbrl_jax.cli sweep --no-progress --out "$scratch/$dir" "$@"
+# run_copy train|sweep RUN_DIR ARGS...: `pbrl train` / `pbrl sweep` into scratch (checkpoints stay
+# there), then copy the small result files (json, csv, md, png) into OUT/RUN_DIR.
+run_copy() {
+  local command=$1 dir=$2
+  shift 2
+  $py -m pbrl_jax.cli "$command" --no-progress --out "$scratch/$dir" "$@"
   local rc=$?
   mkdir -p "$out/$dir"
   cp "$scratch/$dir"/*.{json,csv,md,png} "$out/$dir/" 2>/dev/null
   return $rc
 }
-export -f train_copy sweep_copy
+train_copy() { run_copy train "$@"; }
+sweep_copy() { run_copy sweep "$@"; }
+export -f run_copy train_copy sweep_copy
 export out scratch py
 
 $py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax.__version__)" \

@@ -251,8 +251,11 @@ class Feedback:
         e, b = rm.ensemble_size, rm.batch_size
 
         def step(st, k):
-            idx = jax.random.randint(k, (e, b), 0, jnp.maximum(prefs.size, 1))
-            return self._update(st, k, prefs.pairs[idx], prefs.label[idx],
+            # The hooks get a key of their own (split only when there are hooks, so the plain
+            # fit's key stream, and its numbers, stay what they were).
+            k_idx, k_hooks = jax.random.split(k) if self.hooks else (k, None)
+            idx = jax.random.randint(k_idx, (e, b), 0, jnp.maximum(prefs.size, 1))
+            return self._update(st, k_hooks, prefs.pairs[idx], prefs.label[idx],
                                 prefs.mask[idx].astype(jnp.float32), hp)
 
         state, metrics = jax.lax.scan(step, state, jax.random.split(key, self.updates_per_session))

@@ -1,0 +1,169 @@
+"""Per-component config: each component of a run declares its own block of the config next to its
+code, and the top-level config (``pbrl_jax.config``) composes them.
+
+A component (the learner's algorithm, the reward model, the feedback session, the teacher, a PbRL
+method such as SURF) registers one ``Component``::
+
+    register_component(Component(
+        name="surf",                       # the block's key: config.surf.*
+        defaults=lambda learner: ...,      # learner name -> ConfigDict of the block's defaults
+        learners=("ppo", "sac"),           # the learners whose configs hold the block (None: all)
+        traced=("tau", "weight"),          # fields that are leaves of the traced HParams
+        check=check_surf,                  # (config, Checker) -> None: the block's rules
+        hparams=lambda c: SURFHParams(...),  # config -> pytree of float32 scalars (hp.extra["surf"])
+    ))
+
+``name=""`` declares top-level fields (``num_envs``, …) instead of a block. The defaults fix which
+keys a config of a learner has (unknown and missing keys are reported against them), the type of
+each field (a field whose default is an int takes ints only, a float any number, a tuple a
+non-empty tuple of positive ints), and which fields a sweep may vary without recompiling
+(``traced``). ``check`` adds ranges, choices and relations through the ``Checker``, which collects
+every problem, so that one ``validate`` reports all of them at once and a relation is skipped
+when a field it reads already failed.
+
+This module imports nothing from pbrl_jax, so any component module can import it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import ml_collections
+
+
+@dataclasses.dataclass(frozen=True)
+class Component:
+    """One block of the config; see the module docstring."""
+
+    name: str
+    defaults: Callable[[str], ml_collections.ConfigDict]
+    learners: tuple[str, ...] | None = None
+    traced: tuple[str, ...] = ()
+    check: Callable[[ml_collections.ConfigDict, Checker], None] | None = None
+    hparams: Callable[[ml_collections.ConfigDict], Any] | None = None
+
+    def applies_to(self, learner: str) -> bool:
+        return self.learners is None or learner in self.learners
+
+    def traced_keys(self) -> tuple[str, ...]:
+        """The traced fields as dotted config keys."""
+        return tuple(f"{self.name}.{f}" if self.name else f for f in self.traced)
+
+
+_COMPONENTS: dict[str, list[Component]] = {}  # block name -> its components (one per learner set)
+
+
+def register_component(component: Component) -> Component:
+    """Add ``component`` to every config of its learners (re-registering the same name for the
+    same learners replaces the old one, so a module reloaded in a notebook does not duplicate)."""
+    same = _COMPONENTS.setdefault(component.name, [])
+    same[:] = [c for c in same if c.learners != component.learners]
+    same.append(component)
+    return component
+
+
+def components(learner: str) -> list[Component]:
+    """The components of ``learner``'s config, in registration order."""
+    return [c for group in _COMPONENTS.values() for c in group if c.applies_to(learner)]
+
+
+def compose(learner: str) -> ml_collections.ConfigDict:
+    """The default config of ``learner``: every applicable component's defaults."""
+    c = ml_collections.ConfigDict()
+    for comp in components(learner):
+        block = comp.defaults(learner)
+        if comp.name:
+            c[comp.name] = block
+        else:
+            for k, v in block.items():
+                c[k] = v
+    return c
+
+
+def get(c, dotted: str):
+    """``c["a"]["b"]`` for ``"a.b"``."""
+    for part in dotted.split("."):
+        c = c[part]
+    return c
+
+
+def flat_keys(c, prefix: str = "") -> list[str]:
+    """Every leaf of ``c`` as a dotted key."""
+    out = []
+    for k, v in c.items():
+        if isinstance(v, ml_collections.ConfigDict):
+            out += flat_keys(v, f"{prefix}{k}.")
+        else:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class Checker:
+    """Collects the problems of one config (``problems``) and the keys that have one (``bad``).
+
+    ``get(name)`` reads a field (a stand-in default where ``fallback`` has one the config lacks);
+    every rule skips a field already reported, and ``rel`` skips a relation whose fields failed.
+    """
+
+    def __init__(self, c, reference, problems: list[str], bad: set[str], fallback=None):
+        self.c, self.reference, self.problems, self.bad = c, reference, problems, bad
+        self._given = set(flat_keys(c))
+        self._fallback = fallback if fallback is not None else {}
+
+    def get(self, name: str):
+        if name not in self._given and name in self._fallback:
+            return self._fallback[name]
+        return get(self.c, name)
+
+    def _integer(self, name: str) -> bool:
+        try:
+            default = get(self.reference, name)
+        except KeyError:
+            return False
+        return isinstance(default, int) and not isinstance(default, bool)
+
+    def rule(self, name: str, ok: Callable[[Any], bool], message: str) -> None:
+        """Report ``message`` (with ``{name}`` and ``{v}``) unless ``ok(value)``."""
+        if name in self.bad:
+            return
+        if not ok(self.get(name)):
+            self.problems.append(message.format(name=name, v=self.get(name)))
+            self.bad.add(name)
+
+    def positive(self, *names: str) -> None:
+        for name in names:
+            self.rule(name, lambda v: is_number(v) and v > 0, "{name} must be a positive number, got {v!r}")
+            if self._integer(name):
+                self.rule(name, lambda v: isinstance(v, int), "{name} must be an integer, got {v!r}")
+
+    def non_negative(self, *names: str) -> None:
+        for name in names:
+            integer = self._integer(name)
+            kind = "an integer ≥ 0" if integer else "≥ 0"
+            self.rule(name, lambda v, integer=integer: is_number(v) and v >= 0 and (isinstance(v, int) or not integer),
+                      "{name} must be " + kind + ", got {v!r}")
+
+    def unit(self, *names: str) -> None:
+        for name in names:
+            self.rule(name, lambda v: is_number(v) and 0.0 <= v <= 1.0, "{name} must be in [0, 1], got {v!r}")
+
+    def number(self, *names: str) -> None:
+        for name in names:
+            self.rule(name, lambda v: is_number(v) and not math.isnan(v), "{name} must be a number, got {v!r}")
+
+    def choice(self, name: str, choices: Iterable) -> None:
+        choices = tuple(choices)
+        self.rule(name, lambda v: v in choices, "{name} must be one of " + repr(choices) + ", got {v!r}")
+
+    def rel(self, fields: tuple[str, ...], failed: Callable[[], Any], message: Callable[[], str]) -> None:
+        """A relation between ``fields``: report ``message()`` if ``failed()``, unless one of the
+        fields already has a problem."""
+        if not self.bad.intersection(fields) and failed():
+            self.problems.append(message())

@@ -5,7 +5,7 @@
     pbrl train --config configs/arm_reach_pebble.py
     pbrl train --config configs/arm_reach_pebble.py --set reward_source=ground_truth   # GT-SAC
 
-Traced fields (sweepable without a recompile) are marked in pbrl_jax/config.py (`pebble_config`)."""
+Traced fields (sweepable without a recompile) are each component's `traced` (`pbrl_jax.config.traced_fields`)."""
 
 from pbrl_jax.config import default_config
 

@@ -13,7 +13,11 @@ method such as SURF) registers one ``Component``::
         hparams=lambda c: SURFHParams(...),  # config -> pytree of float32 scalars (hp.extra["surf"])
     ))
 
-``name=""`` declares top-level fields (``num_envs``, …) instead of a block. The defaults fix which
+``name=""`` declares top-level fields (``num_envs``, …) instead of a block. Several components may
+add fields to one block: the feedback session declares ``feedback.budget`` for every learner and
+PrefPPO adds its segment-pool fields to the same block for itself; a later component's value of a
+field overrides an earlier one (``order`` sorts them: run fields, learner, shared blocks, methods,
+host fields). The defaults fix which
 keys a config of a learner has (unknown and missing keys are reported against them), the type of
 each field (a field whose default is an int takes ints only, a float any number, a tuple a
 non-empty tuple of positive ints), and which fields a sweep may vary without recompiling
@@ -44,6 +48,7 @@ class Component:
     traced: tuple[str, ...] = ()
     check: Callable[[ml_collections.ConfigDict, Checker], None] | None = None
     hparams: Callable[[ml_collections.ConfigDict], Any] | None = None
+    order: int = 50  # place in the composed config (0 run fields … 90 host fields)
 
     def applies_to(self, learner: str) -> bool:
         return self.learners is None or learner in self.learners
@@ -53,33 +58,34 @@ class Component:
         return tuple(f"{self.name}.{f}" if self.name else f for f in self.traced)
 
 
-_COMPONENTS: dict[str, list[Component]] = {}  # block name -> its components (one per learner set)
+_COMPONENTS: dict[tuple, Component] = {}  # (name, learners, order) -> component
 
 
 def register_component(component: Component) -> Component:
-    """Add ``component`` to every config of its learners (re-registering the same name for the
-    same learners replaces the old one, so a module reloaded in a notebook does not duplicate)."""
-    same = _COMPONENTS.setdefault(component.name, [])
-    same[:] = [c for c in same if c.learners != component.learners]
-    same.append(component)
+    """Add ``component`` to every config of its learners (re-registering the same name, learners
+    and order replaces the old one, so a module reloaded in a notebook does not duplicate)."""
+    _COMPONENTS[(component.name, component.learners, component.order)] = component
     return component
 
 
 def components(learner: str) -> list[Component]:
-    """The components of ``learner``'s config, in registration order."""
-    return [c for group in _COMPONENTS.values() for c in group if c.applies_to(learner)]
+    """The components of ``learner``'s config, by ``order`` (then registration)."""
+    return sorted((c for c in _COMPONENTS.values() if c.applies_to(learner)), key=lambda c: c.order)
 
 
 def compose(learner: str) -> ml_collections.ConfigDict:
     """The default config of ``learner``: every applicable component's defaults."""
     c = ml_collections.ConfigDict()
     for comp in components(learner):
-        block = comp.defaults(learner)
-        if comp.name:
-            c[comp.name] = block
+        fields = comp.defaults(learner)
+        if not comp.name:
+            target = c
         else:
-            for k, v in block.items():
-                c[k] = v
+            if comp.name not in c:
+                c[comp.name] = ml_collections.ConfigDict()
+            target = c[comp.name]
+        for k, v in fields.items():
+            target[k] = v
     return c
 
 
@@ -139,7 +145,8 @@ class Checker:
 
     def positive(self, *names: str) -> None:
         for name in names:
-            self.rule(name, lambda v: is_number(v) and v > 0, "{name} must be a positive number, got {v!r}")
+            self.rule(name, lambda v: is_number(v) and v > 0,
+                      "{name} must be a positive number, got {v!r}")
             if self._integer(name):
                 self.rule(name, lambda v: isinstance(v, int), "{name} must be an integer, got {v!r}")
 
@@ -147,8 +154,8 @@ class Checker:
         for name in names:
             integer = self._integer(name)
             kind = "an integer ≥ 0" if integer else "≥ 0"
-            self.rule(name, lambda v, integer=integer: is_number(v) and v >= 0 and (isinstance(v, int) or not integer),
-                      "{name} must be " + kind + ", got {v!r}")
+            ok = lambda v, integer=integer: is_number(v) and v >= 0 and (isinstance(v, int) or not integer)
+            self.rule(name, ok, "{name} must be " + kind + ", got {v!r}")
 
     def unit(self, *names: str) -> None:
         for name in names:
@@ -156,7 +163,8 @@ class Checker:
 
     def number(self, *names: str) -> None:
         for name in names:
-            self.rule(name, lambda v: is_number(v) and not math.isnan(v), "{name} must be a number, got {v!r}")
+            self.rule(name, lambda v: is_number(v) and not math.isnan(v),
+                      "{name} must be a number, got {v!r}")
 
     def choice(self, name: str, choices: Iterable) -> None:
         choices = tuple(choices)

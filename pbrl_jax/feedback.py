@@ -27,11 +27,13 @@ from typing import NamedTuple
 import chex
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from pbrl_jax import queries, teachers
 from pbrl_jax.buffers import PreferenceBuffer
+from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.networks import with_learning_rate
-from pbrl_jax.reward_model import RewardModel, RewardModelState
+from pbrl_jax.reward_model import FIT_MODES, RENORMALIZE, RewardModel, RewardModelState  # noqa: F401
 
 
 class Segments(NamedTuple):
@@ -50,12 +52,6 @@ class FeedbackState(NamedTuple):
     labels_used: jax.Array  # int32: queries asked so far (skipped ones included)
 
 
-FIT_MODES = ("epochs", "steps")
-# How each session's input statistics meet the learned reward (reward_model.renormalize):
-# refit = re-standardise on the session's segments, then fit (the step alone changes r̂);
-# preserve = the same statistics, with the first layer rescaled so r̂ is unchanged by the step;
-# freeze = standardise once, at the first session, and keep those statistics.
-RENORMALIZE = ("refit", "preserve", "freeze")
 
 
 class Queries(NamedTuple):
@@ -319,3 +315,33 @@ class Feedback:
         k = it - first
         session = k // every
         return (k >= 0) & (k % every == 0) & (session < num_sessions), session
+
+
+def feedback_config(learner: str = "ppo") -> ml_collections.ConfigDict:
+    """The feedback block every learner shares; a learner adds where its segments come from."""
+    f = ml_collections.ConfigDict()
+    f.budget = 400  # total labels per run (skipped queries count)
+    f.queries_per_session = 40
+    f.session_every = 15  # iterations between sessions (spread over the run)
+    f.segment_length = 25  # H, env steps per segment
+    f.candidates_factor = 10  # candidates = factor × queries_per_session
+    f.query_method = "disagreement"  # one of queries.METHODS
+    f.source = "scripted"  # a name in FEEDBACK_SOURCES: who labels the queries
+    return f
+
+
+def _check(c, v) -> None:
+    fb = c.feedback
+    v.positive(*(f"feedback.{n}" for n in ("budget", "queries_per_session", "session_every",
+                                             "segment_length", "candidates_factor")))
+    v.choice("feedback.query_method", queries.METHODS)
+    v.choice("feedback.source", tuple(FEEDBACK_SOURCES))  # the registry as it is now
+    v.rel(("feedback.budget", "feedback.queries_per_session"), lambda: fb.budget < fb.queries_per_session,
+          lambda: f"feedback.budget ({fb.budget}) is smaller than feedback.queries_per_session "
+                  f"({fb.queries_per_session})")
+    v.rel(("feedback.segment_length", "episode_length"), lambda: fb.segment_length > c.episode_length,
+          lambda: f"feedback.segment_length ({fb.segment_length}) is longer than episode_length "
+                  f"({c.episode_length})")
+
+
+register_component(Component(name="feedback", defaults=feedback_config, order=50, check=_check))

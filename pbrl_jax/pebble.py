@@ -26,6 +26,7 @@ under ``vmap`` they stay real ``lax.cond``s.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -33,10 +34,12 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax import exploration, rollout
-from pbrl_jax.agents.sac import SAC, Batch, SACState
+from pbrl_jax import exploration, rollout, teachers
+from pbrl_jax.agents.sac import SAC, Batch, SACState, check_sac_config, sac_config, sac_hparams
+from pbrl_jax.agents.sac import TRACED as SAC_TRACED
 from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
-from pbrl_jax.config import PEBBLEHParams, num_iterations, num_sessions, pebble_phases, updates_per_iter
+from pbrl_jax.config import PEBBLEHParams, check_session_schedule, num_iterations, num_sessions, pretrains
+from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
@@ -214,3 +217,124 @@ class Train(Program):
         metrics.update(sac_metrics)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         return ts, metrics
+
+
+# --- config: PEBBLE's components (pbrl_jax.configlib) ------------------------------------------
+def pebble_phases(c) -> tuple[int, int]:
+    """(first iteration with SAC updates, first iteration after pre-training = first session).
+    Without pre-training (``pretrains`` False) the two are equal."""
+    per_iter = c.num_envs * c.rollout_length
+    random_iters = math.ceil(c.pebble.random_steps / per_iter)
+    pretrain = math.ceil(c.pebble.pretrain_steps / per_iter) if pretrains(c, c.pebble) else 0
+    return random_iters, random_iters + pretrain
+
+
+def updates_per_iter(c) -> int:
+    """SAC gradient updates per iteration: round(utd × rollout_length)."""
+    return round(c.sac.utd * c.rollout_length)
+
+
+def _run_fields(learner: str) -> ml_collections.ConfigDict:
+    """PEBBLE's run sizes, CPU-sized: 2 seeds × 16 envs, 100k env steps per seed.
+
+    One iteration = ``rollout_length`` env steps of ``num_envs`` envs into the replay buffer, then
+    round(``sac.utd`` × ``rollout_length``) SAC updates. Phases by env steps: ``random_steps`` of
+    uniform actions without updates, ``pretrain_steps`` on the entropy bonus, then the first
+    feedback session (and a critic reset) and training on the learned reward.
+    """
+    c = ml_collections.ConfigDict()
+    c.num_seeds = 2
+    c.num_envs = 16
+    c.episode_length = 100
+    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
+    c.rollout_length = 10  # env steps per env per iteration
+    c.total_env_steps = 100_000  # per run; rounded up to whole evaluation chunks
+    c.eval_every = 25  # iterations between evaluations
+    c.num_eval_envs = 32
+    return c
+
+
+def _pebble_fields(learner: str) -> ml_collections.ConfigDict:
+    p = ml_collections.ConfigDict()
+    p.random_steps = 1_000  # env steps per run of uniform actions, no updates
+    p.pretrain_steps = 9_000  # env steps per run on the k-NN entropy bonus (0: off)
+    p.knn_k = 5
+    p.knn_samples = 1024  # buffered states the neighbours are searched among, per batch
+    p.entropy_scale = 1.0  # traced: weight of the normalised bonus
+    p.reset_critic = True  # re-initialise the critics when pre-training ends
+    p.reset_update = 100  # extra SAC updates right after the critic reset (PEBBLE: 100)
+    p.ground_truth_pretrain = False  # GT-SAC also pre-trains and resets (off: plain SAC)
+    return p
+
+
+def _feedback_fields(learner: str) -> ml_collections.ConfigDict:
+    """Where PEBBLE's queries come from: the newest rows of its replay buffer."""
+    f = ml_collections.ConfigDict()
+    f.session_every = 25  # iterations between sessions; the first ends pre-training
+    f.query_window = 500  # newest buffer rows (env steps per env) queries come from
+    return f
+
+
+def _check_sac(c, v) -> None:
+    check_sac_config(c, v)
+    rows = lambda: c.sac.buffer_capacity // c.num_envs
+    v.rel(("sac.buffer_capacity", "num_envs", "rollout_length"), lambda: rows() < c.rollout_length,
+          lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer "
+                  f"than one iteration's rollout_length ({c.rollout_length})")
+    v.rel(("sac.utd", "rollout_length"), lambda: updates_per_iter(c) < 1,
+          lambda: f"sac.utd ({c.sac.utd}) × rollout_length ({c.rollout_length}) rounds to 0 gradient "
+                  "updates per iteration")
+
+
+def _check_pebble(c, v) -> None:
+    p = c.pebble
+    v.positive("pebble.knn_k", "pebble.knn_samples")
+    v.non_negative("pebble.random_steps", "pebble.pretrain_steps", "pebble.entropy_scale",
+                   "pebble.reset_update")
+    v.rel(("pebble.knn_k", "pebble.knn_samples"), lambda: p.knn_k >= p.knn_samples,
+          lambda: f"pebble.knn_k ({p.knn_k}) must be smaller than pebble.knn_samples ({p.knn_samples})")
+    v.rel(("pebble.random_steps", "pebble.pretrain_steps", "total_env_steps"),
+          lambda: p.random_steps + p.pretrain_steps >= c.total_env_steps,
+          lambda: f"pebble.random_steps + pebble.pretrain_steps ({p.random_steps + p.pretrain_steps}) "
+                  f"is not shorter than the run (total_env_steps = {c.total_env_steps})")
+
+
+def _check_feedback(c, v) -> None:
+    fb = c.feedback
+    fbf = lambda *names: tuple(f"feedback.{n}" for n in names)
+    v.positive("feedback.query_window")
+    rows = lambda: c.sac.buffer_capacity // c.num_envs
+    v.rel(("sac.buffer_capacity", "num_envs") + fbf("query_window"), lambda: rows() < fb.query_window,
+          lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer "
+                  f"than feedback.query_window ({fb.query_window})")
+    v.rel(fbf("query_window", "segment_length"), lambda: fb.query_window < fb.segment_length,
+          lambda: f"feedback.query_window ({fb.query_window}) is shorter than one segment "
+                  f"(feedback.segment_length = {fb.segment_length})")
+    starts = lambda: (fb.query_window - fb.segment_length + 1) * c.num_envs
+    v.rel(fbf("query_window", "segment_length", "queries_per_session") + ("num_envs",),
+          lambda: fb.query_window >= fb.segment_length and starts() < 2 * fb.queries_per_session,
+          lambda: f"the query window holds {starts()} distinct segments ((feedback.query_window − "
+                  "feedback.segment_length + 1) × num_envs), fewer than one session's queries need "
+                  f"(2 × feedback.queries_per_session = {2 * fb.queries_per_session})")
+    schedule = ("num_envs", "rollout_length", "total_env_steps", "eval_every", "pebble.random_steps",
+                "pebble.pretrain_steps")
+    check_session_schedule(c, v, schedule, lambda: pebble_phases(c)[1])
+
+
+def pebble_hparams(c) -> PEBBLEHParams:
+    """The traced hyperparameters of a PEBBLE config (float32 scalars)."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return PEBBLEHParams(sac=sac_hparams(c.sac), entropy_scale=f32(c.pebble.entropy_scale),
+                         reward_lr=f32(c.reward_model.learning_rate),
+                         teacher=teachers.as_arrays(teachers.TeacherParams(**c.teacher.to_dict())),
+                         reward_stop_acc=f32(c.reward_model.stop_accuracy))
+
+
+register_component(Component(name="", defaults=_run_fields, learners=("sac",), order=10,
+                             hparams=pebble_hparams))
+register_component(Component(name="sac", defaults=lambda learner: sac_config(), learners=("sac",), order=20,
+                             traced=SAC_TRACED, check=_check_sac))
+register_component(Component(name="pebble", defaults=_pebble_fields, learners=("sac",), order=30,
+                             traced=("entropy_scale",), check=_check_pebble))
+register_component(Component(name="feedback", defaults=_feedback_fields, learners=("sac",), order=51,
+                             check=_check_feedback))

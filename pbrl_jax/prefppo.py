@@ -26,6 +26,7 @@ run reward training every iteration).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -33,10 +34,12 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax import exploration, rollout
-from pbrl_jax.agents.ppo import PPO, PPOState
+from pbrl_jax import exploration, rollout, teachers
+from pbrl_jax.agents.ppo import PPO, PPOState, check_ppo_config, ppo_config, ppo_hparams
+from pbrl_jax.agents.ppo import TRACED as PPO_TRACED
 from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
-from pbrl_jax.config import HParams, first_session, num_iterations, num_sessions, prefppo_pretrain_iters
+from pbrl_jax.config import HParams, check_session_schedule, num_iterations, num_sessions, pretrains
+from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
@@ -183,3 +186,114 @@ class Train(Program):
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         metrics["train_reward"] = reward.mean()  # what PPO was trained on: bonus, learned or true
         return ts.replace(agent=agent), metrics
+
+
+# --- config: PrefPPO's components (pbrl_jax.configlib) -----------------------------------------
+def prefppo_pretrain_iters(c) -> int:
+    """PPO iterations of k-NN state-entropy pre-training (0 if the run does not pre-train)."""
+    per_iter = c.num_envs * c.rollout_length
+    return math.ceil(c.prefppo.pretrain_steps / per_iter) if pretrains(c, c.prefppo) else 0
+
+
+def first_session(c) -> int:
+    """Iteration of the first feedback session: ``feedback.first_session`` iterations after
+    pre-training."""
+    return prefppo_pretrain_iters(c) + c.feedback.first_session
+
+
+def _run_fields(learner: str) -> ml_collections.ConfigDict:
+    """The run's sizes, CPU-sized: 2 seeds × 64 envs, 600k env steps and 400 labels per seed."""
+    c = ml_collections.ConfigDict()
+    c.num_seeds = 2  # runs trained at once by jax.vmap
+    c.num_envs = 64  # parallel envs per run
+    c.episode_length = 100  # fixed time limit (env steps)
+    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
+    c.rollout_length = 50  # env steps per env per PPO iteration
+    c.total_env_steps = 600_000  # per run; rounded up to whole evaluation chunks
+    c.eval_every = 20  # PPO iterations between evaluations (one host sync per chunk)
+    c.num_eval_envs = 32  # episodes per evaluation
+    return c
+
+
+def _prefppo_fields(learner: str) -> ml_collections.ConfigDict:
+    # B-Pref's PrefPPO: unsupervised state-entropy PPO before the first query (learned reward only
+    # unless ground_truth_pretrain), then the first session and a value-head reset.
+    p = ml_collections.ConfigDict()
+    p.pretrain_steps = 32_000  # env steps per run on the k-NN bonus (B-Pref: 32k; 0: off)
+    p.knn_k = 5  # the bonus is the distance to the k-th nearest pre-training state
+    p.knn_samples = 1024  # pre-training states the neighbours are searched among, per iteration
+    p.entropy_scale = 1.0  # traced: weight of the normalised bonus
+    p.reset_value = True  # re-initialise the value head when pre-training ends (B-Pref)
+    p.ground_truth_pretrain = False  # pre-train reward_source=ground_truth runs too (off: plain PPO)
+    return p
+
+
+def _feedback_fields(learner: str) -> ml_collections.ConfigDict:
+    """Where PrefPPO's queries come from: a pool of segments cut from recent rollouts."""
+    f = ml_collections.ConfigDict()
+    f.first_session = 0  # iterations after pre-training before the first session
+    f.session_every = 15  # iterations between sessions (spread over the run)
+    f.segments_per_iter = 64  # segments cut from each rollout into the pool
+    f.pool_capacity = 1024  # recent segments kept for querying
+    return f
+
+
+def _check_ppo(c, v) -> None:
+    check_ppo_config(c, v)
+    v.rel(("num_envs", "rollout_length", "ppo.num_minibatches"),
+          lambda: (c.num_envs * c.rollout_length) % c.ppo.num_minibatches,
+          lambda: f"num_envs × rollout_length ({c.num_envs * c.rollout_length}) must be divisible by "
+                  f"ppo.num_minibatches ({c.ppo.num_minibatches})")
+
+
+def _check_prefppo(c, v) -> None:
+    v.positive("prefppo.knn_k", "prefppo.knn_samples")
+    v.non_negative("prefppo.pretrain_steps", "prefppo.entropy_scale")
+    v.rel(("prefppo.knn_k", "prefppo.knn_samples"), lambda: c.prefppo.knn_k >= c.prefppo.knn_samples,
+          lambda: f"prefppo.knn_k ({c.prefppo.knn_k}) must be smaller than prefppo.knn_samples "
+                  f"({c.prefppo.knn_samples})")
+    v.rel(("prefppo.pretrain_steps", "prefppo.ground_truth_pretrain", "reward_source", "num_envs",
+           "rollout_length", "total_env_steps", "eval_every"),
+          lambda: prefppo_pretrain_iters(c) >= num_iterations(c),
+          lambda: f"prefppo.pretrain_steps ({c.prefppo.pretrain_steps}) takes {prefppo_pretrain_iters(c)} "
+                  f"iterations, not fewer than the run's {num_iterations(c)} (total_env_steps = "
+                  f"{c.total_env_steps})")
+
+
+def _check_feedback(c, v) -> None:
+    fb = c.feedback
+    fbf = lambda *names: tuple(f"feedback.{n}" for n in names)
+    v.positive(*fbf("segments_per_iter", "pool_capacity"))
+    v.non_negative("feedback.first_session")
+    v.rel(fbf("segment_length") + ("rollout_length",), lambda: fb.segment_length > c.rollout_length,
+          lambda: f"feedback.segment_length ({fb.segment_length}) is longer than rollout_length "
+                  f"({c.rollout_length}): segments are cut from one rollout")
+    need = 2 * fb.queries_per_session if "feedback.queries_per_session" not in v.bad else 2
+    v.rel(fbf("pool_capacity", "queries_per_session"), lambda: fb.pool_capacity < max(2, need),
+          lambda: f"feedback.pool_capacity ({fb.pool_capacity}) holds fewer segments than one "
+                  f"session's queries need (2 × feedback.queries_per_session = {need})")
+    v.rel(fbf("pool_capacity", "segments_per_iter"), lambda: fb.segments_per_iter > fb.pool_capacity,
+          lambda: f"feedback.segments_per_iter ({fb.segments_per_iter}) is larger than "
+                  f"feedback.pool_capacity ({fb.pool_capacity}): one iteration would overwrite itself")
+    schedule = ("num_envs", "rollout_length", "total_env_steps", "eval_every", "feedback.first_session",
+                "prefppo.pretrain_steps", "prefppo.ground_truth_pretrain")
+    check_session_schedule(c, v, schedule, lambda: first_session(c))
+
+
+def prefppo_hparams(c) -> HParams:
+    """The traced hyperparameters of a PrefPPO config (float32 scalars)."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return HParams(ppo=ppo_hparams(c.ppo), reward_lr=f32(c.reward_model.learning_rate),
+                   teacher=teachers.as_arrays(teachers.TeacherParams(**c.teacher.to_dict())),
+                   entropy_scale=f32(c.prefppo.entropy_scale),
+                   reward_stop_acc=f32(c.reward_model.stop_accuracy))
+
+
+register_component(Component(name="", defaults=_run_fields, learners=("ppo",), order=10,
+                             hparams=prefppo_hparams))
+register_component(Component(name="ppo", defaults=lambda learner: ppo_config(), learners=("ppo",), order=20,
+                             traced=PPO_TRACED, check=_check_ppo))
+register_component(Component(name="prefppo", defaults=_prefppo_fields, learners=("ppo",), order=30,
+                             traced=("entropy_scale",), check=_check_prefppo))
+register_component(Component(name="feedback", defaults=_feedback_fields, learners=("ppo",), order=51,
+                             check=_check_feedback))

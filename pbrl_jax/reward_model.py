@@ -17,12 +17,11 @@ neither blow up nor silently change the learned reward:)
   get σ ≈ 0 and turn the first tipped or lifted cube into z-scores of 10–100, saturating the
   tanh head on exactly the task-relevant states. Standardised inputs are clipped to
   ±``input_clip`` (as the PPO observation normaliser does).
-- Re-fitting the statistics is *function-preserving*: the first layer's kernel rows and bias of
-  every member are rescaled so that r̂(x) is unchanged for every input inside the clip range of
-  both the old and the new statistics. Only new labels change the learned reward. (We chose
-  this over freezing the statistics after the first session, whose early-policy data would
-  leave later states far outside the clip range, and over running statistics, which drift the
-  function the same way without the correction.) Adam's moment estimates are left as they are.
+- How each session's re-fitted statistics meet the learned reward is ``reward_model.renormalize``
+  (``feedback.RENORMALIZE``): ``refit`` (the default: re-standardise, then fit; the step alone
+  moves r̂), ``preserve`` (the first layer's kernel rows and bias of every member are rescaled so
+  that r̂ is unchanged by the re-fit alone, ``preserve_function``) or ``freeze`` (the first
+  session's statistics are kept). The README's "Methods" section has the measured trade-off.
 
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).
 Loss = cross-entropy against a soft label y ∈ [0, 1] (y = 1: σ¹ preferred, 0.5: equal).
@@ -36,8 +35,10 @@ import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import ml_collections
 import optax
 
+from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
 STD_FLOOR = 1e-2  # features with a smaller std (in their own units) are centred, not scaled
@@ -181,3 +182,55 @@ class RewardModel:
 def bradley_terry_loss(logits: jax.Array, labels: jax.Array) -> jax.Array:
     """Cross-entropy of P(σ¹ ≻ σ⁰) = sigmoid(logits) against soft labels, elementwise."""
     return -(labels * jax.nn.log_sigmoid(logits) + (1.0 - labels) * jax.nn.log_sigmoid(-logits))
+
+
+FIT_MODES = ("epochs", "steps")
+# How each session's input statistics meet the learned reward (reward_model.renormalize):
+# refit = re-standardise on the session's segments, then fit (the step alone changes r̂);
+# preserve = the same statistics, with the first layer rescaled so r̂ is unchanged by the step;
+# freeze = standardise once, at the first session, and keep those statistics.
+RENORMALIZE = ("refit", "preserve", "freeze")
+
+
+def reward_model_config(learner: str = "ppo") -> ml_collections.ConfigDict:
+    """The reward ensemble and its fit schedule (both learners)."""
+    r = ml_collections.ConfigDict()
+    r.ensemble_size = 3
+    r.hidden = (128, 128, 128)  # the reference uses 3 × 256 (the GPU configs do)
+    r.activation = "leaky_relu"
+    r.batch_size = 64  # pairs per member per step (reference: 128)
+    # "epochs": B-Pref's schedule (≤ max_epochs passes over all labels, stop above stop_accuracy;
+    # the B-Pref configs use it); "steps": updates_per_session minibatch steps. The CPU defaults
+    # take "steps": at their 400 labels the epoch schedule stops at 97 % training accuracy with a
+    # 10–30× higher loss, and default PrefPPO reached 73 ± 20 GT return (success 0.67) with it vs
+    # 91.5 ± 0.2 (1.00) with steps (README, Methods).
+    r.fit = "steps"
+    r.max_epochs = 50  # epochs mode: at most this many passes over all labels per session
+    #                    (B-Pref's reward_update: 50 in its PrefPPO scripts, 10–200 for PEBBLE)
+    r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
+    r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
+    r.fit_hooks = ()  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order
+    r.renormalize = "refit"  # each session's input statistics: "refit" | "preserve" | "freeze"
+    #                          (RENORMALIZE; README "Methods" has the measured trade-off)
+    r.std_floor = 0.01  # input features with a smaller std are centred, not scaled
+    r.input_clip = 10.0  # standardised inputs are clipped to ± this
+    r.learning_rate = 3e-4  # traced
+    return r
+
+
+def _check(c, v) -> None:
+    from pbrl_jax.feedback import REWARD_FIT_HOOKS  # the registry as it is now
+
+    v.positive(*(f"reward_model.{f}" for f in ("ensemble_size", "batch_size", "updates_per_session",
+                                                 "learning_rate", "max_epochs", "std_floor", "input_clip")))
+    v.unit("reward_model.stop_accuracy")
+    v.choice("reward_model.fit", FIT_MODES)
+    v.choice("reward_model.renormalize", RENORMALIZE)
+    v.rule("reward_model.activation", lambda a: a in ACTIVATIONS,
+           "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
+    v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
+           "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
+
+
+register_component(Component(name="reward_model", defaults=reward_model_config, order=40,
+                             traced=("learning_rate", "stop_accuracy"), check=_check))

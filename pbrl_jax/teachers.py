@@ -24,9 +24,14 @@ Every field is a traced leaf, so ``jax.vmap`` over teachers needs no recompile.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import ml_collections
 from flax import struct
+
+from pbrl_jax.configlib import Component, is_number, register_component
 
 
 @struct.dataclass
@@ -94,3 +99,24 @@ def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: 
     y = jnp.where(flip, 1.0 - y, y)
     y = jnp.where(equal, 0.5, y)
     return y, labelled
+
+
+FIELDS = ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")
+
+
+def teacher_config(name: str = "oracle") -> ml_collections.ConfigDict:
+    """A B-Pref preset as config fields (all traced)."""
+    preset(name)  # raises for an unknown name, listing the presets
+    defaults = TeacherParams()
+    return ml_collections.ConfigDict({f: float(PRESETS[name].get(f, getattr(defaults, f))) for f in FIELDS})
+
+
+def _check(c, v) -> None:
+    v.unit("teacher.eps_mistake", "teacher.gamma")
+    v.non_negative("teacher.eps_skip", "teacher.eps_equal")
+    v.rule("teacher.beta", lambda b: is_number(b) and not math.isnan(b),
+           "{name} must be a number (inf or ≤ 0: the rational teacher), got {v!r}")
+
+
+register_component(Component(name="teacher", defaults=lambda learner: teacher_config("oracle"), order=60,
+                             traced=FIELDS, check=_check))

@@ -8,10 +8,12 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+import pytest
 from conftest import tiny_config
 
 import pbrl_jax
-from pbrl_jax import teachers
+from pbrl_jax import configlib, teachers
+from pbrl_jax.config import traced_fields
 from pbrl_jax.feedback import (
     Feedback,
     FeedbackSource,
@@ -97,3 +99,58 @@ def test_toy_source_labels_and_toy_hook_changes_the_fit():
     assert agree(logits_plain) == 1.0 and agree(logits_flip) == 0.0
     norm = lambda s: sum(float(jnp.sum(p**2)) for p in jax.tree.leaves(s.reward.params))
     assert norm(flipped) < norm(plain)
+
+
+# --- per-component config: a toy method declares its block here, and config composes it ----------
+def _toy_component():
+    def defaults(learner):
+        return ml_collections.ConfigDict({"enabled": False, "weight": 0.5, "window": 3})
+
+    def check(c, v):
+        v.unit("toy_method.weight")
+        v.positive("toy_method.window")
+        v.rel(("toy_method.window", "episode_length"), lambda: c.toy_method.window > c.episode_length,
+              lambda: f"toy_method.window ({c.toy_method.window}) is longer than an episode")
+
+    return configlib.Component(name="toy_method", defaults=defaults, learners=("ppo", "sac"), order=70,
+                               traced=("weight",), check=check,
+                               hparams=lambda c: jnp.asarray(c.toy_method.weight, jnp.float32))
+
+
+@pytest.fixture
+def toy_component(monkeypatch):
+    comp = _toy_component()
+    # registered for this test only (the registry is restored afterwards, other tests never see it)
+    monkeypatch.setitem(configlib._COMPONENTS, (comp.name, comp.learners, comp.order), comp)
+    return comp
+
+
+@pytest.mark.parametrize("learner", ["ppo", "sac"])
+def test_a_component_declared_outside_config_is_composed_traced_and_checked(toy_component, learner):
+    c = pbrl_jax.default_config(learner)
+    assert c.toy_method.to_dict() == {"enabled": False, "weight": 0.5, "window": 3}
+    assert "toy_method.weight" in traced_fields(c) and "toy_method.window" not in traced_fields(c)
+    c.toy_method.weight = 0.25
+    hp = pbrl_jax.hparams_from_config(c)
+    assert float(hp.extra["toy_method"]) == 0.25 and hp.extra["toy_method"].dtype == jnp.float32
+    pbrl_jax.validate(c)
+    c.toy_method.weight, c.toy_method.window, c.num_envs = 1.5, 1000, 0
+    with pytest.raises(pbrl_jax.ConfigError) as e:
+        pbrl_jax.validate(c)
+    msg = str(e.value)  # every problem at once, the component's own rules among them
+    assert "toy_method.weight must be in [0, 1], got 1.5" in msg
+    assert "toy_method.window (1000) is longer than an episode" in msg
+    assert "num_envs must be a positive number" in msg
+    c = pbrl_jax.default_config(learner)
+    c.toy_method.wieght = 0.3
+    with pytest.raises(pbrl_jax.ConfigError, match="did you mean 'toy_method.weight'"):
+        pbrl_jax.validate(c)
+
+
+def test_without_a_method_component_hparams_have_no_extra_leaves():
+    """The built-in learners' hparams are exactly the learner's own leaves (``extra`` is empty),
+    so a program without methods traces the same function as before the component mechanism."""
+    for learner in ("ppo", "sac"):
+        hp = pbrl_jax.hparams_from_config(pbrl_jax.default_config(learner))
+        assert hp.extra == {}
+        assert len(jax.tree.leaves(hp)) == len(traced_fields(pbrl_jax.default_config(learner)))

@@ -12,6 +12,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import optax
 from flax import struct
 
@@ -29,6 +30,40 @@ class PPOHParams:
     gamma: jax.Array | float = 0.97
     gae_lambda: jax.Array | float = 0.95
     value_coef: jax.Array | float = 0.5
+
+
+TRACED = ("learning_rate", "entropy_coef", "clip_eps", "gamma", "gae_lambda", "value_coef")  # PPOHParams
+
+
+def ppo_config() -> ml_collections.ConfigDict:
+    """The ``ppo`` config block (static sizes; ``TRACED`` fields become ``PPOHParams``)."""
+    c = ml_collections.ConfigDict()
+    c.hidden = (64, 64)
+    c.activation = "tanh"
+    c.epochs = 4
+    c.num_minibatches = 4
+    c.max_grad_norm = 0.5
+    c.learning_rate = 1e-3  # traced
+    c.entropy_coef = 1e-3  # traced
+    c.clip_eps = 0.2  # traced
+    c.gamma = 0.97  # traced
+    c.gae_lambda = 0.95  # traced
+    c.value_coef = 0.5  # traced
+    return c
+
+
+def check_ppo_config(c, v, block: str = "ppo") -> None:
+    """Rules of the ``ppo`` block (a ``configlib.Checker`` ``v``)."""
+    v.positive(*(f"{block}.{f}" for f in ("epochs", "num_minibatches", "learning_rate", "max_grad_norm")))
+    v.unit(f"{block}.gamma", f"{block}.gae_lambda")
+    v.non_negative(f"{block}.entropy_coef", f"{block}.clip_eps", f"{block}.value_coef")
+    v.rule(f"{block}.activation", lambda a: a in ACTIVATIONS,
+           "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
+
+
+def ppo_hparams(block) -> PPOHParams:
+    """The block's traced fields as float32 scalars."""
+    return PPOHParams(**{f: jnp.asarray(block[f], jnp.float32) for f in TRACED})
 
 
 @struct.dataclass

@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import optax
 from flax import struct
 
@@ -31,6 +32,49 @@ class SACHParams:
     init_temperature: jax.Array | float = 0.1  # initial α (PEBBLE: 0.1)
     tau: jax.Array | float = 0.005  # Polyak step of the target critics per update
     gamma: jax.Array | float = 0.99
+
+
+TRACED = ("actor_lr", "critic_lr", "alpha_lr", "init_temperature", "tau", "gamma")  # SACHParams
+
+
+def sac_config() -> ml_collections.ConfigDict:
+    """The ``sac`` config block (static sizes; ``TRACED`` fields become ``SACHParams``)."""
+    c = ml_collections.ConfigDict()
+    c.hidden = (128, 128)  # PEBBLE's Meta-World runs use 3 × 256 (the GPU config: 2 × 256)
+    c.activation = "relu"
+    c.batch_size = 128
+    c.utd = 4.0  # gradient updates per env-step batch (one step of all num_envs envs)
+    c.buffer_capacity = 100_000  # transitions per run (rows = capacity // num_envs)
+    c.log_std_min = -5.0
+    c.log_std_max = 2.0
+    c.actor_lr = 3e-4  # traced
+    c.critic_lr = 3e-4  # traced
+    c.alpha_lr = 3e-4  # traced (PEBBLE: 1e-4; our rewards are ≤ 1 a step, so α must fall faster)
+    c.init_temperature = 0.1  # traced
+    c.tau = 0.005  # traced
+    c.gamma = 0.99  # traced
+    c.target_update_every = 2  # gradient updates per Polyak step of the target critics (PEBBLE: 2)
+    return c
+
+
+def check_sac_config(c, v, block: str = "sac") -> None:
+    """Rules of the ``sac`` block (a ``configlib.Checker`` ``v``)."""
+    s = c[block]
+    fields = ("batch_size", "buffer_capacity", "actor_lr", "critic_lr", "alpha_lr", "init_temperature", "utd",
+              "tau", "target_update_every")
+    v.positive(*(f"{block}.{f}" for f in fields))
+    v.unit(f"{block}.gamma", f"{block}.tau")
+    v.rule(f"{block}.activation", lambda a: a in ACTIVATIONS,
+           "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
+    v.number(f"{block}.log_std_min")
+    v.rel((f"{block}.log_std_min", f"{block}.log_std_max"), lambda: s.log_std_min >= s.log_std_max,
+          lambda: f"{block}.log_std_min ({s.log_std_min}) must be smaller than {block}.log_std_max "
+                  f"({s.log_std_max})")
+
+
+def sac_hparams(block) -> SACHParams:
+    """The block's traced fields as float32 scalars."""
+    return SACHParams(**{f: jnp.asarray(block[f], jnp.float32) for f in TRACED})
 
 
 @struct.dataclass

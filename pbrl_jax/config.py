@@ -27,6 +27,7 @@ from pbrl_jax.agents.ppo import PPOHParams
 from pbrl_jax.agents.sac import SACHParams
 from pbrl_jax.configlib import Component, flat_keys, register_component  # noqa: F401  (flat_keys re-exported)
 from pbrl_jax.configlib import get as _get
+from pbrl_jax.program import registered_learners
 from pbrl_jax.reward_model import reward_model_config  # noqa: F401  (re-exported)
 from pbrl_jax.teachers import TeacherParams, teacher_config  # noqa: F401  (re-exported)
 
@@ -40,16 +41,10 @@ class ConfigError(ValueError):
     """A config failed validation; the message lists every problem."""
 
 
-def _load_components() -> None:
-    """Import the built-in learners, which register their programs and config components."""
-    import pbrl_jax.learners  # noqa: F401
-
-
 def learners() -> tuple[str, ...]:
-    """The registered learner names (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE, …)."""
-    _load_components()
-    from pbrl_jax.program import registered_learners
-
+    """The registered learner names (``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE, …). The built-in
+    learners register themselves, and their config components, when ``pbrl_jax`` is imported
+    (its ``__init__`` imports ``learners``), which any import of this module does first."""
     return tuple(registered_learners())
 
 
@@ -128,7 +123,6 @@ def check_session_schedule(c, v, schedule: tuple[str, ...], first) -> None:
 
 def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
     """Dotted config keys a sweep may vary for ``c``'s learner (leaves of its hparams)."""
-    _load_components()
     return tuple(k for comp in configlib.components(c.learner) for k in comp.traced_keys())
 
 
@@ -160,7 +154,6 @@ class PEBBLEHParams:
 def hparams_from_config(c: ml_collections.ConfigDict):
     """The traced hyperparameters of ``c``: the learner's own (built by its run component's
     ``hparams``), with every other component's ``hparams`` in ``extra[name]``."""
-    _load_components()
     base, extra = None, {}
     for comp in configlib.components(c.learner):
         if comp.hparams is None:

@@ -335,7 +335,9 @@ def _check(c, v) -> None:
     v.positive(*(f"feedback.{n}" for n in ("budget", "queries_per_session", "session_every",
                                              "segment_length", "candidates_factor")))
     v.choice("feedback.query_method", queries.METHODS)
-    v.choice("feedback.source", tuple(FEEDBACK_SOURCES))  # the registry as it is now
+    v.choice("feedback.source", tuple(FEEDBACK_SOURCES))  # the registries as they are now
+    v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
+           "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
     v.rel(("feedback.budget", "feedback.queries_per_session"), lambda: fb.budget < fb.queries_per_session,
           lambda: f"feedback.budget ({fb.budget}) is smaller than feedback.queries_per_session "
                   f"({fb.queries_per_session})")

@@ -219,8 +219,6 @@ def reward_model_config(learner: str = "ppo") -> ml_collections.ConfigDict:
 
 
 def _check(c, v) -> None:
-    from pbrl_jax.feedback import REWARD_FIT_HOOKS  # the registry as it is now
-
     v.positive(*(f"reward_model.{f}" for f in ("ensemble_size", "batch_size", "updates_per_session",
                                                  "learning_rate", "max_epochs", "std_floor", "input_clip")))
     v.unit("reward_model.stop_accuracy")
@@ -228,8 +226,7 @@ def _check(c, v) -> None:
     v.choice("reward_model.renormalize", RENORMALIZE)
     v.rule("reward_model.activation", lambda a: a in ACTIVATIONS,
            "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
-    v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
-           "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
+    # reward_model.fit_hooks names entries of feedback.REWARD_FIT_HOOKS: checked by feedback's rules
 
 
 register_component(Component(name="reward_model", defaults=reward_model_config, order=40,

@@ -138,6 +138,13 @@ class ReplayBuffer:
         row = jax.random.randint(key_row, (batch,), 0, jnp.maximum(self.count, 1))
         return row, jax.random.randint(key_env, (batch,), 0, self.obs.shape[1])
 
+    def sample_recent_index(self, key: jax.Array, batch: int, window: int) -> tuple[jax.Array, jax.Array]:
+        """Uniform (row ``[B]``, env ``[B]``) indices over the newest ``window`` written rows."""
+        key_age, key_env = jax.random.split(key)
+        age = jax.random.randint(key_age, (batch,), 0, jnp.maximum(jnp.minimum(self.count, window), 1))
+        row = (self.ptr - 1 - age) % self.rows
+        return row, jax.random.randint(key_env, (batch,), 0, self.obs.shape[1])
+
     def segments(self, key: jax.Array, num: int, horizon: int, window: int):
         """``num`` segments of ``horizon`` consecutive steps of one env, each inside one episode,
         from the newest ``window`` rows (the recent-episode window queries come from).

@@ -123,7 +123,7 @@ def check_session_schedule(c, v, schedule: tuple[str, ...], first) -> None:
 
 def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
     """Dotted config keys a sweep may vary for ``c``'s learner (leaves of its hparams)."""
-    return tuple(k for comp in configlib.components(c.learner) for k in comp.traced_keys())
+    return tuple(k for comp in configlib.components(c.learner) if comp.active(c) for k in comp.traced_keys())
 
 
 @struct.dataclass
@@ -156,7 +156,7 @@ def hparams_from_config(c: ml_collections.ConfigDict):
     ``hparams``), with every other component's ``hparams`` in ``extra[name]``."""
     base, extra = None, {}
     for comp in configlib.components(c.learner):
-        if comp.hparams is None:
+        if comp.hparams is None or not comp.active(c):
             continue
         if comp.name:
             extra[comp.name] = comp.hparams(c)
@@ -232,7 +232,10 @@ def key_problems(c: ml_collections.ConfigDict) -> tuple[list[str], set[str]]:
             if why:
                 problems.append(why)
                 bad.add(key)
+    optional = configlib.optional_blocks(c.learner)
     for key in known:
+        if key.split(".")[0] in optional and key.split(".")[0] not in c:
+            continue  # a method's block left out: the method is off
         if key not in given and key not in HOST_FIELDS:
             problems.append(f"config key {key!r} is missing (learner {c.learner!r}; start from "
                             f"pbrl_jax.default_config({c.learner!r}))")
@@ -257,7 +260,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     # the defaults stand in for host fields an older config lacks
     v = configlib.Checker(c, default_config(c.learner), problems, bad, fallback=dict(_host_fields().items()))
     for comp in configlib.components(c.learner):
-        if comp.check is not None:
+        if comp.check is not None and (not comp.name or comp.name in c):
             comp.check(c, v)
     if problems:
         raise ConfigError("invalid config:\n  - " + "\n  - ".join(problems))

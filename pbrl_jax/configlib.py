@@ -13,6 +13,9 @@ method such as SURF) registers one ``Component``::
         hparams=lambda c: SURFHParams(...),  # config -> pytree of float32 scalars (hp.extra["surf"])
     ))
 
+A block with an ``enabled`` field is a switch: its traced fields and hparams exist only while it
+is on (``Component.active``), so a method that is off leaves the traced program as it was.
+
 ``name=""`` declares top-level fields (``num_envs``, …) instead of a block. Several components may
 add fields to one block: the feedback session declares ``feedback.budget`` for every learner and
 PrefPPO adds its segment-pool fields to the same block for itself; a later component's value of a
@@ -53,6 +56,23 @@ class Component:
     def applies_to(self, learner: str) -> bool:
         return self.learners is None or learner in self.learners
 
+    def active(self, c) -> bool:
+        """Whether the block is switched on in config ``c``: a block with an ``enabled`` field
+        (a method) counts only when it is True; its traced fields and hparams exist only then, so
+        a method that is off adds nothing to the traced program."""
+        if not self.name:
+            return True
+        if self.name not in c:
+            return not self.is_switch()
+        block = c[self.name]
+        return "enabled" not in block or bool(block.enabled)
+
+    def is_switch(self) -> bool:
+        """A block whose defaults have ``enabled = False`` (a method): optional in a config — a
+        config without the block (e.g. one saved before the method existed) has it off."""
+        fields = self.defaults("")
+        return "enabled" in fields and fields.enabled is False
+
     def traced_keys(self) -> tuple[str, ...]:
         """The traced fields as dotted config keys."""
         return tuple(f"{self.name}.{f}" if self.name else f for f in self.traced)
@@ -87,6 +107,11 @@ def compose(learner: str) -> ml_collections.ConfigDict:
         for k, v in fields.items():
             target[k] = v
     return c
+
+
+def optional_blocks(learner: str) -> set[str]:
+    """The switch blocks of ``learner``'s config (``Component.is_switch``)."""
+    return {c.name for c in components(learner) if c.name and c.is_switch()}
 
 
 def get(c, dotted: str):

@@ -13,9 +13,13 @@ Two extension points, each a registry that a new component adds itself to (no ed
   stays on device. The session is also available in pieces — ``select``, ``record``, ``fit`` —
   for sources that must leave the device (a human in a browser, replayed labels).
 - **Reward-fit hooks** (``REWARD_FIT_HOOKS``, ``@register_fit_hook(name)``, listed in
-  ``reward_model.fit_hooks``): every minibatch step of the fit passes through each hook's
-  ``batch`` (augment, filter, relabel pairs: crops, denoising) and adds its ``loss`` (extra
-  terms: pseudo-labels, regularisers) to the Bradley–Terry loss.
+  ``reward_model.fit_hooks``, or switched on by a method's config block with
+  ``@register_fit_hook(name, enabled_by=block)``): each pass over the labels starts with every
+  hook's ``prepare`` (filter or relabel the whole preference buffer, with a state of its own that
+  persists across sessions: RIME's denoising); every minibatch step then passes through each
+  hook's ``batch`` (augment: temporal crops) and adds its ``loss`` (extra terms: SURF's
+  pseudo-labels). A hook that crops declares ``context``: the steps of context every stored
+  segment keeps on each side of the H steps the teacher judges.
 """
 
 from __future__ import annotations
@@ -50,6 +54,33 @@ class FeedbackState(NamedTuple):
     reward: RewardModelState
     prefs: PreferenceBuffer
     labels_used: jax.Array  # int32: queries asked so far (skipped ones included)
+    hooks: tuple = ()  # each fit hook's persistent state (``RewardFitHook.init_state``)
+
+
+class Minibatch(NamedTuple):
+    """One fit step's pairs, per member: pairs ``[E, B, 2, S, d]`` (raw step features of the
+    stored segments), labels ``[E, B]`` (soft P(σ¹ ≻ σ⁰)), weights ``[E, B]`` (0: not trained
+    on), steps ``[E, B, 2, S]`` (per-step weights of each segment's return: 1 on the teacher's H
+    core steps, or a crop's mask)."""
+
+    pairs: jax.Array
+    labels: jax.Array
+    weights: jax.Array
+    steps: jax.Array
+
+
+class FitContext(NamedTuple):
+    """What a fit hook may read: the model (``rm``) and its state before this step or pass
+    (``state``), the session's recent segments (``segs``: unlabelled pairs come from here; None
+    in a bare ``fit_reward``), the preference buffer (``prefs``), and where the teacher's H
+    steps sit in a stored segment (``core``: slice start, ``horizon``: H)."""
+
+    rm: RewardModel
+    state: RewardModelState
+    segs: Segments
+    prefs: PreferenceBuffer
+    core: int
+    horizon: int
 
 
 
@@ -88,20 +119,43 @@ class FeedbackSource:
 
 
 class RewardFitHook:
-    """A switchable part of the reward fit. Both methods are pure and see one minibatch
-    ``pairs [E, B, 2, H, d]`` (raw features), ``labels [E, B]``, ``weights [E, B]``; ``hp`` is the
-    learner's traced hyperparameters, ``rm``/``state`` the model before this step. Constructed
-    once per program with the config's ``reward_model`` block. The defaults do nothing."""
+    """A switchable part of the reward fit; every method is pure. Constructed once per program
+    with the run's ``config``. The defaults do nothing.
 
-    def __init__(self, reward_config):
-        self.config = reward_config
+    - ``context`` (class or instance attribute): steps of context each stored segment needs on
+      each side of the teacher's H steps (a temporal crop's reach; the largest of all hooks
+      is used).
+    - ``init_state()``: the hook's persistent state (a pytree; kept in ``FeedbackState.hooks``);
+      ``summary(state)``: scalars every session reports (same keys for every state).
+    - ``prepare(key, hp, ctx, labels, weights, state)``: before each pass over the labels (each
+      epoch in ``epochs`` mode, once per session in ``steps`` mode) with the whole buffer's
+      labels ``[P]`` and weights ``[P]`` (1 = labelled); returns (labels, weights, state).
+    - ``batch(key, hp, ctx, mb)``: transforms one step's ``Minibatch``.
+    - ``loss(key, hp, ctx, params, mb)``: an extra loss term of the member params being trained,
+      (scalar, metrics).
 
-    def batch(self, key, hp, rm: RewardModel, state: RewardModelState, pairs, labels, weights):
-        """Transform the minibatch (shapes may change but for E and B): returns the three."""
-        return pairs, labels, weights
+    ``hp`` is the learner's traced hyperparameters (a method's own in ``hp.extra[block]``).
+    """
 
-    def loss(self, key, hp, rm: RewardModel, state: RewardModelState, params):
-        """An extra loss term of ``params`` (the member params being trained): (scalar, metrics)."""
+    context: int = 0
+
+    def __init__(self, config):
+        self.config = config
+
+    def init_state(self):
+        return ()
+
+    def summary(self, state) -> dict[str, jax.Array]:
+        """Scalars of the state that each session reports (e.g. the share of labels kept)."""
+        return {}
+
+    def prepare(self, key, hp, ctx: FitContext, labels, weights, state):
+        return labels, weights, state
+
+    def batch(self, key, hp, ctx: FitContext, mb: Minibatch) -> Minibatch:
+        return mb
+
+    def loss(self, key, hp, ctx: FitContext, params, mb: Minibatch):
         return jnp.zeros(()), {}
 
 
@@ -117,12 +171,26 @@ def register_feedback_source(name: str):
     return add
 
 
-def register_fit_hook(name: str):
-    """Class decorator: make a ``RewardFitHook`` available in ``reward_model.fit_hooks``."""
+METHOD_HOOKS: dict[str, str] = {}  # hook name -> the config block whose ``enabled`` switches it on
+
+
+def register_fit_hook(name: str, enabled_by: str | None = None):
+    """Class decorator: make a ``RewardFitHook`` available in ``reward_model.fit_hooks``; with
+    ``enabled_by=block`` it is also on whenever ``config[block].enabled`` is (a method's switch)."""
     def add(cls):
         REWARD_FIT_HOOKS[name] = cls
+        if enabled_by is not None:
+            METHOD_HOOKS[name] = enabled_by
         return cls
     return add
+
+
+def fit_hook_names(config) -> tuple[str, ...]:
+    """The hooks a run's fit applies, in order: those its methods switch on (in registration
+    order), then ``reward_model.fit_hooks``."""
+    on = tuple(n for n, block in METHOD_HOOKS.items()
+               if block in config and config[block].get("enabled", False))
+    return on + tuple(n for n in config.reward_model.get("fit_hooks", ()) if n not in on)
 
 
 @register_feedback_source("scripted")
@@ -135,15 +203,25 @@ class ScriptedTeacher(FeedbackSource):
 
 
 class Feedback:
-    """Static parts of a session (sizes, query method, budget, fit schedule) for one reward
-    model. ``reward_config``: the config's ``reward_model`` block (``fit``, ``max_epochs``,
-    ``updates_per_session``)."""
+    """Static parts of a session (sizes, query method, budget, fit schedule, fit hooks) for one
+    reward model. ``feedback_config``/``reward_config``: the config's ``feedback`` and
+    ``reward_model`` blocks; ``config``: the whole run config (the fit hooks read their method's
+    block from it; default: just the two blocks).
 
-    def __init__(self, rm: RewardModel, feedback_config, reward_config):
+    Stored segments are ``stored_length`` = H + 2 · ``context`` steps long (``context``: the
+    largest of the hooks'; 0 without a cropping hook, when nothing changes): the teacher and the
+    query scores see the H core steps, a crop may reach into the context."""
+
+    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None):
         self.rm, self.fb = rm, feedback_config
+        if config is None:
+            config = ml_collections.ConfigDict({"feedback": feedback_config.to_dict(),
+                                                "reward_model": reward_config.to_dict()})
         self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
-        self.hooks = tuple(REWARD_FIT_HOOKS[name](reward_config)
-                           for name in reward_config.get("fit_hooks", ()))
+        self.hooks = tuple(REWARD_FIT_HOOKS[name](config) for name in fit_hook_names(config))
+        self.context = max((int(h.context) for h in self.hooks), default=0)
+        self.horizon = feedback_config.get("segment_length")  # H (a bare fit-only config may lack it)
+        self.stored_length = None if self.horizon is None else self.horizon + 2 * self.context
         self.fit_mode = reward_config.fit
         self.renormalize = reward_config.get("renormalize", "refit")
         self.max_epochs = reward_config.max_epochs
@@ -152,7 +230,17 @@ class Feedback:
 
     def create_prefs(self, dim: int) -> PreferenceBuffer:
         fb = self.fb
-        return PreferenceBuffer.create(fb.budget + fb.queries_per_session, fb.segment_length, dim)
+        return PreferenceBuffer.create(fb.budget + fb.queries_per_session, self.stored_length, dim)
+
+    def init_hook_states(self) -> tuple:
+        """Every fit hook's initial persistent state (``FeedbackState.hooks``)."""
+        return tuple(h.init_state() for h in self.hooks)
+
+    def core(self, x: jax.Array, axis: int = -2) -> jax.Array:
+        """The teacher's H steps of stored segments (``x [..., S, ...]``, time on ``axis``)."""
+        if not self.context:
+            return x
+        return jax.lax.slice_in_dim(x, self.context, self.context + self.horizon, axis=axis % x.ndim)
 
     def session(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
         """Query, label, store, refit: ``select`` → ``self.source.label`` → ``record`` → ``fit``.
@@ -169,23 +257,23 @@ class Feedback:
 
     def select(self, st: FeedbackState, segs: Segments, keys, session: jax.Array) -> Queries:
         """The session's queries: ``candidates_factor × Q`` random pairs of distinct segments,
-        the Q best by the query method, those the budget still allows marked ``asked``.
-        ``keys``: (candidate key, selection key)."""
+        the Q best by the query method (scored on the core steps), those the budget still allows
+        marked ``asked``. ``keys``: (candidate key, selection key)."""
         fb = self.fb
         num_q = fb.queries_per_session
         key_cand, key_sel = keys
         cand = queries.sample_candidates(key_cand, segs.count, self.num_candidates)  # [M, 2]
         cand_valid = segs.valid[cand].all(-1)
-        pairs = segs.x[cand]  # [M, 2, H, d]
-        logits = self.rm.pair_logits(st.reward, pairs)
+        pairs = segs.x[cand]  # [M, 2, S, d]
+        logits = self.rm.pair_logits(st.reward, self.core(pairs))
         idx, q_valid = queries.select(fb.query_method, key_sel, logits, cand_valid, num_q,
                                       uniform_now=session == 0)
         # Teacher thresholds scale with the mean return of the recent segments.
-        margin = jnp.sum(segs.gt.sum(-1) * segs.valid) / jnp.maximum(segs.valid.sum(), 1)
+        gt = self.core(segs.gt, axis=-1)  # [S_count, H]
+        margin = jnp.sum(gt.sum(-1) * segs.valid) / jnp.maximum(segs.valid.sum(), 1)
         remaining = fb.budget - st.labels_used
         asked = q_valid & (jnp.arange(num_q) < remaining)  # a prefix: valid candidates rank first
-        return Queries(pairs=pairs[idx], gt=segs.gt[cand[idx]], asked=asked, margin=margin,
-                       index=cand[idx])
+        return Queries(pairs=pairs[idx], gt=gt[cand[idx]], asked=asked, margin=margin, index=cand[idx])
 
     def record(self, st: FeedbackState, q: Queries, labels: Labels) -> FeedbackState:
         """Store the asked queries with their labels; every asked query counts against the
@@ -204,10 +292,14 @@ class Feedback:
         else:
             preserve = (session > 0) & (self.renormalize == "preserve")
             reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=preserve)
-        reward, fit = self.fit_reward(reward, st.prefs, key, hp.reward_lr, hp.reward_stop_acc, hp)
+        hook_states = st.hooks if len(st.hooks) == len(self.hooks) else self.init_hook_states()
+        reward, fit, hook_states = self._fit(reward, st.prefs, key, hp.reward_lr, hp.reward_stop_acc, hp,
+                                             segs, hook_states)
         metrics = {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(reward, st.prefs),
                    "reward_epochs": fit["reward_epochs"]}
-        return st._replace(reward=reward), metrics
+        for hook, hs in zip(self.hooks, hook_states, strict=True):
+            metrics.update(hook.summary(hs))
+        return st._replace(reward=reward, hooks=hook_states), metrics
 
     def fit_reward(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr,
                    stop_accuracy: jax.Array | float = 0.97, hp=None):
@@ -221,45 +313,74 @@ class Feedback:
           ``max_epochs × ⌈capacity / batch_size⌉`` steps.
         - ``steps``: exactly ``updates_per_session`` Adam steps on uniformly drawn minibatches.
 
-        Every minibatch step goes through ``self.hooks`` (``RewardFitHook``: batch transforms,
-        extra loss terms; ``hp`` is passed to them). Returns the state and metrics (the last
-        step's loss; ``reward_epochs`` = epochs run, or steps / steps-per-epoch in ``steps``
-        mode).
+        Every pass starts with the hooks' ``prepare`` and every minibatch step goes through their
+        ``batch`` and ``loss`` (``RewardFitHook``; ``hp`` is passed to them; hooks that read the
+        session's segments need ``fit``). Returns the state and metrics (the last step's loss;
+        ``reward_epochs`` = epochs run, or steps / steps-per-epoch in ``steps`` mode).
         """
+        state, metrics, _ = self._fit(state, prefs, key, lr, stop_accuracy, hp, None, self.init_hook_states())
+        return state, metrics
+
+    def _fit(self, state, prefs, key, lr, stop_accuracy, hp, segs, hook_states):
         state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
         if self.fit_mode == "steps":
-            return self._fit_steps(state, prefs, key, hp)
-        return self._fit_epochs(state, prefs, key, stop_accuracy, hp)
+            return self._fit_steps(state, prefs, key, hp, segs, hook_states)
+        return self._fit_epochs(state, prefs, key, stop_accuracy, hp, segs, hook_states)
 
-    def _update(self, st: RewardModelState, key: jax.Array, pairs, labels, weights, hp):
-        """One Adam step on a minibatch ``[E, B, 2, H, d]``, through the fit hooks."""
+    def _context(self, state: RewardModelState, segs, prefs) -> FitContext:
+        return FitContext(rm=self.rm, state=state, segs=segs, prefs=prefs, core=self.context,
+                          horizon=self.horizon)
+
+    def _prepare(self, state, prefs, key, hp, segs, hook_states):
+        """The hooks' ``prepare`` on the whole buffer: (labels ``[P]``, weights ``[P]``, states)."""
+        labels, weights = prefs.label, prefs.mask.astype(jnp.float32)
+        if not self.hooks:
+            return labels, weights, hook_states
+        ctx, new_states = self._context(state, segs, prefs), []
+        for hook, k, hs in zip(self.hooks, jax.random.split(key, len(self.hooks)), hook_states, strict=True):
+            labels, weights, hs = hook.prepare(k, hp, ctx, labels, weights, hs)
+            new_states.append(hs)
+        return labels, weights, tuple(new_states)
+
+    def _update(self, st: RewardModelState, key: jax.Array, pairs, labels, weights, hp, segs, prefs):
+        """One Adam step on a minibatch ``[E, B, 2, S, d]``, through the fit hooks."""
         if not self.hooks:
             return self.rm.update(st, pairs, labels, weights)
         keys = jax.random.split(key, 2 * len(self.hooks))
+        ctx = self._context(st, segs, prefs)
+        core = jnp.zeros(self.stored_length).at[self.context:self.context + self.horizon].set(1.0)
+        mb = Minibatch(pairs=pairs, labels=labels, weights=weights,
+                       steps=jnp.broadcast_to(core, pairs.shape[:-1]))
         for hook, k in zip(self.hooks, keys[::2], strict=True):
-            pairs, labels, weights = hook.batch(k, hp, self.rm, st, pairs, labels, weights)
-        losses = [functools.partial(hook.loss, k, hp, self.rm, st)
+            mb = hook.batch(k, hp, ctx, mb)
+        losses = [functools.partial(hook.loss, k, hp, ctx, mb=mb)
                   for hook, k in zip(self.hooks, keys[1::2], strict=True)]
-        return self.rm.update(st, pairs, labels, weights, extra_losses=losses)
+        return self.rm.update(st, mb.pairs, mb.labels, mb.weights, extra_losses=losses, steps=mb.steps)
 
-    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp):
+    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp, segs, hook_states):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
+        if self.hooks:
+            key, key_prep = jax.random.split(key)
+            labels, weights, hook_states = self._prepare(state, prefs, key_prep, hp, segs, hook_states)
+        else:
+            labels, weights = prefs.label, prefs.mask.astype(jnp.float32)
 
         def step(st, k):
             # The hooks get a key of their own (split only when there are hooks, so the plain
             # fit's key stream, and its numbers, stay what they were).
             k_idx, k_hooks = jax.random.split(k) if self.hooks else (k, None)
             idx = jax.random.randint(k_idx, (e, b), 0, jnp.maximum(prefs.size, 1))
-            return self._update(st, k_hooks, prefs.pairs[idx], prefs.label[idx],
-                                prefs.mask[idx].astype(jnp.float32), hp)
+            return self._update(st, k_hooks, prefs.pairs[idx], labels[idx], weights[idx], hp, segs, prefs)
 
         state, metrics = jax.lax.scan(step, state, jax.random.split(key, self.updates_per_session))
         labelled = jnp.maximum(prefs.mask.sum(), 1)
         epochs = self.updates_per_session * b / labelled
-        return state, {"reward_loss": metrics["reward_loss"][-1], "reward_epochs": epochs.astype(jnp.float32)}
+        return state, {"reward_loss": metrics["reward_loss"][-1],
+                       "reward_epochs": epochs.astype(jnp.float32)}, hook_states
 
-    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, stop_accuracy, hp):
+    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, stop_accuracy, hp, segs,
+                    hook_states):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
         capacity = prefs.mask.shape[0]
@@ -268,8 +389,13 @@ class Feedback:
         padded = math.ceil(capacity / b) * b
 
         def epoch(carry):
-            st, k, ep, _, _ = carry
-            k, k_order, k_hooks = jax.random.split(k, 3)
+            st, k, ep, _, _, hs = carry
+            if self.hooks:
+                k, k_order, k_hooks, k_prep = jax.random.split(k, 4)
+                labels, weights, hs = self._prepare(st, prefs, k_prep, hp, segs, hs)
+            else:
+                k, k_order, k_hooks = jax.random.split(k, 3)
+                labels, weights = prefs.label, None
             # Each member's own random order of the labelled slots (unlabelled ones sort last).
             u = jax.random.uniform(k_order, (e, capacity))
             order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
@@ -280,35 +406,44 @@ class Feedback:
                 pos = i * b + jnp.arange(b)
                 idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
                 w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
-                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], prefs.label[idx],
-                                     w, hp)
+                if weights is not None:
+                    w = w * weights[idx]
+                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], labels[idx], w, hp,
+                                     segs, prefs)
                 return st, correct + m["reward_correct"], hard + m["reward_hard"], m["reward_loss"]
 
             zero = jnp.zeros((), jnp.float32)
             st, correct, hard, loss = jax.lax.fori_loop(0, num_batches, batch, (st, zero, zero, zero))
-            return st, k, ep + 1, correct / jnp.maximum(hard, 1.0), loss
+            return st, k, ep + 1, correct / jnp.maximum(hard, 1.0), loss, hs
 
         def more(carry):
-            _, _, ep, acc, _ = carry
+            _, _, ep, acc, _, _ = carry
             return (ep < self.max_epochs) & (acc <= stop_accuracy) & (num_labelled > 0)
 
         no_acc = jnp.full((), -jnp.inf, jnp.float32)  # before the first epoch: always run one
-        init = (state, key, jnp.zeros((), jnp.int32), no_acc, jnp.zeros((), jnp.float32))
-        state, _, epochs, _, loss = jax.lax.while_loop(more, epoch, init)
-        return state, {"reward_loss": loss, "reward_epochs": epochs.astype(jnp.float32)}
+        init = (state, key, jnp.zeros((), jnp.int32), no_acc, jnp.zeros((), jnp.float32), hook_states)
+        state, _, epochs, _, loss, hook_states = jax.lax.while_loop(more, epoch, init)
+        return state, {"reward_loss": loss, "reward_epochs": epochs.astype(jnp.float32)}, hook_states
 
     def reward_accuracy(self, reward: RewardModelState, prefs: PreferenceBuffer) -> jax.Array:
-        """Accuracy of the ensemble mean on all labelled, non-equal preferences so far."""
-        logits = self.rm.pair_logits(reward, prefs.pairs).mean(0)
+        """Accuracy of the ensemble mean on all labelled, non-equal preferences so far (on the
+        teacher's core steps)."""
+        logits = self.rm.pair_logits(reward, self.core(prefs.pairs)).mean(0)
         hard = prefs.mask & (prefs.label != 0.5)
         correct = (logits > 0) == (prefs.label > 0.5)
         return jnp.sum(correct & hard) / jnp.maximum(hard.sum(), 1)
 
-    @staticmethod
-    def skipped_metrics() -> dict[str, jax.Array]:
-        """Metrics of an iteration without a session (NaN: excluded from chunk means)."""
-        nan = jnp.float32(jnp.nan)
-        return {"reward_loss": nan, "reward_acc": nan, "reward_epochs": nan}
+    def skipped_metrics(self) -> dict[str, jax.Array]:
+        """Metrics of an iteration without a session (NaN: excluded from chunk means), the same
+        names as a session's (``metric_names``)."""
+        return {k: jnp.float32(jnp.nan) for k in self.metric_names}
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        """What a session reports: the fit's loss, accuracy and epochs, and each hook's
+        ``summary`` of its state."""
+        return ("reward_loss", "reward_acc", "reward_epochs") + tuple(
+            k for hook in self.hooks for k in hook.summary(hook.init_state()))
 
     def due(self, it: jax.Array, first: int, every: int, num_sessions: int):
         """(is a session due at iteration ``it``, its index) for sessions at first + k·every."""

@@ -37,7 +37,7 @@ def guarded_chunk(program, ts, hp, active: jax.Array, it0: jax.Array):
     Returns (state, metrics, ``{flag: bool}`` for ``FINITE_FLAGS``).
     """
     new, m = program.chunk(ts, hp, it0)
-    sparse = set(program.sparse_metrics)
+    sparse = set(program.nan_metrics)
     metric_ok = [jnp.isfinite(v) if k not in sparse else ~jnp.isinf(v) for k, v in m.items()
                  if jnp.issubdtype(jnp.asarray(v).dtype, jnp.inexact)]
     flags = {"agent": _all_finite(new.agent), "reward": _all_finite(getattr(new, "reward", None)),

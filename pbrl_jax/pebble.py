@@ -41,6 +41,7 @@ from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
 from pbrl_jax.config import PEBBLEHParams, check_session_schedule, num_iterations, num_sessions, pretrains
 from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
+from pbrl_jax.methods import qpa, rune
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
@@ -56,6 +57,7 @@ class TrainState:
     entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
     labels_used: jax.Array  # int32
     env_steps: jax.Array  # int32
+    fit_state: tuple = ()  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
 
 
 @register_learner("sac")
@@ -75,7 +77,7 @@ class Train(Program):
                          log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max,
                          target_update_every=c.sac.target_update_every)
         self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
-        self.fb = Feedback(self.rm, fb, c.reward_model)
+        self.fb = Feedback(self.rm, fb, c.reward_model, config=c)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
@@ -86,6 +88,8 @@ class Train(Program):
         # iteration of the critic reset (and its extra updates), or None
         self.reset_at = self.pretrain_end if c.pebble.reset_critic and self.pretraining else None
         self.buffer_rows = c.sac.buffer_capacity // c.num_envs
+        self.rune = rune.enabled(c)  # methods (pbrl_jax.methods) that change the learner itself
+        self.hybrid = qpa.hybrid_count(c) if qpa.enabled(c) else 0
 
     # --- init ------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: PEBBLEHParams) -> TrainState:
@@ -95,7 +99,7 @@ class Train(Program):
             key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes),
             agent=self.agent.init(key_agent, hp.sac), reward=self.rm.init(key_rm, hp.reward_lr),
             buffer=ReplayBuffer.create(self.buffer_rows, c.num_envs, self.obs_dim, self.act_dim),
-            prefs=self.fb.create_prefs(self.obs_dim + self.act_dim),
+            prefs=self.fb.create_prefs(self.obs_dim + self.act_dim), fit_state=self.fb.init_hook_states(),
             entropy_stats=exploration.RunningMeanStd.create(),
             labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
@@ -110,7 +114,13 @@ class Train(Program):
         """
         c, buf = self.config, ts.buffer
         key_idx, key_ref = jax.random.split(key)
-        row, env = buf.sample_index(key_idx, c.sac.batch_size)
+        if self.hybrid:  # QPA: a fixed share of the batch from the newest window
+            key_idx, key_recent = jax.random.split(key_idx)
+            recent = buf.sample_recent_index(key_recent, self.hybrid, c.qpa.window)
+            rest = buf.sample_index(key_idx, c.sac.batch_size - self.hybrid)
+            row, env = (jnp.concatenate([a, b]) for a, b in zip(recent, rest, strict=True))
+        else:
+            row, env = buf.sample_index(key_idx, c.sac.batch_size)
         obs, action, next_obs = buf.obs[row, env], buf.action[row, env], buf.next_obs[row, env]
 
         def intrinsic(stats):
@@ -121,7 +131,8 @@ class Train(Program):
 
         def extrinsic(stats):
             if self.learned:
-                return self.rm.predict(ts.reward, step_features(obs, action))[0], stats
+                mean, std = self.rm.predict(ts.reward, step_features(obs, action))
+                return (rune.shaped(hp, mean, std, ts.env_steps) if self.rune else mean), stats
             return buf.gt_reward[row, env], stats
 
         if self.pretraining:
@@ -173,7 +184,8 @@ class Train(Program):
         """Two segments per candidate pair, from the newest ``query_window`` buffer rows."""
         fb = self.config.feedback
         num = 2 * self.fb.num_candidates
-        x, gt, valid = ts.buffer.segments(key, num, fb.segment_length, fb.query_window)
+        window = self.config.qpa.window if qpa.enabled(self.config) else fb.query_window
+        x, gt, valid = ts.buffer.segments(key, num, self.fb.stored_length, window)
         return Segments(x=x, gt=gt, valid=valid, count=jnp.int32(num))
 
     def feedback(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array, session: jax.Array):
@@ -200,11 +212,11 @@ class Train(Program):
         metrics = {}
         if self.learned:
             due, session = self.fb.due(it, self.pretrain_end, fb.session_every, self.num_sessions)
-            skip = lambda ts, *_: (ts, Feedback.skipped_metrics())
+            skip = lambda ts, *_: (ts, self.fb.skipped_metrics())
             ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
             metrics.update(fb_metrics)
         else:
-            metrics.update(Feedback.skipped_metrics())  # same columns as a learned-reward run
+            metrics.update(self.fb.skipped_metrics())  # same columns as a learned-reward run
         if self.reset_at is not None:
             reset = lambda ts: ts.replace(agent=self.agent.reset_critic(ts.agent, key_reset, hp.sac))
             ts = jax.lax.cond(it == self.reset_at, reset, lambda ts: ts, ts)

@@ -41,6 +41,7 @@ from pbrl_jax.buffers import PreferenceBuffer, SegmentPool
 from pbrl_jax.config import HParams, check_session_schedule, num_iterations, num_sessions, pretrains
 from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
+from pbrl_jax.methods import qpa, rune
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
@@ -57,6 +58,7 @@ class TrainState:
     env_steps: jax.Array  # int32
     pretrain_obs: jax.Array  # [P·T, N, o] observations of the P pre-training rollouts (0 rows: none)
     entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
+    fit_state: tuple = ()  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
 
 
 def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int):
@@ -97,9 +99,11 @@ class Train(Program):
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
-        self.fb = Feedback(self.rm, fb, c.reward_model)
+        self.fb = Feedback(self.rm, fb, c.reward_model, config=c)
         self.pretrain_iters = prefppo_pretrain_iters(c)  # P
         self.first_session = first_session(c)
+        self.rune = rune.enabled(c)  # methods (pbrl_jax.methods) that change the learner itself
+        self.qpa_slots = min(qpa.recent_slots(c), fb.pool_capacity) if qpa.enabled(c) else 0
 
     # --- init ------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: HParams) -> TrainState:
@@ -145,7 +149,12 @@ class Train(Program):
     def feedback(self, ts: TrainState, hp: HParams, key: jax.Array, session: jax.Array):
         """One feedback session on the recent-segment pool (``feedback.Feedback.session``)."""
         pool = ts.pool
-        segs = Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
+        if self.qpa_slots:  # QPA: only the segments of the newest rollouts
+            idx = qpa.newest_slots(pool.ptr, pool.capacity, self.qpa_slots)
+            segs = Segments(x=pool.x[idx], gt=pool.gt_reward[idx], valid=pool.valid[idx],
+                            count=jnp.minimum(pool.count, self.qpa_slots))
+        else:
+            segs = Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
         return self.session(ts, hp, key, session, segs)
 
     # --- one PPO iteration -----------------------------------------------------------------
@@ -161,15 +170,16 @@ class Train(Program):
             x, gt, valid = cut_segments(key_seg, tr, fb.segments_per_iter, fb.segment_length)
             ts = ts.replace(pool=ts.pool.add(x, gt, valid))
             due, session = self.fb.due(it, self.first_session, fb.session_every, self.num_sessions)
-            skip = lambda ts, *_: (ts, Feedback.skipped_metrics())
+            skip = lambda ts, *_: (ts, self.fb.skipped_metrics())
             ts, fb_metrics = jax.lax.cond(due, self.feedback, skip, ts, hp, key_fb, session)
             metrics.update(fb_metrics)
         else:
-            metrics.update(Feedback.skipped_metrics())  # same columns as a learned-reward run
+            metrics.update(self.fb.skipped_metrics())  # same columns as a learned-reward run
 
         def task_reward(ts):
             if self.learned:
-                return self.rm.predict(ts.reward, step_features(tr.obs, tr.action))[0], ts
+                mean, std = self.rm.predict(ts.reward, step_features(tr.obs, tr.action))
+                return (rune.shaped(hp, mean, std, ts.env_steps) if self.rune else mean), ts
             return tr.gt_reward, ts
 
         if self.pretrain_iters:

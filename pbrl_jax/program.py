@@ -61,12 +61,21 @@ class Program:
 
     sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc", "reward_epochs")
 
+    @property
+    def nan_metrics(self) -> tuple[str, ...]:
+        """Metrics that are NaN where they did not happen (``sparse_metrics`` and every metric a
+        feedback session reports): chunk means skip their NaNs, the NaN guard allows them."""
+        return tuple(dict.fromkeys(self.sparse_metrics + self.fb.metric_names))
+
     def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
-        state's reward model, preference buffer and label count."""
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
+        state's reward model, preference buffer, label count and fit-hook states
+        (``ts.fit_state``, if the learner's state has it)."""
+        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used,
+                           hooks=getattr(ts, "fit_state", ()))
         st, metrics = self.fb.session(st, segs, hp, key, session)
-        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+        ts = ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used)
+        return (ts.replace(fit_state=st.hooks) if hasattr(ts, "fit_state") else ts), metrics
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
         """Deterministic (mean-action) policy: ground-truth return, success at any step and at the
@@ -105,7 +114,8 @@ class Program:
         """
         its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
         ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
-        out = {k: jnp.nanmean(v) if k in self.sparse_metrics else v.mean() for k, v in m.items()}
+        sparse = set(self.nan_metrics)
+        out = {k: jnp.nanmean(v) if k in sparse else v.mean() for k, v in m.items()}
         key, key_eval = jax.random.split(ts.key)
         ts = ts.replace(key=key)
         out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})

@@ -138,15 +138,24 @@ class RewardModel:
         returns = self.apply(state, pairs).sum(axis=-1)  # [E, Q, 2]
         return returns[..., 1] - returns[..., 0]
 
-    def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array):
+    def member_returns(self, params: Any, x: jax.Array, steps: jax.Array | None = None) -> jax.Array:
+        """Segment returns of every member on its own segments: ``x [E, ..., H, d]``
+        (normalised features) → ``[E, ...]``; ``steps [E, ..., H]`` (optional) weighs each step
+        (a temporal crop's mask)."""
+        if steps is None:
+            return jax.vmap(lambda p, xe: self.net.apply(p, xe)[..., 0].sum(-1))(params, x)
+        return jax.vmap(lambda p, xe, se: (self.net.apply(p, xe)[..., 0] * se).sum(-1))(params, x, steps)
+
+    def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array,
+             steps: jax.Array | None = None):
         """Bradley–Terry loss of every member on its own batch.
 
         pairs ``[E, B, 2, H, d]`` (normalised features), labels ``[E, B]`` (soft, P(σ¹ ≻ σ⁰)),
-        weights ``[E, B]`` (0 for padding). Returns (sum over members of the weighted mean
-        loss, metrics).
+        weights ``[E, B]`` (0 for padding), steps ``[E, B, 2, H]`` (optional per-step weights of
+        the returns: a crop). Returns (sum over members of the weighted mean loss, metrics).
         """
         chex.assert_rank(pairs, 5)
-        returns = jax.vmap(lambda p, x: self.net.apply(p, x)[..., 0].sum(-1))(params, pairs)  # [E, B, 2]
+        returns = self.member_returns(params, pairs, steps)  # [E, B, 2]
         logits = returns[..., 1] - returns[..., 0]
         ce = bradley_terry_loss(logits, labels)
         denom = jnp.maximum(weights.sum(axis=-1), 1.0)
@@ -159,15 +168,18 @@ class RewardModel:
                                   "reward_batch_acc": correct / jnp.maximum(hard.sum(), 1.0),
                                   "reward_correct": correct, "reward_hard": hard.sum()}
 
-    def update(self, state: RewardModelState, pairs, labels, weights, extra_losses=()):
+    def update(self, state: RewardModelState, pairs, labels, weights, extra_losses=(), steps=None):
         """One Adam step on raw-feature pairs ``[E, B, 2, H, d]``. ``extra_losses``: callables
-        ``params -> (scalar, metrics)`` added to the Bradley–Terry loss (reward-fit hooks)."""
+        ``params -> (scalar, metrics)`` added to the Bradley–Terry loss (reward-fit hooks);
+        ``steps``: per-step weights ``[E, B, 2, H]`` of the returns (``loss``)."""
         chex.assert_rank(pairs, 5)
         chex.assert_equal_shape([labels, weights])
+        if steps is not None:
+            chex.assert_shape(steps, pairs.shape[:-1])
         x = self.normalize(state, pairs)
 
         def total(params):
-            loss, metrics = self.loss(params, x, labels, weights)
+            loss, metrics = self.loss(params, x, labels, weights, steps)
             for extra in extra_losses:
                 term, m = extra(params)
                 loss, metrics = loss + term, {**metrics, **m}

@@ -41,12 +41,12 @@ class FirstFeatureTeacher(FeedbackSource):
 class FlipAndL2(RewardFitHook):
     """Flips every label (a relabelling hook) and adds weight × Σ params² (a loss-term hook)."""
 
-    def batch(self, key, hp, rm, state, pairs, labels, weights):
-        return pairs, 1.0 - labels, weights
+    def batch(self, key, hp, ctx, mb):
+        return mb._replace(labels=1.0 - mb.labels)
 
-    def loss(self, key, hp, rm, state, params):
+    def loss(self, key, hp, ctx, params, mb):
         l2 = sum(jnp.sum(p**2) for p in jax.tree.leaves(params))
-        return self.config.toy_weight * l2, {"toy_l2": l2}
+        return self.config.reward_model.toy_weight * l2, {"toy_l2": l2}
 
 
 def test_registered_names_pass_validation_and_reach_the_program():

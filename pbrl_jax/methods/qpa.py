@@ -1,0 +1,72 @@
+"""QPA (Hu et al., ICLR 2024): query-policy alignment.
+
+- **Policy-aligned queries**: query candidates come only from the newest ``qpa.window`` env steps
+  of every env (PEBBLE: the newest ``window`` rows of the replay buffer, in place of
+  ``feedback.query_window``; PrefPPO: the segments cut from the rollouts of the newest
+  ⌈window / rollout_length⌉ iterations).
+- **Hybrid experience replay** (PEBBLE): ``round(hybrid_fraction × batch_size)`` transitions of
+  every SAC batch come from the same newest ``window`` rows, the rest uniformly from the buffer.
+- QPA's data augmentation is the temporal crop (``crop``), and the paper uses an ensemble of one
+  reward model: both are set by the preset ``configs/methods/qpa.py``, not by this block.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import ml_collections
+
+from pbrl_jax.configlib import Component, register_component
+
+
+def enabled(config) -> bool:
+    return "qpa" in config and bool(config.qpa.enabled)
+
+
+def recent_slots(config) -> int:
+    """PrefPPO: the pool slots (newest first) that hold the newest ``window`` env steps' segments."""
+    return math.ceil(config.qpa.window / config.rollout_length) * config.feedback.segments_per_iter
+
+
+def newest_slots(ptr: jnp.ndarray, capacity: int, count: int) -> jnp.ndarray:
+    """Indices ``[count]`` of a ring pool's newest slots, newest first (``ptr``: the next write)."""
+    return (ptr - 1 - jnp.arange(count)) % capacity
+
+
+def hybrid_count(config) -> int:
+    """PEBBLE: the transitions of each SAC batch drawn from the newest window."""
+    return round(config.qpa.hybrid_fraction * config.sac.batch_size)
+
+
+def _defaults(learner: str) -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.enabled = False  # static
+    c.window = 200  # static: env steps per env that count as policy-aligned (2 episodes of the arm tasks)
+    if learner == "sac":
+        c.hybrid_fraction = 0.5  # static: share of each SAC batch from the window (QPA: 0.5)
+    return c
+
+
+def _check(c, v) -> None:
+    v.positive("qpa.window")
+    if c.learner == "sac":
+        v.unit("qpa.hybrid_fraction")
+        if not c.qpa.get("enabled", False):
+            return
+        rows = lambda: c.sac.buffer_capacity // c.num_envs
+        v.rel(("qpa.window", "sac.buffer_capacity", "num_envs"), lambda: c.qpa.window > rows(),
+              lambda: f"qpa.window ({c.qpa.window}) is larger than the buffer's {rows()} steps per env")
+        v.rel(("qpa.window", "feedback.segment_length"), lambda: c.qpa.window < c.feedback.segment_length,
+              lambda: f"qpa.window ({c.qpa.window}) is shorter than one segment "
+                      f"(feedback.segment_length = {c.feedback.segment_length})")
+    elif c.qpa.get("enabled", False):
+        slots = lambda: recent_slots(c)
+        need = 2 * c.feedback.queries_per_session
+        v.rel(("qpa.window", "rollout_length", "feedback.segments_per_iter", "feedback.queries_per_session"),
+              lambda: slots() < need,
+              lambda: f"qpa.window ({c.qpa.window}) keeps {slots()} pool segments, fewer than one session's "
+                      f"queries need (2 × feedback.queries_per_session = {need})")
+
+
+register_component(Component(name="qpa", defaults=_defaults, learners=("ppo", "sac"), order=74, check=_check))

@@ -1,0 +1,56 @@
+"""RUNE (Liang et al., ICLR 2022): exploration from reward uncertainty.
+
+While training on the learned reward, each step's reward is r̂_mean + β_t · r̂_std, the ensemble's
+mean and (population) std of the per-step reward, with β_t = β₀ (1 − ρ)^t and t the run's env
+steps so far (RUNE counts the steps of its single env; we count all ``num_envs`` envs of a run,
+so ρ per env step means the same decay per transition collected). PEBBLE's SAC batches get the
+bonus when they are sampled (no stale bonus in the buffer), PrefPPO's rollouts when they are
+rewarded. Pre-training and the ground-truth baselines are unchanged.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+from flax import struct
+
+from pbrl_jax.configlib import Component, register_component
+
+
+@struct.dataclass
+class RUNEHParams:
+    beta0: jax.Array  # β₀
+    rho: jax.Array  # ρ: decay per env step
+
+
+def weight(hp: RUNEHParams, env_steps: jax.Array) -> jax.Array:
+    """β_t = β₀ (1 − ρ)^t at ``env_steps`` = t."""
+    return hp.beta0 * jnp.power(1.0 - hp.rho, env_steps.astype(jnp.float32))
+
+
+def enabled(config) -> bool:
+    return "rune" in config and bool(config.rune.enabled)
+
+
+def shaped(hp, mean: jax.Array, std: jax.Array, env_steps: jax.Array) -> jax.Array:
+    """The reward a learner trains on under RUNE: ``mean + β_t · std`` (``hp.extra["rune"]``)."""
+    return mean + weight(hp.extra["rune"], env_steps) * std
+
+
+def _defaults(learner: str) -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.enabled = False  # static
+    c.beta0 = 0.05  # traced: β₀ (RUNE: 0.05)
+    c.rho = 1e-5  # traced: ρ, decay per env step (RUNE: 1e-5)
+    return c
+
+
+def _check(c, v) -> None:
+    v.non_negative("rune.beta0")
+    v.unit("rune.rho")
+
+
+register_component(Component(
+    name="rune", defaults=_defaults, learners=("ppo", "sac"), order=73, traced=("beta0", "rho"), check=_check,
+    hparams=lambda c: RUNEHParams(beta0=jnp.float32(c.rune.beta0), rho=jnp.float32(c.rune.rho))))

@@ -1,0 +1,93 @@
+"""SURF (Park et al., ICLR 2022): semi-supervised reward learning.
+
+Every fit step adds, per ensemble member, a loss on ``surf.ratio`` × B unlabelled pairs drawn
+from the session's recent segments: the member's own prediction on the pair's H core steps
+(no gradient) gives P = P(σ¹ ≻ σ⁰); pairs with max(P, 1 − P) > τ get the pseudo-label
+[P > 0.5], and the loss is ``weight`` × the mean over all drawn pairs of the Bradley–Terry
+cross-entropy on the confident ones (SURF's ``(loss · mask).mean()``). With the temporal crop on
+(``crop.enabled``, as SURF's preset has it) the pseudo-labelled pair's returns are cropped like
+the labelled ones'.
+
+Difference from the reference: SURF keeps a buffer of unlabelled pairs drawn at every session
+(10 × the queries) and samples from it; we draw fresh unlabelled pairs from the current
+session's recent segments at every step (the same segments the queries come from).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+from flax import struct
+
+from pbrl_jax import queries
+from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.feedback import FitContext, Minibatch, RewardFitHook, register_fit_hook
+from pbrl_jax.methods.crop import crop_mask
+from pbrl_jax.reward_model import bradley_terry_loss
+
+
+@struct.dataclass
+class SURFHParams:
+    threshold: jax.Array  # τ: confidence max(P, 1 − P) above which a pair is pseudo-labelled
+    weight: jax.Array  # λ: weight of the unlabelled loss
+
+
+def pseudo_labels(logits: jax.Array, threshold: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(pseudo-label ``[P > 0.5]``, confident ``max(P, 1 − P) > τ``) for logits R¹ − R⁰."""
+    p = jax.nn.sigmoid(logits)
+    return (p > 0.5).astype(jnp.float32), jnp.maximum(p, 1.0 - p) > threshold
+
+
+@register_fit_hook("surf", enabled_by="surf")
+class SURF(RewardFitHook):
+    def __init__(self, config):
+        super().__init__(config)
+        self.ratio = config.surf.ratio
+        crop = config.get("crop")
+        self.crop_range = crop.range if crop is not None and crop.get("enabled", False) else None
+
+    def loss(self, key, hp, ctx: FitContext, params, mb: Minibatch):
+        if ctx.segs is None:
+            raise ValueError("SURF draws unlabelled pairs from the session's segments: "
+                             "fit through Feedback.fit")
+        shp = hp.extra["surf"]
+        e, b = mb.labels.shape
+        u = self.ratio * b
+        key_pairs, key_crop = jax.random.split(key)
+        idx = queries.sample_candidates(key_pairs, ctx.segs.count, e * u).reshape(e, u, 2)
+        valid = ctx.segs.valid[idx].all(-1).astype(jnp.float32)  # [E, U]
+        x = ctx.rm.normalize(ctx.state, ctx.segs.x[idx])  # [E, U, 2, S, d]
+        core = jax.lax.slice_in_dim(x, ctx.core, ctx.core + ctx.horizon, axis=3)
+        returns = ctx.rm.member_returns(jax.lax.stop_gradient(params), core)  # [E, U, 2]
+        label, confident = pseudo_labels(returns[..., 1] - returns[..., 0], shp.threshold)
+        if self.crop_range is None:
+            aug = ctx.rm.member_returns(params, core)
+        else:
+            steps = crop_mask(key_crop, (e, u), x.shape[3], ctx.horizon, self.crop_range)
+            aug = ctx.rm.member_returns(params, x, steps)
+        ce = bradley_terry_loss(aug[..., 1] - aug[..., 0], label)
+        used = confident * valid
+        per_member = (ce * used).sum(-1) / jnp.maximum(valid.sum(-1), 1.0)
+        return shp.weight * per_member.sum(), {}
+
+
+def _defaults(learner: str) -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.enabled = False  # static
+    c.threshold = 0.99  # traced: τ (SURF: 0.95–0.99; its Meta-World runs 0.99)
+    c.ratio = 4  # static: unlabelled pairs per labelled pair in a batch (SURF's μ: 4)
+    c.weight = 1.0  # traced: λ (SURF: 1)
+    return c
+
+
+def _check(c, v) -> None:
+    v.unit("surf.threshold")
+    v.positive("surf.ratio")
+    v.non_negative("surf.weight")
+
+
+register_component(Component(
+    name="surf", defaults=_defaults, learners=("ppo", "sac"), order=71, traced=("threshold", "weight"),
+    check=_check, hparams=lambda c: SURFHParams(threshold=jnp.float32(c.surf.threshold),
+                                                weight=jnp.float32(c.surf.weight))))

@@ -1,6 +1,7 @@
-"""Shared helpers for the envs package: config merging and reward shaping.
+"""Shared helpers for the envs package: config merging, reward shaping and the
+brax `State` bookkeeping of reset / step.
 
-Only depends on jax / numpy.
+Only depends on jax / numpy / brax.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.envs.base import State
 
 
 def merge_config(defaults: Mapping[str, Any], overrides: Mapping[str, Any], env_name: str) -> dict:
@@ -82,3 +84,36 @@ def tolerance(
         return in_bounds.astype(x.dtype)
     outside = jnp.where(x < lower, lower - x, x - upper) / margin
     return jnp.where(in_bounds, 1.0, _sigmoid(outside, value_at_margin, sigmoid))
+
+
+def closeness(distance: jax.Array, config: Mapping[str, Any], term: str) -> jax.Array:
+    """Distance shaping in [0, 1] configured by `config[term + '_bound' | '_margin' | '_sigmoid']`:
+    `tolerance(distance, bounds=(0, bound), margin=margin, sigmoid=sigmoid)`, 1 within `bound`;
+    the sigmoid defaults to 'long_tail' (Meta-World's), which keeps a gradient at any distance."""
+    return tolerance(
+        distance,
+        bounds=(0.0, config[f"{term}_bound"]),
+        margin=config[f"{term}_margin"],
+        sigmoid=config.get(f"{term}_sigmoid", "long_tail"),
+    )
+
+
+def reach_term(distance: jax.Array, config: Mapping[str, Any]) -> jax.Array:
+    """The gripper-to-target reach reward every arm task pays, in [0, reach_weight]:
+    `reach_weight * closeness(distance, config, 'reach')` (`distance` in m, any shape)."""
+    return config["reach_weight"] * closeness(distance, config, "reach")
+
+
+def initial_state(pipeline_state: Any, obs: jax.Array, metrics: dict[str, jax.Array]) -> State:
+    """The brax `State` an env's `reset` returns: reward and done 0, empty `info`."""
+    zero = jnp.zeros(())
+    return State(pipeline_state=pipeline_state, obs=obs, reward=zero, done=zero, metrics=metrics,
+                 info={})
+
+
+def next_state(state: State, pipeline_state: Any, obs: jax.Array, reward: jax.Array,
+               metrics: dict[str, jax.Array]) -> State:
+    """`state` advanced by one `step`: done and `info` kept, `metrics` updated, not replaced
+    (brax wrappers such as EvalWrapper add their own keys and need the pytree structure kept)."""
+    return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward,
+                         metrics={**state.metrics, **metrics})

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from envs._common import merge_config
+from envs._common import initial_state, merge_config, next_state
 
 _DIM = 2  # planar
 _POS_LIMIT = 1.0  # the arena is [-_POS_LIMIT, _POS_LIMIT]^2
@@ -85,15 +85,7 @@ class PointMass(Env):
         )
         ps = {"pos": pos, "vel": jnp.zeros(_DIM), "goal": goal}
         _, metrics = self._reward(ps, jnp.zeros(_DIM))
-        zero = jnp.zeros(())
-        return State(
-            pipeline_state=ps,
-            obs=self._obs(ps),
-            reward=zero,
-            done=zero,
-            metrics=metrics,
-            info={},
-        )
+        return initial_state(ps, self._obs(ps), metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.config
@@ -103,10 +95,7 @@ class PointMass(Env):
         pos = jnp.clip(ps["pos"] + cfg["dt"] * vel, -_POS_LIMIT, _POS_LIMIT)
         ps = {"pos": pos, "vel": vel, "goal": ps["goal"]}
         reward, metrics = self._reward(ps, action)
-        # Update (not replace) metrics: brax wrappers such as EvalWrapper add
-        # their own keys to it and require the pytree structure to be preserved.
-        metrics = {**state.metrics, **metrics}
-        return state.replace(pipeline_state=ps, obs=self._obs(ps), reward=reward, metrics=metrics)
+        return next_state(state, ps, self._obs(ps), reward, metrics)
 
     # -- helpers ----------------------------------------------------------------
 

@@ -69,20 +69,20 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
-from envs._common import merge_config, tolerance
+from envs._common import reach_term
+from envs._mjx import ACTION_LIMIT, MjxEnv
 
 ASSET_PATH = os.path.join(os.path.dirname(__file__), "assets", "arm_reach.xml")
 
 _EE_SITE = "ee"  # fingertip site name in the XML
 _GOAL_BODY = "goal"  # mocap body holding the goal
-_ACTION_LIMIT = 1.0  # actions are clipped to [-1, 1]
 _DIM = 3  # Cartesian dimension of ee / goal
 
 
-class ArmReach(Env):
+class ArmReach(MjxEnv):
     """MJX 4-DoF arm reaching a goal; see the module docstring."""
 
     NAME = "arm_reach"
@@ -117,19 +117,10 @@ class ArmReach(Env):
         )
 
     def __init__(self, **overrides: Any):
-        self.config = cfg = merge_config(self.default_config(), overrides, self.NAME)
-        if int(cfg["n_substeps"]) < 1:
-            raise ValueError(f"n_substeps must be >= 1, got {cfg['n_substeps']}")
-
-        self._mj_model = mujoco.MjModel.from_xml_path(ASSET_PATH)
-        self._mjx_model = mjx.put_model(self._mj_model, impl=cfg["mjx_impl"])
-        m = self._mj_model
-
-        self._ee_site_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, _EE_SITE)
-        goal_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, _GOAL_BODY)
-        if self._ee_site_id < 0 or goal_body < 0:
-            raise ValueError(f"{ASSET_PATH} lacks site {_EE_SITE!r} / body {_GOAL_BODY!r}")
-        self._goal_mocap_id = int(m.body_mocapid[goal_body])
+        super().__init__(ASSET_PATH, overrides)
+        cfg, m = self.config, self._mj_model
+        self._ee_site_id = self._id(mujoco.mjtObj.mjOBJ_SITE, _EE_SITE)
+        self._goal_mocap_id = int(m.body_mocapid[self._id(mujoco.mjtObj.mjOBJ_BODY, _GOAL_BODY)])
 
         ctrl_range = np.asarray(m.actuator_ctrlrange, dtype=np.float32)
         self._ctrl_center = jnp.asarray(ctrl_range.mean(axis=1))
@@ -150,27 +141,9 @@ class ArmReach(Env):
     def action_size(self) -> int:
         return self._mj_model.nu
 
-    @property
-    def backend(self) -> str:
-        return "mjx"
-
-    @property
-    def mj_model(self) -> mujoco.MjModel:
-        """The CPU MuJoCo model (e.g. for rendering or scripted controllers)."""
-        return self._mj_model
-
-    @property
-    def mjx_model(self) -> mjx.Model:
-        return self._mjx_model
-
-    @property
-    def dt(self) -> float:
-        """Seconds per env step."""
-        return float(self._mj_model.opt.timestep) * int(self.config["n_substeps"])
-
     def action_to_ctrl(self, action: jax.Array) -> jax.Array:
         """Maps an action in [-1, 1]^nu (clipped) to joint-position targets."""
-        action = jnp.clip(action, -_ACTION_LIMIT, _ACTION_LIMIT)
+        action = jnp.clip(action, -ACTION_LIMIT, ACTION_LIMIT)
         return self._ctrl_center + action * self._ctrl_half_range
 
     def ctrl_to_action(self, ctrl: jax.Array) -> jax.Array:
@@ -185,45 +158,19 @@ class ArmReach(Env):
             rng_q, (self._mj_model.nq,), minval=-noise, maxval=noise
         )
         goal = jax.random.uniform(rng_goal, (_DIM,), minval=self._goal_low, maxval=self._goal_high)
-        data = mjx.make_data(self._mjx_model, impl=cfg["mjx_impl"])
+        data = self._make_data()
         data = data.replace(
             qpos=qpos,
             qvel=jnp.zeros(self._mj_model.nv),
             ctrl=self._home_qpos,
             mocap_pos=data.mocap_pos.at[self._goal_mocap_id].set(goal),
         )
-        data = mjx.forward(self._mjx_model, data)
-        _, metrics = self._reward(data, jnp.zeros(self._mj_model.nu))
-        zero = jnp.zeros(())
-        return State(
-            pipeline_state=data,
-            obs=self._obs(data),
-            reward=zero,
-            done=zero,
-            metrics=metrics,
-            info={},
-        )
+        return self._initial_state(mjx.forward(self._mjx_model, data))
 
-    def step(self, state: State, action: jax.Array) -> State:
-        action = jnp.clip(action, -_ACTION_LIMIT, _ACTION_LIMIT)
-        data = state.pipeline_state.replace(ctrl=self.action_to_ctrl(action))
+    # -- helpers (MjxEnv hooks; `step` is MjxEnv's) ------------------------------------
 
-        def substep(d, _):
-            return mjx.step(self._mjx_model, d), None
-
-        data, _ = jax.lax.scan(substep, data, None, length=int(self.config["n_substeps"]))
-        # mjx.step computes positions before integrating, so refresh kinematics
-        # to make site_xpos match the final qpos used in obs and reward.
-        data = mjx.kinematics(self._mjx_model, data)
-        reward, metrics = self._reward(data, action)
-        # Update (not replace) metrics: brax wrappers such as EvalWrapper add
-        # their own keys to it and require the pytree structure to be preserved.
-        metrics = {**state.metrics, **metrics}
-        return state.replace(
-            pipeline_state=data, obs=self._obs(data), reward=reward, metrics=metrics
-        )
-
-    # -- helpers ----------------------------------------------------------------
+    def _ctrl(self, data: mjx.Data, action: jax.Array) -> jax.Array:
+        return self.action_to_ctrl(action)
 
     def _ee_pos(self, data: mjx.Data) -> jax.Array:
         return data.site_xpos[self._ee_site_id]
@@ -238,13 +185,7 @@ class ArmReach(Env):
     def _reward(self, data: mjx.Data, action: jax.Array):
         cfg = self.config
         distance = jnp.linalg.norm(self._goal(data) - self._ee_pos(data))
-        reach = tolerance(
-            distance,
-            bounds=(0.0, cfg["reach_bound"]),
-            margin=cfg["reach_margin"],
-            sigmoid=cfg["reach_sigmoid"],
-        )
-        reward_reach = cfg["reach_weight"] * reach
+        reward_reach = reach_term(distance, cfg)
         reward_ctrl = -cfg["ctrl_cost_weight"] * jnp.sum(jnp.square(action))
         metrics = {
             "reward_reach": reward_reach,

@@ -104,6 +104,22 @@ def reach_term(distance: jax.Array, config: Mapping[str, Any]) -> jax.Array:
     return config["reach_weight"] * closeness(distance, config, "reach")
 
 
+def goal_reward(term: str, value: jax.Array, distance: jax.Array, action: jax.Array,
+                config: Mapping[str, Any]) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """(reward (), metrics) of a reach-the-goal task (arm_reach, point_mass): reward =
+    `value` (the distance term, logged as `reward_<term>`) + reward_ctrl, with reward_ctrl =
+    -ctrl_cost_weight * |action|^2; metrics also log `distance` (m) and `success` (float 0/1,
+    distance < success_threshold)."""
+    reward_ctrl = -config["ctrl_cost_weight"] * jnp.sum(jnp.square(action))
+    metrics = {
+        f"reward_{term}": value,
+        "reward_ctrl": reward_ctrl,
+        "distance": distance,
+        "success": (distance < config["success_threshold"]).astype(jnp.float32),
+    }
+    return value + reward_ctrl, metrics
+
+
 def initial_state(pipeline_state: Any, obs: jax.Array, metrics: dict[str, jax.Array]) -> State:
     """The brax `State` an env's `reset` returns: reward and done 0, empty `info`."""
     zero = jnp.zeros(())

@@ -72,7 +72,7 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
-from envs._common import reach_term
+from envs._common import goal_reward, reach_term
 from envs._mjx import ACTION_LIMIT, MjxEnv
 
 ASSET_PATH = os.path.join(os.path.dirname(__file__), "assets", "arm_reach.xml")
@@ -183,14 +183,5 @@ class ArmReach(MjxEnv):
         return jnp.concatenate([data.qpos, data.qvel, ee, goal, goal - ee])
 
     def _reward(self, data: mjx.Data, action: jax.Array):
-        cfg = self.config
         distance = jnp.linalg.norm(self._goal(data) - self._ee_pos(data))
-        reward_reach = reach_term(distance, cfg)
-        reward_ctrl = -cfg["ctrl_cost_weight"] * jnp.sum(jnp.square(action))
-        metrics = {
-            "reward_reach": reward_reach,
-            "reward_ctrl": reward_ctrl,
-            "distance": distance,
-            "success": (distance < cfg["success_threshold"]).astype(jnp.float32),
-        }
-        return reward_reach + reward_ctrl, metrics
+        return goal_reward("reach", reach_term(distance, self.config), distance, action, self.config)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from envs._common import initial_state, merge_config, next_state
+from envs._common import goal_reward, initial_state, merge_config, next_state
 
 _DIM = 2  # planar
 _POS_LIMIT = 1.0  # the arena is [-_POS_LIMIT, _POS_LIMIT]^2
@@ -103,14 +103,5 @@ class PointMass(Env):
         return jnp.concatenate([ps["pos"], ps["vel"], ps["goal"]])
 
     def _reward(self, ps, action):
-        cfg = self.config
         distance = jnp.linalg.norm(ps["goal"] - ps["pos"])
-        reward_dist = -cfg["dist_weight"] * distance
-        reward_ctrl = -cfg["ctrl_cost_weight"] * jnp.sum(jnp.square(action))
-        metrics = {
-            "reward_dist": reward_dist,
-            "reward_ctrl": reward_ctrl,
-            "distance": distance,
-            "success": (distance < cfg["success_threshold"]).astype(jnp.float32),
-        }
-        return reward_dist + reward_ctrl, metrics
+        return goal_reward("dist", -self.config["dist_weight"] * distance, distance, action, self.config)

@@ -4,7 +4,7 @@
 Scene `envs/assets/arm_button.xml`; robot, action space, dt (0.04 s) and
 observation layout in `envs/arm_manip.py`.  Object = the cap's top centre
 (site "button_top") and the button body's orientation; goal = where the cap
-top is when fully pressed (BUTTON_TRAVEL lower).
+top is when fully pressed (lower by the cap's travel, the joint range).
 
 Randomisation per episode: housing centre x ~ U[-0.1, 0.1], y ~ U[0.05, 0.15]
 (on the table); cap top 0.09 m above the table when up.
@@ -25,9 +25,8 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from envs.arm_manip import FixtureTaskEnv, base_config, ramp, reach_reward
-
-BUTTON_TRAVEL = 0.03  # m, the joint range of the cap
+from envs._common import reach_term
+from envs.arm_manip import FixtureTaskEnv, base_config, ramp, reach_config
 
 
 class ArmButtonPress(FixtureTaskEnv):
@@ -41,10 +40,8 @@ class ArmButtonPress(FixtureTaskEnv):
             # Housing centre ranges (m), x and y.
             fixture_low=(-0.1, 0.05),
             fixture_high=(0.1, 0.15),
-            # reward_reach = reach_weight * tolerance(|ee - cap top|): bound (m), margin (m).
-            reach_weight=1.0,
-            reach_bound=0.03,
-            reach_margin=0.3,
+            # reach_bound covers the ee height above the cap while the pads press it.
+            **reach_config(bound=0.03),
             # reward_press = press_weight * clip(depth / press_depth); depth (m) of the cap.
             press_weight=9.0,
             press_depth=0.025,
@@ -60,12 +57,14 @@ class ArmButtonPress(FixtureTaskEnv):
         m = self._mj_model
         # Cap top height above the fixture origin with the button up (m).
         self._top_height = float(m.body_pos[self._button_body][2] + m.site_pos[self._top_site][2])
+        # The cap's full travel (m): the button joint's range is [-travel, 0].
+        self._travel = -float(m.jnt_range[m.body_jntadr[self._button_body]][0])
 
     def _task_object(self, data):
         return data.site_xpos[self._top_site], data.xquat[self._button_body]
 
     def _task_goal(self, data):
-        offset = jnp.asarray([0.0, 0.0, self._top_height - BUTTON_TRAVEL])
+        offset = jnp.asarray([0.0, 0.0, self._top_height - self._travel])
         return data.mocap_pos[self._fixture_mocap] + offset
 
     def _task_reward(self, data):
@@ -74,8 +73,7 @@ class ArmButtonPress(FixtureTaskEnv):
         ee_to_top = jnp.linalg.norm(self.ee_pos(data) - top)
         depth = -data.qpos[self._button_qadr]
         terms = {
-            "reach": cfg["reach_weight"]
-            * reach_reward(ee_to_top, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": reach_term(ee_to_top, cfg),
             "press": cfg["press_weight"] * ramp(depth, cfg["press_depth"]),
         }
         diagnostics = {
@@ -84,4 +82,3 @@ class ArmButtonPress(FixtureTaskEnv):
             "success": depth >= cfg["success_depth"],
         }
         return terms, diagnostics
-

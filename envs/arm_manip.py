@@ -3,6 +3,11 @@
 One robot, many scenes.  The robot (`envs/assets/arm_gripper.xml`, included by
 every scene XML) is a 3-axis Cartesian (gantry) arm carrying a parallel
 two-finger gripper; each task adds its objects and its explicit contact pairs.
+`ArmManipEnv` builds on `envs._mjx.MjxEnv` (the step); `FixtureTaskEnv` places
+a task's fixture; drawer and door share `envs.arm_handle.HandleFixtureEnv`.
+Dimensions (workspace, finger targets, table height, object sizes, joint
+ranges and axes) are read from the compiled model, not repeated in Python;
+the numbers quoted in these docstrings are the XML's.
 
 Action space (Meta-World style), a in [-1, 1]^4, clipped inside `step`:
 
@@ -46,7 +51,8 @@ Rewards: each task's `default_config()` names every weighted term; the
 reward is their sum (dense, in [0, 10] per step), and every term is logged in
 `State.metrics` under `reward_<term>` together with task diagnostics and
 `success` (float 0/1, threshold in the task's docstring and config).  Shaping
-uses `envs._common.tolerance` as Meta-World does.
+uses `envs._common.tolerance` as Meta-World does; every task's reach term is
+`envs._common.reach_term`, its grasp term `ArmManipEnv.grasped`.
 
 Contacts: only the explicit <pair>s of each scene (pads vs the object or
 handle, cube vs table); the hand, finger links and fixture bodies are
@@ -64,24 +70,20 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
-from envs._common import merge_config, tolerance
+from envs._common import tolerance
+from envs._mjx import ACTION_LIMIT, MjxEnv
 
 ASSET_DIR = os.path.join(os.path.dirname(__file__), "assets")
 
-_ACTION_LIMIT = 1.0  # actions are clipped to [-1, 1]
 _DIM = 3  # Cartesian dimension
 ARM_JOINTS = ("arm_x", "arm_y", "arm_z")
 FINGER_JOINTS = ("finger_left", "finger_right")
 ROBOT_JOINTS = ARM_JOINTS + FINGER_JOINTS
 EE_SITE = "ee"
-# Finger servo targets (m): gripper command -1 -> open, +1 -> closed (past contact).
-FINGER_OPEN = 0.04
-FINGER_CLOSED = -0.01
-# Pad gap with the gripper fully open (m): both fingers at FINGER_OPEN.
-MAX_OPENING = 2 * FINGER_OPEN
+TABLE_GEOM = "table"
 
 # Observation layout (see the module docstring).
 OBS_QPOS = slice(0, 5)
@@ -111,6 +113,27 @@ def base_config() -> dict[str, Any]:
     )
 
 
+def reach_config(bound: float) -> dict[str, Any]:
+    """The reach term's settings (`envs._common.reach_term`), as every task of the suite pays it."""
+    return dict(
+        # reward_reach = reach_weight * tolerance(|ee - object|): bound (m), margin (m).
+        reach_weight=1.0,
+        reach_bound=bound,
+        reach_margin=0.3,
+    )
+
+
+def grasp_config(bound: float) -> dict[str, Any]:
+    """The grasp term's settings (`ArmManipEnv.grasped`)."""
+    return dict(
+        # reward_grasp = grasp_weight * grasped; grasped needs |ee - object| within
+        # grasp_bound (m; gaussian fall-off over grasp_margin, m) and closed pads.
+        grasp_weight=1.0,
+        grasp_bound=bound,
+        grasp_margin=0.02,
+    )
+
+
 def uniform(key: jax.Array, low, high) -> jax.Array:
     """Uniform sample in the box [low, high] (float32, shape of `low`)."""
     low = jnp.asarray(low, jnp.float32)
@@ -118,28 +141,12 @@ def uniform(key: jax.Array, low, high) -> jax.Array:
     return jax.random.uniform(key, low.shape, minval=low, maxval=high)
 
 
-def reach_reward(distance: jax.Array, bound: float, margin: float) -> jax.Array:
-    """Meta-World reach shaping in [0, 1]: 1 within `bound`, long tail beyond."""
-    return tolerance(distance, bounds=(0.0, bound), margin=margin, sigmoid="long_tail")
-
-
-def grasp_reward(ee_to_object: jax.Array, opening: jax.Array, object_width: float,
-                 bound: float, margin: float) -> jax.Array:
-    """Soft 'holding it' indicator in [0, 1]: the ee is at the object (within
-    `bound`, gaussian fall-off over `margin`) AND the pads have closed to the
-    object's width (linear from fully open, 0, to `object_width`, 1).  With
-    contacts on, pads closed around the object's centre can only mean a grasp."""
-    near = tolerance(ee_to_object, bounds=(0.0, bound), margin=margin, sigmoid="gaussian")
-    closed = jnp.clip((MAX_OPENING - opening) / (MAX_OPENING - object_width), 0.0, 1.0)
-    return near * closed
-
-
 def ramp(x: jax.Array, full: float) -> jax.Array:
     """Linear progress in [0, 1]: 0 at x <= 0, 1 at x >= full (no free reward at 0)."""
     return jnp.clip(x / full, 0.0, 1.0)
 
 
-class ArmManipEnv(Env):
+class ArmManipEnv(MjxEnv):
     """Base class: the gripper arm, action mapping, reset and obs; tasks
     override `XML`, `NAME`, `default_config` and the `_task_*` hooks."""
 
@@ -151,12 +158,8 @@ class ArmManipEnv(Env):
         return base_config()
 
     def __init__(self, **overrides: Any):
-        self.config = cfg = merge_config(self.default_config(), overrides, self.NAME)
-        if int(cfg["n_substeps"]) < 1:
-            raise ValueError(f"n_substeps must be >= 1, got {cfg['n_substeps']}")
-        self._mj_model = m = mujoco.MjModel.from_xml_path(os.path.join(ASSET_DIR, self.XML))
-        self._mjx_model = mjx.put_model(m, impl=cfg["mjx_impl"])
-
+        super().__init__(os.path.join(ASSET_DIR, self.XML), overrides)
+        cfg, m = self.config, self._mj_model
         self._ee_site = self._id(mujoco.mjtObj.mjOBJ_SITE, EE_SITE)
         robot_jnt = [self._id(mujoco.mjtObj.mjOBJ_JOINT, j) for j in ROBOT_JOINTS]
         self._robot_qadr = np.asarray(m.jnt_qposadr[robot_jnt])
@@ -167,6 +170,15 @@ class ArmManipEnv(Env):
             raise ValueError(f"{self.XML}: actuators must be {ROBOT_JOINTS} in order")
         ws = np.asarray(m.actuator_ctrlrange[:3], np.float32)
         self._ws_low, self._ws_high = jnp.asarray(ws[:, 0]), jnp.asarray(ws[:, 1])
+        # Finger servo targets (m) from the finger actuators' ctrlrange: gripper command
+        # -1 -> open (upper end), +1 -> closed (lower end, past contact, so a grasp squeezes).
+        self._finger_closed, self._finger_open = (float(v) for v in m.actuator_ctrlrange[act[3]])
+        if tuple(m.actuator_ctrlrange[act[4]]) != (self._finger_closed, self._finger_open):
+            raise ValueError(f"{self.XML}: the two finger actuators need the same ctrlrange")
+        # Pad gap with the gripper fully open (m): both fingers at finger_open.
+        self._max_opening = 2 * self._finger_open
+        # Height of the table top (m), on which objects rest and fixtures stand.
+        self._table_z = float(m.geom_pos[self._id(mujoco.mjtObj.mjOBJ_GEOM, TABLE_GEOM)][2])
         # Mocap bodies with child bodies (the fixtures of button / drawer / door).
         # MJX's kinematics poses the mocap body itself from mocap_pos but its
         # children from the model's body_pos, unlike MuJoCo, so `_model` copies
@@ -179,12 +191,6 @@ class ArmManipEnv(Env):
         if self._init_ee.shape != (_DIM,):
             raise ValueError("init_ee must have 3 entries.")
         self._task_setup()
-
-    def _id(self, obj: mujoco.mjtObj, name: str) -> int:
-        i = mujoco.mj_name2id(self._mj_model, obj, name)
-        if i < 0:
-            raise ValueError(f"{self.XML} lacks {obj.name} {name!r}")
-        return int(i)
 
     def _qadr(self, joint: str) -> int:
         return int(self._mj_model.jnt_qposadr[self._id(mujoco.mjtObj.mjOBJ_JOINT, joint)])
@@ -219,7 +225,7 @@ class ArmManipEnv(Env):
         """(weighted reward terms, diagnostics including 'success')."""
         raise NotImplementedError
 
-    # -- brax Env interface -------------------------------------------------------
+    # -- brax Env interface (`step` is MjxEnv's) ------------------------------------
 
     @property
     def observation_size(self) -> int:
@@ -229,35 +235,20 @@ class ArmManipEnv(Env):
     def action_size(self) -> int:
         return len(ARM_JOINTS) + 1
 
-    @property
-    def backend(self) -> str:
-        return "mjx"
-
-    @property
-    def mj_model(self) -> mujoco.MjModel:
-        """The CPU MuJoCo model (rendering, scripted controllers)."""
-        return self._mj_model
-
-    @property
-    def mjx_model(self) -> mjx.Model:
-        return self._mjx_model
-
-    @property
-    def dt(self) -> float:
-        """Seconds per env step."""
-        return float(self._mj_model.opt.timestep) * int(self.config["n_substeps"])
-
     def action_to_ctrl(self, data: mjx.Data, action: jax.Array) -> jax.Array:
         """Servo targets (nu,) for `action` (clipped) from the current state."""
-        action = jnp.clip(action, -_ACTION_LIMIT, _ACTION_LIMIT)
+        action = jnp.clip(action, -ACTION_LIMIT, ACTION_LIMIT)
         ee = data.qpos[self._arm_qadr]
         target = jnp.clip(ee + self.config["max_delta"] * action[:3], self._ws_low, self._ws_high)
         close = 0.5 * (action[3] + 1.0)  # 0 = open, 1 = closed
-        finger = FINGER_OPEN + close * (FINGER_CLOSED - FINGER_OPEN)
+        finger = self._finger_open + close * (self._finger_closed - self._finger_open)
         return jnp.concatenate([target, jnp.stack([finger, finger])])
 
+    _ctrl = action_to_ctrl
+
     def _model(self, data: mjx.Data) -> mjx.Model:
-        """The MJX model with every fixture body placed at its mocap pose."""
+        """The MJX model with every fixture body placed at its mocap pose (mocap poses are
+        constant within an episode)."""
         model = self._mjx_model
         if self._fixture_bodies.size == 0:
             return model
@@ -271,38 +262,16 @@ class ArmManipEnv(Env):
         noise = cfg["init_ee_noise"]
         ee = self._init_ee + jax.random.uniform(key_ee, (_DIM,), minval=-noise, maxval=noise)
         ee = jnp.clip(ee, self._ws_low, self._ws_high)
-        data = mjx.make_data(self._mjx_model, impl=cfg["mjx_impl"])
+        data = self._make_data()
         qpos = jnp.asarray(self._mj_model.qpos0, jnp.float32)
         qpos = qpos.at[self._arm_qadr].set(ee)
-        qpos = qpos.at[self._robot_qadr[3:]].set(FINGER_OPEN)
-        data = data.replace(qpos=qpos, ctrl=jnp.concatenate([ee, jnp.full((2,), FINGER_OPEN)]))
+        qpos = qpos.at[self._robot_qadr[3:]].set(self._finger_open)
+        data = data.replace(qpos=qpos, ctrl=jnp.concatenate([ee, jnp.full((2,), self._finger_open)]))
         data = self._task_reset(data, key_task)
         # Kinematics (poses for obs and reward) suffice: mjx.step recomputes
         # everything else from qpos / qvel / ctrl / mocap, and a full
         # mjx.forward here would double what XLA compiles for a rollout.
-        data = mjx.kinematics(self._model(data), data)
-        reward, metrics = self._reward(data)
-        zero = jnp.zeros(())
-        return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero,
-                     metrics=metrics, info={})
-
-    def step(self, state: State, action: jax.Array) -> State:
-        data = state.pipeline_state
-        data = data.replace(ctrl=self.action_to_ctrl(data, action))
-
-        model = self._model(data)  # mocap poses are constant within an episode
-
-        def substep(d, _):
-            return mjx.step(model, d), None
-
-        data, _ = jax.lax.scan(substep, data, None, length=int(self.config["n_substeps"]))
-        # mjx.step computes positions before integrating: refresh kinematics so
-        # site / body poses match the final qpos used by obs and reward.
-        data = mjx.kinematics(model, data)
-        reward, metrics = self._reward(data)
-        metrics = {**state.metrics, **metrics}
-        return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward,
-                             metrics=metrics)
+        return self._initial_state(mjx.kinematics(self._model(data), data))
 
     # -- shared helpers -------------------------------------------------------------
 
@@ -312,6 +281,18 @@ class ArmManipEnv(Env):
     def opening(self, data: mjx.Data) -> jax.Array:
         """Pad gap (m)."""
         return jnp.sum(data.qpos[self._robot_qadr[3:]])
+
+    def grasped(self, data: mjx.Data, ee_to_object: jax.Array, object_width: float) -> jax.Array:
+        """Soft 'holding it' indicator in [0, 1]: the ee is at the object (within
+        `grasp_bound`, gaussian fall-off over `grasp_margin`) AND the pads have closed to the
+        object's width (linear from fully open, 0, to `object_width`, 1).  With contacts on,
+        pads closed around the object's centre can only mean a grasp."""
+        cfg = self.config
+        near = tolerance(ee_to_object, bounds=(0.0, cfg["grasp_bound"]), margin=cfg["grasp_margin"],
+                         sigmoid="gaussian")
+        closed = jnp.clip((self._max_opening - self.opening(data)) / (self._max_opening - object_width),
+                          0.0, 1.0)
+        return near * closed
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         obj_pos, obj_quat = self._task_object(data)
@@ -325,16 +306,14 @@ class ArmManipEnv(Env):
             self._task_goal(data),
         ])
 
-    def _reward(self, data: mjx.Data) -> tuple[jax.Array, dict[str, jax.Array]]:
+    def _reward(self, data: mjx.Data, action: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """The sum of the task's terms; no term depends on `action`."""
         terms, diagnostics = self._task_reward(data)
         reward = sum(terms.values())
         metrics = {f"reward_{k}": v for k, v in terms.items()}
         metrics.update(diagnostics)
         metrics["success"] = metrics["success"].astype(jnp.float32)
         return reward, metrics
-
-
-FIXTURE_Z = 0.0  # m: fixtures stand on the table
 
 
 class FixtureTaskEnv(ArmManipEnv):
@@ -348,5 +327,5 @@ class FixtureTaskEnv(ArmManipEnv):
     def _task_reset(self, data: mjx.Data, key: jax.Array) -> mjx.Data:
         cfg = self.config
         xy = uniform(key, cfg["fixture_low"], cfg["fixture_high"])
-        pos = jnp.concatenate([xy, jnp.full((1,), FIXTURE_Z)])
+        pos = jnp.concatenate([xy, jnp.full((1,), self._table_z)])
         return data.replace(mocap_pos=data.mocap_pos.at[self._fixture_mocap].set(pos))

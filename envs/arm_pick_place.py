@@ -28,8 +28,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs.arm_manip import base_config, grasp_reward, ramp, reach_reward, uniform
-from envs.arm_push import CUBE_HALF, ArmPush
+from envs._common import closeness, reach_term
+from envs.arm_manip import grasp_config, ramp, reach_config, uniform
+from envs.arm_push import ArmPush, cube_config
 
 
 class ArmPickPlace(ArmPush):
@@ -38,22 +39,12 @@ class ArmPickPlace(ArmPush):
     @staticmethod
     def default_config() -> dict[str, Any]:
         return dict(
-            base_config(),
-            # Cube centre ranges (m); z is fixed at CUBE_HALF (resting).
-            object_low=(-0.1, -0.05),
-            object_high=(0.1, 0.05),
+            cube_config(),
             # Goal centre ranges (m), x, y, z.
             goal_low=(-0.1, 0.1, 0.1),
             goal_high=(0.1, 0.25, 0.25),
-            # reward_reach = reach_weight * tolerance(|ee - cube|): bound (m), margin (m).
-            reach_weight=1.0,
-            reach_bound=0.02,
-            reach_margin=0.3,
-            # reward_grasp = grasp_weight * grasped; grasped needs |ee - cube| within
-            # grasp_bound (m; gaussian fall-off over grasp_margin, m) and closed pads.
-            grasp_weight=1.0,
-            grasp_bound=0.02,
-            grasp_margin=0.02,
+            **reach_config(bound=0.02),
+            **grasp_config(bound=0.02),
             # reward_lift = lift_weight * grasped * clip(cube height above rest / lift_height).
             lift_weight=2.0,
             lift_height=0.04,
@@ -73,16 +64,13 @@ class ArmPickPlace(ArmPush):
         cube, goal = data.xpos[self._obj_body], self._task_goal(data)
         ee_to_obj = jnp.linalg.norm(self.ee_pos(data) - cube)
         obj_to_goal = jnp.linalg.norm(cube - goal)
-        height = cube[2] - CUBE_HALF
-        grasped = grasp_reward(ee_to_obj, self.opening(data), 2 * CUBE_HALF,
-                               cfg["grasp_bound"], cfg["grasp_margin"])
+        height = cube[2] - self._rest_z
+        grasped = self.grasped(data, ee_to_obj, 2 * self._cube_half)
         terms = {
-            "reach": cfg["reach_weight"]
-            * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
+            "reach": reach_term(ee_to_obj, cfg),
             "grasp": cfg["grasp_weight"] * grasped,
             "lift": cfg["lift_weight"] * grasped * ramp(height, cfg["lift_height"]),
-            "place": cfg["place_weight"] * grasped
-            * reach_reward(obj_to_goal, cfg["place_bound"], cfg["place_margin"]),
+            "place": cfg["place_weight"] * grasped * closeness(obj_to_goal, cfg, "place"),
         }
         diagnostics = {
             "ee_to_object": ee_to_obj,

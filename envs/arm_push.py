@@ -22,10 +22,22 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 
-from envs.arm_manip import ArmManipEnv, base_config, reach_reward, uniform
+from envs._common import closeness, reach_term
+from envs.arm_manip import ArmManipEnv, base_config, reach_config, uniform
 
-CUBE_HALF = 0.025  # m, half side of the cube (= its resting height)
+OBJECT = "object"  # the cube: body, free joint and geom of that name in the XML
+
+
+def cube_config() -> dict[str, Any]:
+    """Settings of arm_push and arm_pick_place: the suite's, and where the cube starts."""
+    return dict(
+        base_config(),
+        # Cube centre ranges (m); z is fixed (resting on the table).
+        object_low=(-0.1, -0.05),
+        object_high=(0.1, 0.05),
+    )
 
 
 class ArmPush(ArmManipEnv):
@@ -35,17 +47,11 @@ class ArmPush(ArmManipEnv):
     @staticmethod
     def default_config() -> dict[str, Any]:
         return dict(
-            base_config(),
-            # Cube centre ranges (m); z is fixed at CUBE_HALF.
-            object_low=(-0.1, -0.05),
-            object_high=(0.1, 0.05),
-            # Goal centre ranges (m); z = CUBE_HALF.
+            cube_config(),
+            # Goal centre ranges (m); z = the resting cube's.
             goal_low=(-0.1, 0.15),
             goal_high=(0.1, 0.25),
-            # reward_reach = reach_weight * tolerance(|ee - cube|): bound (m), margin (m).
-            reach_weight=1.0,
-            reach_bound=0.02,
-            reach_margin=0.3,
+            **reach_config(bound=0.02),
             # reward_push = push_weight * tolerance(|cube - goal|): bound (m), margin (m).
             push_weight=9.0,
             push_bound=0.02,
@@ -55,20 +61,23 @@ class ArmPush(ArmManipEnv):
         )
 
     def _task_setup(self) -> None:
-        self._obj_qadr = self._qadr("object")
+        self._obj_qadr = self._qadr(OBJECT)
         self._goal_mocap = self._mocap_id("goal")
-        self._obj_body = self._body_id("object")
+        self._obj_body = self._body_id(OBJECT)
+        # Half side of the cube (m, from its geom) and its centre's height resting on the table.
+        self._cube_half = float(self._mj_model.geom_size[self._id(mujoco.mjtObj.mjOBJ_GEOM, OBJECT)][2])
+        self._rest_z = self._table_z + self._cube_half
 
     def _sample_goal(self, key: jax.Array) -> jax.Array:
         cfg = self.config
         xy = uniform(key, cfg["goal_low"], cfg["goal_high"])
-        return jnp.concatenate([xy, jnp.full((1,), CUBE_HALF)])
+        return jnp.concatenate([xy, jnp.full((1,), self._rest_z)])
 
     def _task_reset(self, data, key):
         cfg = self.config
         key_obj, key_goal = jax.random.split(key)
         xy = uniform(key_obj, cfg["object_low"], cfg["object_high"])
-        pos = jnp.concatenate([xy, jnp.full((1,), CUBE_HALF)])
+        pos = jnp.concatenate([xy, jnp.full((1,), self._rest_z)])
         qpos = data.qpos.at[self._obj_qadr:self._obj_qadr + 3].set(pos)
         mocap = data.mocap_pos.at[self._goal_mocap].set(self._sample_goal(key_goal))
         return data.replace(qpos=qpos, mocap_pos=mocap)
@@ -86,9 +95,8 @@ class ArmPush(ArmManipEnv):
         obj_to_goal = jnp.linalg.norm(cube - goal)
         obj_to_goal_xy = jnp.linalg.norm((cube - goal)[:2])
         terms = {
-            "reach": cfg["reach_weight"]
-            * reach_reward(ee_to_obj, cfg["reach_bound"], cfg["reach_margin"]),
-            "push": cfg["push_weight"] * reach_reward(obj_to_goal, cfg["push_bound"], cfg["push_margin"]),
+            "reach": reach_term(ee_to_obj, cfg),
+            "push": cfg["push_weight"] * closeness(obj_to_goal, cfg, "push"),
         }
         diagnostics = {
             "ee_to_object": ee_to_obj,

@@ -117,6 +117,31 @@ def tiny():
     return Tiny()
 
 
+class TinyPebble:
+    """The tiny PEBBLE program and its jitted train, built once per session."""
+
+    def __init__(self):
+        self.config = tiny_pebble_config()
+        self.program = pbrl_jax.make_train(self.config)
+        self.hparams = hparams_from_config(self.config)
+        self.trace_count = 0
+
+        def counted(key, hp):
+            self.trace_count += 1
+            return self.program.train(key, hp)
+
+        self.train = jax.jit(counted)
+
+    @functools.cached_property
+    def run(self):
+        return self.train(jax.random.PRNGKey(0), self.hparams)
+
+
+@pytest.fixture(scope="session")
+def tiny_pebble():
+    return TinyPebble()
+
+
 class ChunkTraces:
     """Counts traces of PrefPPO's ``chunk`` (one per compile of a chunk program) while the
     ``pytest.MonkeyPatch`` ``mp`` is active: 0 proves the compiled programs were reused."""

@@ -2,7 +2,6 @@
 numpy, rewards computed at sample time from the current model, exact label accounting, bad
 configs, and a tiny run on point_mass that must learn."""
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -18,30 +17,6 @@ from pbrl_jax.config import ConfigError, apply_overrides, hparams_from_config
 from pbrl_jax.reward_model import step_features
 
 
-class TinyPebble:
-    def __init__(self):
-        self.config = tiny_pebble_config()
-        self.program = pbrl_jax.make_train(self.config)
-        self.hparams = hparams_from_config(self.config)
-        self.trace_count = 0
-
-        def counted(key, hp):
-            self.trace_count += 1
-            return self.program.train(key, hp)
-
-        self.train = jax.jit(counted)
-
-    @functools.cached_property
-    def run(self):
-        return self.train(jax.random.PRNGKey(0), self.hparams)
-
-
-@pytest.fixture(scope="module")
-def tiny_pebble():
-    return TinyPebble()
-
-
-# --- SAC -------------------------------------------------------------------------------------
 def test_tanh_gaussian_log_prob_matches_change_of_variables():
     sac = SAC(3, 2, hidden=(8,))
     hp = SACHParams()

@@ -39,8 +39,27 @@ def pseudo_labels(logits: jax.Array, threshold: jax.Array) -> tuple[jax.Array, j
     return (p > 0.5).astype(jnp.float32), jnp.maximum(p, 1.0 - p) > threshold
 
 
+def unlabelled_loss(rm, state, params, x: jax.Array, valid: jax.Array, core: int, horizon: int,
+                    threshold: jax.Array, steps: jax.Array | None = None) -> jax.Array:
+    """SURF's loss per member on unlabelled pairs ``x [E, U, 2, S, d]`` (raw features), ``valid
+    [E, U]``: pseudo-labels from the member's own (gradient-free) returns on the core steps
+    ``[core, core + H)``; Bradley–Terry cross-entropy of the returns weighted by ``steps [E, U, 2,
+    S]`` (a crop; None: the core steps) on the confident pairs; mean over the valid pairs. ``[E]``."""
+    xn = rm.normalize(state, x)
+    core_x = jax.lax.slice_in_dim(xn, core, core + horizon, axis=3)
+    returns = rm.member_returns(jax.lax.stop_gradient(params), core_x)  # [E, U, 2]
+    label, confident = pseudo_labels(returns[..., 1] - returns[..., 0], threshold)
+    aug = rm.member_returns(params, core_x) if steps is None else rm.member_returns(params, xn, steps)
+    ce = bradley_terry_loss(aug[..., 1] - aug[..., 0], label)
+    valid = valid.astype(jnp.float32)
+    return (ce * confident * valid).sum(-1) / jnp.maximum(valid.sum(-1), 1.0)
+
+
 @register_fit_hook("surf", enabled_by="surf")
 class SURF(RewardFitHook):
+    """Adds ``weight`` × Σ_members ``unlabelled_loss`` on ``ratio`` × B pairs of distinct recent
+    segments per member, drawn afresh at every step."""
+
     def __init__(self, config):
         super().__init__(config)
         self.ratio = config.surf.ratio
@@ -56,19 +75,12 @@ class SURF(RewardFitHook):
         u = self.ratio * b
         key_pairs, key_crop = jax.random.split(key)
         idx = queries.sample_candidates(key_pairs, ctx.segs.count, e * u).reshape(e, u, 2)
-        valid = ctx.segs.valid[idx].all(-1).astype(jnp.float32)  # [E, U]
-        x = ctx.rm.normalize(ctx.state, ctx.segs.x[idx])  # [E, U, 2, S, d]
-        core = jax.lax.slice_in_dim(x, ctx.core, ctx.core + ctx.horizon, axis=3)
-        returns = ctx.rm.member_returns(jax.lax.stop_gradient(params), core)  # [E, U, 2]
-        label, confident = pseudo_labels(returns[..., 1] - returns[..., 0], shp.threshold)
-        if self.crop_range is None:
-            aug = ctx.rm.member_returns(params, core)
-        else:
+        x = ctx.segs.x[idx]  # [E, U, 2, S, d]
+        steps = None
+        if self.crop_range is not None:
             steps = crop_mask(key_crop, (e, u), x.shape[3], ctx.horizon, self.crop_range)
-            aug = ctx.rm.member_returns(params, x, steps)
-        ce = bradley_terry_loss(aug[..., 1] - aug[..., 0], label)
-        used = confident * valid
-        per_member = (ce * used).sum(-1) / jnp.maximum(valid.sum(-1), 1.0)
+        per_member = unlabelled_loss(ctx.rm, ctx.state, params, x, ctx.segs.valid[idx].all(-1), ctx.core,
+                                     ctx.horizon, shp.threshold, steps)
         return shp.weight * per_member.sum(), {}
 
 

@@ -1,0 +1,317 @@
+"""SURF, RIME, RUNE, QPA and the temporal crop (``pbrl_jax.methods``): each mechanism against a
+hand-computed or plain-numpy reference, the methods off = today's learner bit for bit, and a
+sweep over a method's traced coefficient = one compile."""
+
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pytest
+from conftest import tiny_config, tiny_pebble_config
+
+import pbrl_jax
+from pbrl_jax import teachers
+from pbrl_jax.buffers import ReplayBuffer
+from pbrl_jax.config import ConfigError, hparams_from_config, traced_fields
+from pbrl_jax.feedback import Feedback, FeedbackState, Segments, fit_hook_names
+from pbrl_jax.methods import crop, qpa, rime, rune, surf
+from pbrl_jax.reward_model import RewardModel
+
+GOLDEN = os.path.join(os.path.dirname(__file__), "data", "golden_tiny_runs.json")
+
+
+# --- temporal crop ------------------------------------------------------------------------------
+def test_crops_are_one_window_per_segment_of_a_shared_length_inside_the_stored_segment():
+    h, r, stored = 10, 3, 16  # window 3 on each side
+    m = np.asarray(crop.crop_mask(jax.random.PRNGKey(0), (500,), stored, h, r))  # [500, 2, S]
+    assert m.shape == (500, 2, stored) and set(np.unique(m)) <= {0.0, 1.0}
+    lengths = m.sum(-1)
+    np.testing.assert_array_equal(lengths[:, 0], lengths[:, 1])  # one length per pair
+    assert lengths.min() == h - r and lengths.max() == h + r  # every length of the range occurs
+    for row in m.reshape(-1, stored):  # one contiguous run of ones inside [0, S)
+        on = np.flatnonzero(row)
+        assert on[-1] - on[0] + 1 == len(on) and on[0] >= 0 and on[-1] < stored
+    starts = np.argmax(m > 0, axis=-1)
+    assert (starts[:, 0] != starts[:, 1]).any()  # the two segments move independently
+
+
+# --- SURF ---------------------------------------------------------------------------------------
+def test_pseudo_labels_are_exactly_the_pairs_above_the_threshold():
+    logits = jnp.array([-5.0, -0.1, 0.0, 0.3, 2.0, 4.6, 4.5])
+    label, confident = surf.pseudo_labels(logits, 0.99)
+    p = 1 / (1 + np.exp(-np.asarray(logits, np.float64)))
+    np.testing.assert_array_equal(np.asarray(confident), np.maximum(p, 1 - p) > 0.99)
+    np.testing.assert_array_equal(np.asarray(label), (p > 0.5).astype(np.float32))
+    assert list(np.asarray(confident)) == [True, False, False, False, False, True, False]
+
+
+def test_surf_loss_matches_a_numpy_reference():
+    """Per member: pseudo-labels from its own core-step returns, cross-entropy of its cropped
+    returns on the confident pairs, mean over the valid pairs."""
+    e, u, h, w, d = 2, 6, 4, 1, 3
+    s = h + 2 * w
+    rm = RewardModel(d, ensemble_size=e, hidden=(8,), batch_size=4)
+    state = rm.init(jax.random.PRNGKey(0), jnp.float32(1e-3))
+    x = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (e, u, 2, s, d))
+    valid = jnp.array([[True] * 5 + [False], [True] * 6])
+    steps = crop.crop_mask(jax.random.PRNGKey(2), (e, u), s, h, 1)
+    got = np.asarray(surf.unlabelled_loss(rm, state, state.params, x, valid, w, h, 0.6, steps))
+    r = np.asarray(rm.apply(state, x.reshape(-1, d)), np.float64)  # [E, E·U·2·S]: every member on all
+    r = r.reshape(e, e, u, 2, s)[np.arange(e), np.arange(e)]  # member i on its own pairs [E, U, 2, S]
+    core = r[..., w:w + h].sum(-1)
+    p = 1 / (1 + np.exp(-(core[..., 1] - core[..., 0])))
+    conf, lab = np.maximum(p, 1 - p) > 0.6, (p > 0.5).astype(np.float64)
+    aug = (r * np.asarray(steps)).sum(-1)
+    q = 1 / (1 + np.exp(-(aug[..., 1] - aug[..., 0])))
+    ce = -(lab * np.log(q) + (1 - lab) * np.log(1 - q))
+    want = (ce * conf * np.asarray(valid)).sum(-1) / np.asarray(valid).sum(-1)
+    assert conf.any() and not conf.all()  # the threshold separates the drawn pairs
+    np.testing.assert_allclose(got, want, rtol=2e-5)
+
+
+# --- RIME ---------------------------------------------------------------------------------------
+def _rime_hp(**kw):
+    f = {"alpha": 0.5, "beta_init": 3.0, "beta_min": 1.0, "decay_passes": 30.0, "tau": 0.001, **kw}
+    return rime.RIMEHParams(**{k: jnp.float32(v) for k, v in f.items()})
+
+
+def test_rime_keeps_and_flips_exactly_the_pairs_its_thresholds_select():
+    st = rime.RIMEState.create().replace(max=jnp.float32(0.5), var=jnp.float32(0.2), passes=jnp.float32(15.0))
+    # β_15 = 3 − 2·15/30 = 2; lower threshold = −ln 0.5 + 0.5·0.5 + min(2·0.2, 3) = 1.3431…
+    threshold = -math.log(0.5 + 1e-8) + 0.25 + 0.4
+    losses = jnp.array([0.1, 1.34, 1.35, 7.0, 6.8, 0.2, 9.0])
+    labelled = jnp.array([True, True, True, True, True, False, False])
+    trusted, flipped, thr = rime.select(losses, labelled, st, _rime_hp())
+    assert float(thr) == pytest.approx(threshold, rel=1e-6)
+    assert list(np.asarray(trusted)) == [True, True, False, False, False, False, False]
+    assert list(np.asarray(flipped)) == [False, False, False, True, False, False, False]  # > −ln τ = 6.908
+    # the variance term is capped at 3, and β does not fall below beta_min
+    st2 = st.replace(var=jnp.float32(100.0), passes=jnp.float32(1000.0))
+    _, _, thr2 = rime.select(losses, labelled, st2, _rime_hp())
+    assert float(thr2) == pytest.approx(-math.log(0.5 + 1e-8) + 0.25 + 3.0, rel=1e-6)
+
+
+def test_rime_statistics_follow_the_reference_running_update():
+    """RIME's RunningMeanStd(mode='fixed', lr=0.1) on the trusted losses, in plain Python."""
+    mean, var, mx, count = 0.0, 1.0, 0.0, 0
+    st = rime.RIMEState.create()
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        values = rng.uniform(0, 2, 9)
+        mask = rng.uniform(size=9) < 0.7
+        st = rime.update_stats(st, jnp.asarray(values, jnp.float32), jnp.asarray(mask), 0.1)
+        v = values[mask]
+        bm, bv, n = v.mean(), v.var(), len(v)
+        delta, total = bm - mean, count + n
+        var = (var * count + bv * n + delta**2 * count * n / total) / total
+        mean, mx, count = mean + 0.1 * delta, mx + 0.1 * (v.max() - mx), total
+    np.testing.assert_allclose([st.mean, st.var, st.max, st.count], [mean, var, mx, count], rtol=1e-5)
+    same = rime.update_stats(st, jnp.ones(9), jnp.zeros(9, bool), 0.1)  # an empty mask changes nothing
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(np.array_equal(a, b, equal_nan=True)), same, st))
+
+
+def test_rime_prepare_drops_and_flips_pairs_of_a_noisy_buffer():
+    """A buffer whose labels are the model's own choices but for its two most confident pairs,
+    flipped: the prepared pass trains on 1 − y for exactly those two and keeps the pairs whose loss
+    is under the lower threshold (τ is set between the two groups' losses)."""
+    from pbrl_jax.buffers import PreferenceBuffer
+    from pbrl_jax.feedback import FitContext
+
+    d, h, p = 2, 6, 8
+    rm = RewardModel(d, ensemble_size=2, hidden=(4,), batch_size=4)
+    state = rm.init(jax.random.PRNGKey(0), jnp.float32(1e-3))
+    pairs = 20.0 * jax.random.normal(jax.random.PRNGKey(1), (p, 2, h, d))
+    logits = np.asarray(rm.pair_logits(state, pairs))
+    noisy = (logits.mean(0) > 0).astype(np.float32)
+    wrong = np.argsort(-np.abs(logits.mean(0)))[:2]
+    noisy[wrong] = 1 - noisy[wrong]
+    losses = np.asarray(rime.pair_losses(jnp.asarray(logits), jnp.asarray(noisy)))
+    right = np.setdiff1d(np.arange(p), wrong)
+    assert losses[wrong].min() > losses[right].max()  # the construction separates the two groups
+    tau = math.exp(-(losses[wrong].min() + losses[right].max()) / 2)
+    prefs = PreferenceBuffer(pairs=pairs, label=jnp.asarray(noisy), mask=jnp.ones(p, bool), size=jnp.int32(p))
+    ctx = FitContext(rm=rm, state=state, segs=None, prefs=prefs, core=0, horizon=h)
+    hook = rime.RIME(ml_collections.ConfigDict({"rime": {"stats_rate": 0.1}}))
+    hp = type("HP", (), {"extra": {"rime": _rime_hp(tau=tau)}})()
+    st = hook.init_state().replace(max=jnp.float32(1.0), var=jnp.float32(0.1))
+    lower = -math.log(1.0 + 1e-8) + 0.5 * 1.0 + min(3.0 * 0.1, 3.0)  # β_0 = 3
+    labels, weights, st = hook.prepare(None, hp, ctx, prefs.label, jnp.ones(p), st)
+    trusted, flipped = losses < lower, losses > -math.log(tau)
+    assert list(np.flatnonzero(flipped)) == sorted(wrong)
+    np.testing.assert_array_equal(np.asarray(weights), (trusted | flipped).astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(labels), np.where(flipped, 1 - noisy, noisy))
+    assert float(st.passes) == 1.0 and float(st.flipped) == pytest.approx(2 / p)
+    assert float(st.trusted) == pytest.approx(trusted.mean())
+
+
+# --- RUNE ---------------------------------------------------------------------------------------
+def test_rune_weight_decays_as_beta0_times_one_minus_rho_to_the_t():
+    hp = rune.RUNEHParams(beta0=jnp.float32(0.05), rho=jnp.float32(1e-3))
+    for t in (0, 1, 10, 2000):
+        base = float(np.float32(1.0) - np.float32(1e-3))  # ρ is a float32 leaf
+        assert float(rune.weight(hp, jnp.int32(t))) == pytest.approx(float(np.float32(0.05)) * base**t, rel=1e-5)
+
+
+def test_pebble_batches_under_rune_get_the_ensemble_std_times_the_decayed_weight():
+    c = tiny_pebble_config()
+    c.rune.enabled, c.rune.beta0, c.rune.rho = True, 0.5, 1e-4
+    program = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    ts = program.init(jax.random.PRNGKey(0), hp)
+    shapes = [(program.obs_dim,), (program.act_dim,), (program.obs_dim,), ()]
+    obs, act, nxt, gt = (jax.random.normal(jax.random.PRNGKey(i), (8, c.num_envs) + shape)
+                         for i, shape in enumerate(shapes))
+    no = jnp.zeros((8, c.num_envs), bool)
+    buf = ts.buffer.add(obs, act, nxt, gt, no, no)
+    ts = ts.replace(buffer=buf, env_steps=jnp.int32(3000))
+    it = jnp.int32(program.pretrain_end + 1)  # training on the learned reward
+    batch, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(5), it, ts.entropy_stats)
+    mean, std = program.rm.predict(ts.reward, jnp.concatenate([batch.obs, batch.action], -1))
+    beta = 0.5 * float(np.float32(1.0) - np.float32(1e-4)) ** 3000  # ρ is a float32 leaf
+    np.testing.assert_allclose(batch.reward, mean + beta * std, rtol=1e-5, atol=1e-7)
+    assert float(jnp.abs(std).max()) > 0
+
+
+# --- QPA ----------------------------------------------------------------------------------------
+def _tagged_buffer(rows=40, envs=3, written=37):
+    """A replay buffer whose obs[..., 0] is the write index of the row (0 = oldest)."""
+    buf = ReplayBuffer.create(rows, envs, 2, 1)
+    t = jnp.arange(written, dtype=jnp.float32)
+    obs = jnp.broadcast_to(t[:, None, None], (written, envs, 2))
+    z = jnp.zeros((written, envs))
+    for lo in range(0, written, 10):  # several writes (≤ capacity each)
+        hi = min(lo + 10, written)
+        buf = buf.add(obs[lo:hi], jnp.zeros((hi - lo, envs, 1)), obs[lo:hi], z[lo:hi], z[lo:hi].astype(bool),
+                      z[lo:hi].astype(bool))
+    return buf, written
+
+
+def test_qpa_hybrid_rows_come_from_the_newest_window():
+    buf, written = _tagged_buffer()
+    row, env = buf.sample_recent_index(jax.random.PRNGKey(0), 400, 7)
+    tags = np.asarray(buf.obs[row, env, 0])
+    assert tags.min() == written - 7 and tags.max() == written - 1  # exactly the 7 newest, all of them
+
+
+def test_pebble_qpa_queries_and_hybrid_batches_use_the_window():
+    c = tiny_pebble_config()
+    c.qpa.enabled, c.qpa.window, c.qpa.hybrid_fraction = True, 30, 0.25
+    program = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    ts = program.init(jax.random.PRNGKey(0), hp)
+    n, envs = 120, c.num_envs
+    tag = jnp.broadcast_to(jnp.arange(n, dtype=jnp.float32)[:, None, None], (n, envs, program.obs_dim))
+    buf = ts.buffer
+    for lo in range(0, n, 40):
+        z = jnp.zeros((40, envs))
+        buf = buf.add(tag[lo:lo + 40], jnp.zeros((40, envs, program.act_dim)), tag[lo:lo + 40], z,
+                      z.astype(bool), z.astype(bool))
+    ts = ts.replace(buffer=buf)
+    segs = program.recent_segments(ts, jax.random.PRNGKey(1))
+    seg_tags = np.asarray(segs.x[..., 0])[np.asarray(segs.valid)]
+    assert seg_tags.min() >= n - 30  # queries only from the newest 30 rows
+    batch, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(2), jnp.int32(0), ts.entropy_stats)
+    k = qpa.hybrid_count(c)
+    assert k == round(0.25 * c.sac.batch_size)
+    assert np.asarray(batch.obs[:k, 0]).min() >= n - 30  # the hybrid part: from the window
+    assert np.asarray(batch.obs[k:, 0]).min() < n - 30  # the rest: from the whole buffer
+
+
+def test_prefppo_qpa_queries_come_from_the_newest_pool_slots():
+    idx = np.asarray(qpa.newest_slots(jnp.int32(3), 10, 4))
+    assert list(idx) == [2, 1, 0, 9]
+    c = tiny_config()
+    c.qpa.enabled, c.qpa.window = True, c.rollout_length  # one iteration's segments
+    assert qpa.recent_slots(c) == c.feedback.segments_per_iter
+
+
+# --- composition, validation, off = today, one compile per static structure --------------------
+def test_methods_switch_on_their_hooks_and_validate():
+    c = tiny_pebble_config()
+    assert fit_hook_names(c) == () and "surf.threshold" not in traced_fields(c)
+    c.crop.enabled, c.surf.enabled, c.rime.enabled = True, True, True
+    assert fit_hook_names(c) == ("temporal_crop", "rime", "surf")  # augment, filter, extra loss
+    assert {"surf.threshold", "surf.weight", "rime.alpha", "rime.tau"} <= set(traced_fields(c))
+    assert set(hparams_from_config(c).extra) == {"surf", "rime"}
+    c.surf.threshold, c.crop.range, c.crop.window = 1.5, 20, 3
+    with pytest.raises(ConfigError) as e:
+        pbrl_jax.validate(c)
+    assert "surf.threshold must be in [0, 1]" in str(e.value)
+    assert "crop.range (20) reaches past the stored context: at most 2 × crop.window (6)" in str(e.value)
+    old = pbrl_jax.default_config("sac")
+    for block in ("crop", "surf", "rime", "rune", "qpa"):
+        del old[block]  # a config saved before the methods existed: valid, methods off
+    pbrl_jax.validate(old)
+    assert fit_hook_names(old) == () and hparams_from_config(old).extra == {}
+
+
+def test_stored_segments_carry_the_crop_context_and_the_teacher_sees_the_core():
+    h, w, d, s_count, q = 4, 2, 3, 12, 3
+    cfg = ml_collections.ConfigDict({
+        "feedback": dict(budget=6, queries_per_session=q, candidates_factor=2, query_method="uniform",
+                         segment_length=h, source="scripted"),
+        "reward_model": dict(fit="steps", max_epochs=1, updates_per_session=3, fit_hooks=()),
+        "crop": dict(enabled=True, window=w, range=1)})
+    rm = RewardModel(d, ensemble_size=2, hidden=(8,), batch_size=4)
+    fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg)
+    assert fb.stored_length == h + 2 * w and fb.create_prefs(d).pairs.shape == (6 + q, 2, h + 2 * w, d)
+    gt = jnp.tile(jnp.arange(h + 2 * w, dtype=jnp.float32), (s_count, 1)) * jnp.arange(s_count)[:, None]
+    segs = Segments(x=jax.random.normal(jax.random.PRNGKey(0), (s_count, h + 2 * w, d)), gt=gt,
+                    valid=jnp.ones(s_count, bool), count=jnp.int32(s_count))
+    st = FeedbackState(reward=rm.init(jax.random.PRNGKey(1), jnp.float32(1e-3)), prefs=fb.create_prefs(d),
+                       labels_used=jnp.int32(0), hooks=fb.init_hook_states())
+    queries = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
+    np.testing.assert_array_equal(queries.gt, np.asarray(gt)[np.asarray(queries.index)][..., w:w + h])
+    assert queries.pairs.shape == (q, 2, h + 2 * w, d)
+    hp = type("HP", (), {"teacher": teachers.preset("oracle"), "reward_lr": jnp.float32(1e-3),
+                         "reward_stop_acc": 0.97, "extra": {}})()
+    st, m = jax.jit(lambda st: fb.session(st, segs, hp, jax.random.PRNGKey(4), jnp.int32(0)))(st)
+    assert np.isfinite(float(m["reward_loss"])) and int(st.labels_used) == q
+
+
+def _runs(metrics: dict) -> dict:
+    return {k: [float(x).hex() for x in np.asarray(v, np.float64).ravel()] for k, v in metrics.items()}
+
+
+def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
+    """The tiny PrefPPO (2 seeds) and PEBBLE runs equal, bit for bit, those of the code before the
+    methods and the per-component config (``tests/data/golden_tiny_runs.json``, written by the
+    commit it names on the same JAX version)."""
+    golden = json.load(open(GOLDEN))
+    if golden["jax"] != jax.__version__:
+        pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
+    assert _runs(tiny.two_seed_run[3]) == golden["prefppo_two_seed"]
+    assert _runs(tiny_pebble.run[1]) == golden["pebble"]
+
+
+def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():
+    """PEBBLE + crop + SURF + RIME + RUNE + QPA compose; two values of each method's traced
+    coefficients run as one vmapped program (one trace)."""
+    c = tiny_pebble_config()
+    for block in ("crop", "surf", "rime", "rune", "qpa"):
+        c[block].enabled = True
+    c.crop.window, c.crop.range, c.surf.ratio, c.qpa.window = 2, 2, 2, 60
+    pbrl_jax.validate(c)
+    program = pbrl_jax.make_train(c)
+    traces = []
+
+    def train(key, hp):
+        traces.append(1)
+        return program.train(key, hp)
+
+    hps = [hparams_from_config(c)]
+    c2 = ml_collections.ConfigDict(c.to_dict())
+    c2.surf.weight, c2.rime.alpha, c2.rune.beta0 = 0.3, 0.8, 0.2
+    hps.append(hparams_from_config(c2))
+    hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+    _, m = jax.jit(jax.vmap(train))(jax.random.split(jax.random.PRNGKey(0), 2), hp)
+    assert len(traces) == 1
+    assert np.isfinite(np.asarray(m["eval_gt_return"])).all()
+    assert int(np.asarray(m["labels_used"])[:, -1].max()) == c.feedback.budget
+    trusted = np.asarray(m["rime_trusted"])
+    assert np.nanmin(trusted) >= 0 and np.nanmax(trusted) <= 1 and np.isfinite(trusted).any()
+    assert not np.array_equal(np.asarray(m["eval_gt_return"])[0], np.asarray(m["eval_gt_return"])[1])

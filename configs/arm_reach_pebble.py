@@ -5,7 +5,7 @@
     pbrl train --config configs/arm_reach_pebble.py
     pbrl train --config configs/arm_reach_pebble.py --set reward_source=ground_truth   # GT-SAC
 
-Traced fields (sweepable without a recompile) are each component's `traced` (`pbrl_jax.config.traced_fields`)."""
+Traced fields (sweepable without a recompile): `pbrl_jax.config.traced_fields(config)`."""
 
 from pbrl_jax.config import default_config
 

@@ -84,8 +84,9 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
 
 
 def grid_label(key: tuple, columns: Sequence[str]) -> str:
-    """Legend label of a grid point: the teacher's name, other fields as ``leaf=value``."""
-    parts = [str(v) if c == "teacher" else f"{c.rsplit('.', 1)[-1]}={v:g}"
+    """Legend label of a grid point: names (teacher, method) as they are, numeric fields as
+    ``leaf=value``."""
+    parts = [str(v) if isinstance(v, str) else f"{c.rsplit('.', 1)[-1]}={v:g}"
              for c, v in zip(columns, key, strict=True)]
     return ", ".join(parts) or "all runs"
 

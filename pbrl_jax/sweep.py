@@ -13,6 +13,13 @@ with checkpoints and resume — ``hostloop.py``; the NaN guard — ``nan_guard.p
 ``rows.py``; the results table — ``results.py``. ``pbrl_jax.train`` (``api.py``) is the same
 loop with an empty grid.
 
+**Methods side by side.** ``grid={"method": ["pebble", "surf", "rune", "qpa", "rime"]}`` (or
+``pbrl sweep --grid method=pebble,surf``) applies each method's preset (``pbrl_jax.methods.apply``;
+``"surf+rime"`` composes) and runs one sweep per method — a method changes the program's static
+structure, so each compiles once — over the rest of the grid × seeds, then joins them into one
+``Results`` with a ``method`` column (each method's own results and checkpoints in
+``out_dir/method-<name>``).
+
 **Multi-host.** Start the same command on every host and call ``jax.distributed.initialize()``
 first (``pbrl sweep --distributed``; on SLURM / TPU pods it finds the coordinator itself, else
 pass ``coordinator_address``, ``num_processes``, ``process_id``). The mesh then spans every
@@ -32,8 +39,11 @@ import pandas as pd
 from pbrl_jax import compile_cache as _compile_cache
 from pbrl_jax import hostloop, rows
 from pbrl_jax.compiled import CACHE_SIZE, clear_cache, compiled_programs  # noqa: F401
+from pbrl_jax.config import ConfigError
 from pbrl_jax.grid import TEACHER_AXIS, expand_grid, point_config, seed_keys, stack_hparams  # noqa: F401
 from pbrl_jax.results import Results
+
+METHOD_AXIS = "method"  # a grid axis over method presets (pbrl_jax.methods.PRESETS): one sweep each
 
 
 def sweep(config: ml_collections.ConfigDict | None = None, seeds: int | None = None,
@@ -62,6 +72,8 @@ def sweep(config: ml_collections.ConfigDict | None = None, seeds: int | None = N
       ``Results``: tidy metrics (one row per run per evaluation), per-run table, summary, plots.
       Runs that turned non-finite are listed in ``info["diverged"]`` (``config.on_nan``).
     """
+    if grid and METHOD_AXIS in grid:
+        return _method_sweep(config, seeds, grid, env, out_dir, progress, resume, compile_cache)
     _compile_cache.enable(compile_cache)
     t_start = time.time()
     plan = hostloop.prepare("sweep", config, seeds=seeds, grid=grid, env=env, out_dir=out_dir,
@@ -76,6 +88,41 @@ def sweep(config: ml_collections.ConfigDict | None = None, seeds: int | None = N
     results = Results(metrics=rows.labelled(batch.rows, runs),
                       runs=pd.concat([runs, pd.DataFrame(batch.random)], axis=1), grid=plan.axes,
                       config=plan.config.to_dict(), info=batch.info, state=batch.state)
+    if out_dir and jax.process_index() == 0:
+        results.save(out_dir)
+        results.plot(os.path.join(out_dir, "curves.png"))
+    return results
+
+
+def _method_sweep(config, seeds, grid, env, out_dir, progress, resume, compile_cache) -> Results:
+    """One sweep per method preset over the rest of ``grid``, joined (see the module docstring)."""
+    from pbrl_jax import methods
+
+    if resume is not None:
+        raise ConfigError("a method sweep is resumed one method at a time: "
+                          "pbrl sweep --resume OUT/method-<name>")
+    names, rest = list(grid[METHOD_AXIS]), {k: v for k, v in grid.items() if k != METHOD_AXIS}
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"grid key 'method' needs distinct method names, got {names}")
+    try:
+        configs = {n: methods.apply(config, n) for n in names}
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    parts, infos, offset = [], {}, 0
+    for name, c in configs.items():
+        sub = sweep(c, seeds=seeds, grid=rest, env=env, progress=progress, compile_cache=compile_cache,
+                    out_dir=os.path.join(out_dir, f"method-{name}") if out_dir else None)
+        m, r = sub.metrics.copy(), sub.runs.copy()
+        for df in (m, r):
+            df["run"] += offset
+            df.insert(1, METHOD_AXIS, name)
+        offset += len(r)
+        parts.append((m, r))
+        infos[name] = sub.info
+    results = Results(metrics=pd.concat([p[0] for p in parts], ignore_index=True),
+                      runs=pd.concat([p[1] for p in parts], ignore_index=True),
+                      grid={METHOD_AXIS: names, **sub.grid}, config=config.to_dict(),
+                      info={"methods": infos})
     if out_dir and jax.process_index() == 0:
         results.save(out_dir)
         results.plot(os.path.join(out_dir, "curves.png"))

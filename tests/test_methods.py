@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import tiny_config, tiny_pebble_config
 
@@ -153,7 +154,8 @@ def test_rune_weight_decays_as_beta0_times_one_minus_rho_to_the_t():
     hp = rune.RUNEHParams(beta0=jnp.float32(0.05), rho=jnp.float32(1e-3))
     for t in (0, 1, 10, 2000):
         base = float(np.float32(1.0) - np.float32(1e-3))  # ρ is a float32 leaf
-        assert float(rune.weight(hp, jnp.int32(t))) == pytest.approx(float(np.float32(0.05)) * base**t, rel=1e-5)
+        want = float(np.float32(0.05)) * base**t
+        assert float(rune.weight(hp, jnp.int32(t))) == pytest.approx(want, rel=1e-5)
 
 
 def test_pebble_batches_under_rune_get_the_ensemble_std_times_the_decayed_weight():
@@ -315,3 +317,23 @@ def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_reco
     trusted = np.asarray(m["rime_trusted"])
     assert np.nanmin(trusted) >= 0 and np.nanmax(trusted) <= 1 and np.isfinite(trusted).any()
     assert not np.array_equal(np.asarray(m["eval_gt_return"])[0], np.asarray(m["eval_gt_return"])[1])
+
+
+def test_a_method_grid_axis_runs_one_sweep_per_method_and_joins_them(tiny, tmp_path):
+    teachers_axis = ["oracle", "mistake"]
+    grid = {"method": ["prefppo", "rune"], "teacher": teachers_axis}
+    r = pbrl_jax.sweep(tiny.config, seeds=2, grid=grid, progress=False, out_dir=str(tmp_path))
+    plain = pbrl_jax.sweep(tiny.config, seeds=2, grid={"teacher": teachers_axis}, progress=False)
+    assert r.grid == {"method": ["prefppo", "rune"], "teacher": teachers_axis}
+    assert sorted(r.runs["run"]) == list(range(8))
+    assert list(r.runs["method"]) == ["prefppo"] * 4 + ["rune"] * 4
+    cols = ["teacher", "seed", "chunk", "eval_gt_return", "labels_used"]
+    same = r.metrics[r.metrics["method"] == "prefppo"][cols].reset_index(drop=True)
+    pd.testing.assert_frame_equal(same, plain.metrics[cols].reset_index(drop=True))  # the plain learner
+    rune_rows = r.metrics[r.metrics["method"] == "rune"][cols].reset_index(drop=True)
+    assert not np.array_equal(rune_rows["eval_gt_return"], same["eval_gt_return"])  # the bonus acted
+    summary = r.summary()
+    assert list(summary["method"]) == ["prefppo", "prefppo", "rune", "rune"]
+    assert (tmp_path / "method-rune").is_dir() and (tmp_path / "metrics.csv").exists()
+    with pytest.raises(ConfigError, match="unknown method 'surff'"):
+        pbrl_jax.sweep(tiny.config, seeds=2, grid={"method": ["surff"]}, progress=False)

@@ -13,3 +13,46 @@ Presets with each paper's settings: ``configs/methods/*.py``.
 """
 
 from pbrl_jax.methods import crop, qpa, rime, rune, surf  # noqa: F401  (each registers itself)
+
+
+def _pebble(c):
+    return c
+
+
+def _surf(c):
+    c.surf.enabled = c.crop.enabled = True  # SURF = pseudo-labels + temporal crop
+    return c
+
+
+def _rune(c):
+    c.rune.enabled = True
+    return c
+
+
+def _rime(c):
+    c.rime.enabled = True
+    return c
+
+
+def _qpa(c):
+    c.qpa.enabled = c.crop.enabled = True  # QPA's data augmentation is the temporal crop
+    c.reward_model.ensemble_size = 1  # QPA: a single reward model
+    return c
+
+
+# name -> the switches it sets on a config (learner and sizes untouched); "a+b" composes
+PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa}
+
+
+def apply(config, name: str):
+    """A copy of ``config`` with the method preset ``name`` (``PRESETS``; ``"surf+rime"``
+    composes presets left to right). ``"pebble"``/``"prefppo"``: the learner as it is."""
+    import ml_collections
+
+    c = ml_collections.ConfigDict(config.to_dict())
+    for part in name.split("+"):
+        part = "pebble" if part == "prefppo" else part
+        if part not in PRESETS:
+            raise ValueError(f"unknown method {part!r}; choose from {sorted(PRESETS)} (or 'a+b')")
+        c = PRESETS[part](c)
+    return c

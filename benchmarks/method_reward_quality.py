@@ -1,0 +1,185 @@
+"""The reward models that RIME and SURF learn, against plain PEBBLE's, on the same data and labels.
+
+    python benchmarks/method_reward_quality.py --experiment rime   # mistake ε = 0.3, 400 labels
+    python benchmarks/method_reward_quality.py --experiment surf   # oracle, 100 and 200 labels
+
+Data: segments of ``--env`` (default arm_reach) under a uniform-random policy, the same for every
+variant of a seed (PEBBLE's first sessions see exactly such data; a random arm reaches the goal in
+~30 % of its episodes, so the true reward varies). Each feedback session draws a fresh pool of
+segments, asks ``--queries`` uniform queries of the scripted teacher and re-fits the ensemble
+through ``pbrl_jax.feedback.Feedback.session`` — the code path of a training run, methods
+included (SURF's unlabelled pairs come from the session's pool). Segments are stored with
+``crop.window`` steps of context on each side for every variant; the teacher, the query scores
+and the plain model see the H core steps, so every variant gets the same queries and the same
+labels.
+
+Measured on held-out random-policy segments: the accuracy of the ensemble-mean preference on
+random pairs against the *true* preference (ties left out), and the per-step Pearson
+correlation of the ensemble-mean r̂ with the true reward. Mean ± sample std over ``--seeds``.
+
+- ``rime``: teacher = mistake with ε = 0.3, PEBBLE's B-Pref fit (epochs, ≤ 50 per session);
+  plain vs ``rime.enabled``.
+- ``surf``: oracle teacher, few labels (``--budgets``); plain vs SURF's preset (``surf`` +
+  ``crop``), the default steps fit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import envs  # noqa: E402
+import pbrl_jax  # noqa: E402
+from pbrl_jax import rollout  # noqa: E402
+from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.feedback import Feedback, FeedbackState, Segments  # noqa: E402
+from pbrl_jax.prefppo import cut_segments  # noqa: E402
+from pbrl_jax.reward_model import RewardModel  # noqa: E402
+
+
+def base_config(args, budget: int, teacher: str) -> ml_collections.ConfigDict:
+    c = pbrl_jax.default_config("sac")
+    c.env = args.env
+    c.feedback.budget, c.feedback.queries_per_session = budget, args.queries
+    c.feedback.query_method = "uniform"
+    c.teacher = pbrl_jax.config.teacher_config(teacher)
+    if teacher == "mistake":
+        c.teacher.eps_mistake = args.eps_mistake
+    return c
+
+
+def variants(args, experiment: str, budget: int) -> dict[str, ml_collections.ConfigDict]:
+    if experiment == "rime":
+        plain = base_config(args, budget, "mistake")
+        plain.reward_model.fit = "epochs"  # PEBBLE's (B-Pref's) schedule, which RIME modifies
+        rime = ml_collections.ConfigDict(plain.to_dict())
+        rime.rime.enabled = True
+        return {"pebble": plain, "rime": rime}
+    plain = base_config(args, budget, "oracle")
+    surf = ml_collections.ConfigDict(plain.to_dict())
+    surf.surf.enabled = surf.crop.enabled = True
+    return {"pebble": plain, "surf": surf}
+
+
+def segment_pools(env, key, num_pools: int, num_envs: int, length: int, per_pool: int, stored: int):
+    """``num_pools`` pools of ``per_pool`` random-policy segments of ``stored`` steps."""
+    a = env.action_size
+    policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+
+    @jax.jit
+    def pool(k):
+        k_reset, k_roll, k_cut = jax.random.split(k, 3)
+        carry = rollout.reset(env, k_reset, num_envs, length, stagger=True)
+        _, tr = rollout.unroll(env, policy, carry, k_roll, length, length)
+        x, gt, valid = cut_segments(k_cut, tr, per_pool, stored)
+        return Segments(x=x, gt=gt, valid=valid, count=jnp.int32(per_pool))
+
+    return [pool(k) for k in jax.random.split(key, num_pools)]
+
+
+def quality(rm: RewardModel, fb: Feedback, state, held: Segments, key) -> dict[str, float]:
+    """Held-out pair accuracy against the true preference and per-step correlation with the truth."""
+    x, gt = fb.core(held.x), fb.core(held.gt, axis=-1)
+    n = x.shape[0]
+    i = jax.random.randint(key, (4000,), 0, n)
+    j = (i + jax.random.randint(jax.random.fold_in(key, 1), (4000,), 1, n)) % n
+    pairs = jnp.stack([x[i], x[j]], 1)
+    true = gt[j].sum(-1) - gt[i].sum(-1)
+    ok = held.valid[i] & held.valid[j] & (jnp.abs(true) > 1e-6)
+    logits = rm.pair_logits(state, pairs).mean(0)
+    acc = float(jnp.sum(((logits > 0) == (true > 0)) & ok) / jnp.sum(ok))
+    r_hat = np.asarray(rm.predict(state, x)[0])[np.asarray(held.valid)].ravel()
+    r_true = np.asarray(gt)[np.asarray(held.valid)].ravel()
+    return {"pair_acc_true": acc, "step_corr": float(np.corrcoef(r_hat, r_true)[0, 1])}
+
+
+def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
+    configs = variants(args, experiment, budget)
+    window = max(c.crop.window for c in configs.values())
+    for c in configs.values():
+        c.crop.window = window  # the same stored segments (and so the same labels) for every variant
+        pbrl_jax.validate(c)
+    env = envs.make(args.env)
+    h = args.segment_length
+    stored = h + 2 * window
+    sessions = -(-budget // args.queries)
+    key = jax.random.PRNGKey(seed)
+    key_data, key_held, key_init, key_sessions, key_eval = jax.random.split(key, 5)
+    pools = segment_pools(env, key_data, sessions, args.num_envs, args.episode_length, args.pool, stored)
+    held = segment_pools(env, key_held, 1, args.num_envs, args.episode_length, 4 * args.pool, stored)[0]
+    out = {}
+    for name, c in configs.items():
+        d = env.observation_size + env.action_size
+        rm = RewardModel.from_config(d, c.reward_model)
+        fb = Feedback(rm, c.feedback, c.reward_model, config=c)
+        hp = hparams_from_config(c)
+        st = FeedbackState(reward=rm.init(key_init, hp.reward_lr), prefs=fb.create_prefs(d),
+                           labels_used=jnp.int32(0), hooks=fb.init_hook_states())
+        if fb.context != window:  # the plain model sees the core steps of the same segments
+            cut = lambda s: s._replace(x=s.x[:, window:window + h], gt=s.gt[:, window:window + h])
+            run_pools, run_held = [cut(p) for p in pools], cut(held)
+        else:
+            run_pools, run_held = pools, held
+        session = jax.jit(fb.session)
+        t0 = time.time()
+        for k, (pool, ks) in enumerate(zip(run_pools, jax.random.split(key_sessions, sessions), strict=True)):
+            st, m = session(st, pool, hp, ks, jnp.int32(k))
+        jax.block_until_ready(st)
+        out[name] = {**quality(rm, fb, st.reward, run_held, key_eval), "labels": int(st.labels_used),
+                     "train_acc_noisy_labels": float(m["reward_acc"]), "wall_s": round(time.time() - t0, 1),
+                     **{k: float(v) for k, v in m.items() if k.startswith(("rime_",))}}
+        print(f"  {experiment} budget={budget} seed={seed} {name}: {out[name]}", flush=True)
+    return out
+
+
+def summarise(records: list[dict]) -> dict:
+    names = records[0].keys()
+    summary = {}
+    for name in names:
+        for metric in ("pair_acc_true", "step_corr"):
+            v = np.array([r[name][metric] for r in records])
+            summary[f"{name}_{metric}_mean"] = float(v.mean())
+            summary[f"{name}_{metric}_std"] = float(v.std(ddof=1)) if len(v) > 1 else 0.0
+    return summary
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--experiment", choices=["rime", "surf"], required=True)
+    p.add_argument("--env", default="arm_reach")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--budgets", type=int, nargs="+", default=None,
+                   help="label budgets (default: rime 400; surf 100 200)")
+    p.add_argument("--queries", type=int, default=40)
+    p.add_argument("--eps-mistake", type=float, default=0.3)
+    p.add_argument("--segment-length", type=int, default=25)
+    p.add_argument("--episode-length", type=int, default=100)
+    p.add_argument("--num-envs", type=int, default=32)
+    p.add_argument("--pool", type=int, default=400, help="segments per session's pool")
+    p.add_argument("--out", default="")
+    args = p.parse_args()
+    budgets = args.budgets or ([400] if args.experiment == "rime" else [100, 200])
+    result = {"experiment": args.experiment, "env": args.env, "device": jax.devices()[0].device_kind,
+              "jax": jax.__version__, "command": " ".join(["python"] + sys.argv), "runs": {}}
+    for budget in budgets:
+        records = [run_seed(args, args.experiment, budget, s) for s in range(args.seeds)]
+        result["runs"][str(budget)] = {"seeds": records, "summary": summarise(records)}
+        print(json.dumps({budget: result["runs"][str(budget)]["summary"]}, indent=1), flush=True)
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

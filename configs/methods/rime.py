@@ -1,0 +1,20 @@
+"""RIME (Cheng et al., 2024): PEBBLE + the denoising discriminator (α = 0.5, β 3 → 1 over 30 passes,
+τ = 0.001), with B-Pref's epoch fit (RIME re-selects before every epoch). Not included: RIME's
+warm start of the reward model from the pre-training bonus (README, Methods).
+
+    pbrl train --config configs/methods/rime.py
+    pbrl sweep --config configs/methods/rime.py --grid teacher=oracle,mistake --seeds 4
+
+PrefPPO with the same switches: ``pbrl_jax.methods.apply(pbrl_jax.default_config("ppo"), "rime")``.
+All methods side by side, one compile each:
+``pbrl sweep --config configs/arm_reach_pebble.py --grid method=pebble,surf,rune,qpa,rime``.
+"""
+
+from pbrl_jax import methods
+from pbrl_jax.config import default_config
+
+
+def get_config():
+    c = methods.apply(default_config("sac"), "rime")
+    c.reward_model.fit = "epochs"  # RIME selects before every epoch of the B-Pref fit
+    return c

@@ -2,9 +2,9 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 3 (each ≤ 10 min)
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 5 (each ≤ 10 min)
 #   bash benchmarks/gpu_all.sh OUT --full 2
-#   bash benchmarks/gpu_all.sh OUT --full 3
+#   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 5 (the methods table)
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
 #
@@ -23,8 +23,10 @@
 #           (configs/arm_tasks_prefppo_gpu.py).
 # --full 3: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
 #           B-Pref six-teacher × 8-seed table.
+# --full 4, --full 5: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (4) and
+#           QPA, RIME (5) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1|2|3 | --toy] [--tar FILE]}
+out=${1:?usage: gpu_all.sh OUT [--full 1|2|3|4|5 | --toy] [--tar FILE]}
 shift
 part=default
 tar_to=""
@@ -130,6 +132,13 @@ case "$part" in
     step pebble_scaling 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
       --num-seeds 1 4 16 --iters 40 --repeats 1 --out "$out/pebble_steps_per_sec_gpu.json"
     step bpref_table 150 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
+    ;;
+  full4 | full5)
+    methods=$([ "$part" = full4 ] && echo "pebble surf rune" || echo "qpa rime")
+    for m in $methods; do
+      step "methods_$m" 180 bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
+        --grid method=$m teacher=oracle,mistake --seeds 4"
+    done
     ;;
 esac
 rm -rf "$scratch"

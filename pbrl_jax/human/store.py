@@ -1,0 +1,253 @@
+"""The label store of human-feedback runs: one SQLite database (WAL mode, ``synchronous=FULL``)
+shared by the trainer and the labelling server, each through its own connections.
+
+Tables:
+
+- ``runs(id, created, out_dir, config)`` — one row per human run (``config``: JSON);
+- ``sessions(run_id, session, created, status, num_queries, closed)`` — a feedback session's
+  queries are published as one transaction with it; ``status`` is ``open`` while labels may still
+  change, ``closed`` once the trainer has fed them into the reward fit;
+- ``queries(id, run_id, session, position, seg_left, seg_right, video_left, video_right, meta,
+  created)`` — one query pair (``position`` in the session, the two segments' indices in the
+  learner's segment pool, their videos, ``meta``: JSON segment metadata);
+- ``labels(id, query_id, value, labeller, created, response_s, undone)`` — every answer ever
+  given (an undone one keeps its row with ``undone`` set); at most one live (``undone IS NULL``)
+  label per query, enforced by a partial unique index.
+
+Every write is one transaction committed before the method returns, so a label the server has
+acknowledged is on disk: a killed trainer or server loses none. A second label for an answered
+query changes nothing: the same value is acknowledged again (idempotent retry), a different one is
+refused (``LabelConflict``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import threading
+import time
+from typing import Any
+
+VALUES = ("left", "right", "equal", "skip")  # skip: "can't tell" (counts against the budget)
+# P(σ¹ ≻ σ⁰) of each answer: the left video shows segment 0, the right one segment 1.
+SOFT_LABEL = {"left": 0.0, "right": 1.0, "equal": 0.5}
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+  id TEXT PRIMARY KEY, created REAL NOT NULL, out_dir TEXT, config TEXT);
+CREATE TABLE IF NOT EXISTS sessions (
+  run_id TEXT NOT NULL REFERENCES runs(id), session INTEGER NOT NULL, created REAL NOT NULL,
+  status TEXT NOT NULL CHECK (status IN ('open', 'closed')), num_queries INTEGER NOT NULL,
+  closed REAL, PRIMARY KEY (run_id, session));
+CREATE TABLE IF NOT EXISTS queries (
+  id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT NOT NULL, session INTEGER NOT NULL,
+  position INTEGER NOT NULL, seg_left INTEGER NOT NULL, seg_right INTEGER NOT NULL,
+  video_left TEXT, video_right TEXT, meta TEXT, created REAL NOT NULL,
+  UNIQUE (run_id, session, position),
+  FOREIGN KEY (run_id, session) REFERENCES sessions(run_id, session));
+CREATE TABLE IF NOT EXISTS labels (
+  id INTEGER PRIMARY KEY AUTOINCREMENT, query_id INTEGER NOT NULL REFERENCES queries(id),
+  value TEXT NOT NULL CHECK (value IN ('left', 'right', 'equal', 'skip')), labeller TEXT,
+  created REAL NOT NULL, response_s REAL, undone REAL);
+CREATE UNIQUE INDEX IF NOT EXISTS one_live_label ON labels(query_id) WHERE undone IS NULL;
+"""
+
+
+class StoreError(ValueError):
+    """A request the store refuses (unknown query, bad value, closed session); nothing changed."""
+
+
+class LabelConflict(StoreError):
+    """A second, different label for an answered query."""
+
+
+class Store:
+    """The database at ``path`` (created with its schema if missing). Thread-safe: each thread
+    gets its own connection. ``timeout_s``: how long a write waits for another writer's lock."""
+
+    def __init__(self, path: str, timeout_s: float = 30.0):
+        self.path, self.timeout_s = os.path.abspath(path), timeout_s
+        self._local = threading.local()
+        self._db().executescript(SCHEMA)  # idempotent (IF NOT EXISTS); commits itself
+
+    # --- connections ---------------------------------------------------------------------
+    def _db(self) -> sqlite3.Connection:
+        db = getattr(self._local, "db", None)
+        if db is None:
+            os.makedirs(os.path.dirname(self.path), exist_ok=True)
+            db = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+            db.row_factory = sqlite3.Row
+            mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if mode.lower() != "wal":
+                raise RuntimeError(f"{self.path}: SQLite refused WAL mode ({mode})")
+            db.execute("PRAGMA synchronous=FULL")  # a commit is on disk before it returns
+            db.execute("PRAGMA foreign_keys=ON")
+            self._local.db = db
+        return db
+
+    class _Tx:
+        def __init__(self, db):
+            self.db = db
+
+        def __enter__(self):
+            self.db.execute("BEGIN IMMEDIATE")  # take the write lock now: no upgrade deadlocks
+            return self.db
+
+        def __exit__(self, exc_type, exc, tb):
+            self.db.execute("ROLLBACK" if exc_type else "COMMIT")
+            return False
+
+    def _tx(self):
+        return Store._Tx(self._db())
+
+    def close(self) -> None:
+        db = getattr(self._local, "db", None)
+        if db is not None:
+            db.close()
+            self._local.db = None
+
+    # --- runs and sessions (the trainer) ---------------------------------------------------
+    def ensure_run(self, run_id: str, out_dir: str = "", config: dict | None = None) -> None:
+        """Register run ``run_id`` (kept as it is if it exists: a resumed run)."""
+        with self._tx() as db:
+            db.execute("INSERT OR IGNORE INTO runs (id, created, out_dir, config) VALUES (?, ?, ?, ?)",
+                       (run_id, time.time(), out_dir, json.dumps(config or {})))
+
+    def publish_session(self, run_id: str, session: int, queries: list[dict[str, Any]]) -> list[int]:
+        """Publish session ``session``'s queries (one transaction): each a dict with ``seg_left``,
+        ``seg_right``, ``video_left``, ``video_right`` and optional ``meta`` (JSON-able). Returns
+        their ids in order. Publishing a session that exists returns its ids unchanged if its
+        queries are the same pairs (a resumed trainer re-selecting them), else raises."""
+        with self._tx() as db:
+            old = db.execute("SELECT id, seg_left, seg_right FROM queries WHERE run_id = ? AND session = ? "
+                             "ORDER BY position", (run_id, session)).fetchall()
+            if old or db.execute("SELECT 1 FROM sessions WHERE run_id = ? AND session = ?",
+                                 (run_id, session)).fetchone():
+                pairs = [(q["seg_left"], q["seg_right"]) for q in queries]
+                if [(r["seg_left"], r["seg_right"]) for r in old] != pairs:
+                    raise StoreError(f"run {run_id!r} session {session} was published with other "
+                                     "queries (the resumed learner selected different pairs)")
+                return [r["id"] for r in old]
+            now = time.time()
+            db.execute("INSERT INTO sessions (run_id, session, created, status, num_queries) "
+                       "VALUES (?, ?, ?, 'open', ?)", (run_id, session, now, len(queries)))
+            ids = []
+            for pos, q in enumerate(queries):
+                cur = db.execute(
+                    "INSERT INTO queries (run_id, session, position, seg_left, seg_right, video_left, "
+                    "video_right, meta, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (run_id, session, pos, int(q["seg_left"]), int(q["seg_right"]), q.get("video_left"),
+                     q.get("video_right"), json.dumps(q.get("meta", {})), now))
+                ids.append(cur.lastrowid)
+            return ids
+
+    def close_session(self, run_id: str, session: int) -> None:
+        """Mark a session consumed by the reward fit: its labels can no longer be given or undone."""
+        with self._tx() as db:
+            db.execute("UPDATE sessions SET status = 'closed', closed = ? WHERE run_id = ? AND session = ? "
+                       "AND status = 'open'", (time.time(), run_id, session))
+
+    def session(self, run_id: str, session: int) -> dict | None:
+        row = self._db().execute("SELECT * FROM sessions WHERE run_id = ? AND session = ?",
+                                 (run_id, session)).fetchone()
+        return dict(row) if row else None
+
+    def open_session(self, run_id: str) -> int | None:
+        """The newest open session of the run (None: nothing to label now)."""
+        row = self._db().execute("SELECT MAX(session) FROM sessions WHERE run_id = ? AND status = 'open'",
+                                 (run_id,)).fetchone()
+        return row[0]
+
+    def runs(self) -> list[str]:
+        return [r[0] for r in self._db().execute("SELECT id FROM runs ORDER BY created")]
+
+    # --- queries and labels ----------------------------------------------------------------
+    def queries(self, run_id: str, session: int) -> list[dict]:
+        """The session's queries in order, each with its live label (``value``, ``labeller``,
+        ``response_s``, ``labelled_at``; None when unanswered)."""
+        rows = self._db().execute(
+            "SELECT q.*, l.value, l.labeller, l.response_s, l.created AS labelled_at, l.id AS label_id "
+            "FROM queries q LEFT JOIN labels l ON l.query_id = q.id AND l.undone IS NULL "
+            "WHERE q.run_id = ? AND q.session = ? ORDER BY q.position", (run_id, session)).fetchall()
+        return [_query_dict(r) for r in rows]
+
+    def query(self, query_id: int) -> dict | None:
+        row = self._db().execute(
+            "SELECT q.*, l.value, l.labeller, l.response_s, l.created AS labelled_at, l.id AS label_id "
+            "FROM queries q LEFT JOIN labels l ON l.query_id = q.id AND l.undone IS NULL WHERE q.id = ?",
+            (query_id,)).fetchone()
+        return _query_dict(row) if row else None
+
+    def add_label(self, query_id: int, value: str, labeller: str = "", response_s: float | None = None
+                  ) -> tuple[dict, bool]:
+        """Record the answer ``value`` (one of ``VALUES``) to query ``query_id``, committed before
+        it returns. Returns (the live label, whether it is new). The same value again returns the
+        existing label (``False``); another value raises ``LabelConflict``; an unknown query, a bad
+        value or a closed session raise ``StoreError``. Nothing changes unless a label is new."""
+        if value not in VALUES:
+            raise StoreError(f"label must be one of {VALUES}, got {value!r}")
+        if response_s is not None and not (isinstance(response_s, (int, float)) and response_s >= 0):
+            raise StoreError(f"response_s must be a number ≥ 0, got {response_s!r}")
+        with self._tx() as db:
+            q = db.execute("SELECT q.id, s.status FROM queries q JOIN sessions s ON s.run_id = q.run_id "
+                           "AND s.session = q.session WHERE q.id = ?", (query_id,)).fetchone()
+            if q is None:
+                raise StoreError(f"unknown query id {query_id!r}")
+            live = db.execute("SELECT * FROM labels WHERE query_id = ? AND undone IS NULL",
+                              (query_id,)).fetchone()
+            if live is not None:
+                if live["value"] == value:
+                    return dict(live), False
+                raise LabelConflict(f"query {query_id} is already answered {live['value']!r}; "
+                                    "undo it first to change it")
+            if q["status"] != "open":
+                raise StoreError(f"query {query_id}'s session is closed (its labels were used)")
+            cur = db.execute("INSERT INTO labels (query_id, value, labeller, created, response_s) "
+                             "VALUES (?, ?, ?, ?, ?)",
+                             (query_id, value, labeller, time.time(), response_s))
+            row = db.execute("SELECT * FROM labels WHERE id = ?", (cur.lastrowid,)).fetchone()
+            return dict(row), True
+
+    def undo_last(self, run_id: str, session: int, labeller: str | None = None) -> dict | None:
+        """Undo the newest live label of an open session (of ``labeller``, if given): it stays in
+        the table with ``undone`` set. Returns it (None: nothing to undo). Raises ``StoreError``
+        for a closed or unknown session."""
+        with self._tx() as db:
+            s = db.execute("SELECT status FROM sessions WHERE run_id = ? AND session = ?",
+                           (run_id, session)).fetchone()
+            if s is None:
+                raise StoreError(f"unknown session {session} of run {run_id!r}")
+            if s["status"] != "open":
+                raise StoreError(f"session {session} is closed (its labels were used): nothing to undo")
+            sql = ("SELECT l.* FROM labels l JOIN queries q ON q.id = l.query_id WHERE q.run_id = ? "
+                   "AND q.session = ? AND l.undone IS NULL")
+            args = [run_id, session]
+            if labeller is not None:
+                sql += " AND l.labeller = ?"
+                args.append(labeller)
+            row = db.execute(sql + " ORDER BY l.id DESC LIMIT 1", args).fetchone()
+            if row is None:
+                return None
+            db.execute("UPDATE labels SET undone = ? WHERE id = ?", (time.time(), row["id"]))
+            return dict(row)
+
+    def labels(self, run_id: str | None = None, live_only: bool = True) -> list[dict]:
+        """Every label (of ``run_id``), oldest first, with its query's session and position."""
+        sql = ("SELECT l.*, q.run_id, q.session, q.position FROM labels l "
+               "JOIN queries q ON q.id = l.query_id")
+        where, args = [], []
+        if run_id is not None:
+            where.append("q.run_id = ?")
+            args.append(run_id)
+        if live_only:
+            where.append("l.undone IS NULL")
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return [dict(r) for r in self._db().execute(sql + " ORDER BY l.id", args)]
+
+
+def _query_dict(row) -> dict:
+    d = dict(row)
+    d["meta"] = json.loads(d["meta"] or "{}")
+    return d

@@ -56,6 +56,10 @@ def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_
       compile_cache: load/store compiled programs in the persistent cache (``compile_cache``).
     """
     _compile_cache.enable(compile_cache)
+    if _is_human(config, resume):  # a person labels: the human host loop (pbrl_jax/human/loop.py)
+        from pbrl_jax.human.loop import train_human
+
+        return train_human(config, out_dir=out_dir, env=env, progress=progress, resume=resume)
     t_start = time.time()
     plan = hostloop.prepare("train", config, env=env, out_dir=out_dir, resume=resume)
     config = plan.config
@@ -79,6 +83,13 @@ def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_
                          baselines={rows.EVAL_PREFIX + k.removeprefix(rows.RANDOM_PREFIX): summary[k]
                                     for k in batch.random})
     return RunResult(out_dir=out_dir, summary=summary, metrics=df, state=batch.state)
+
+
+def _is_human(config, resume: str | None) -> bool:
+    """Whether this train is a human-feedback run (``feedback.source='human'``, or resuming one)."""
+    if resume is not None:
+        return checkpoint.read_meta(resume).get("kind") == "human"
+    return config is not None and config.feedback.get("source") == "human"
 
 
 def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_start: float) -> dict:
@@ -109,7 +120,7 @@ def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_sta
 def resume(path: str, env: Any = None, progress: bool = True):
     """Continue the train or sweep checkpointed in ``path`` (its directory or ``checkpoints``)
     from its latest complete checkpoint: ``RunResult`` for a train, ``Results`` for a sweep."""
-    kind = checkpoint.read_meta(path).get("kind")
+    kind = checkpoint.read_meta(path).get("kind")  # "train", "sweep" or "human"
     if kind == "sweep":
         from pbrl_jax.sweep import sweep
 

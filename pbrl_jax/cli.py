@@ -76,7 +76,14 @@ def build_config(args) -> object:
     if getattr(args, "resume", None) and not (args.config or args.set or args.teacher):
         return None  # the checkpoint's
     config = load_config(args.config)
-    if args.teacher:
+    if args.teacher == "human":  # a person labels in a browser (pbrl_jax/human); one seed
+        from pbrl_jax.human.loop import human_defaults
+
+        config.feedback.source = "human"
+        config.num_seeds = 1
+        if "human" not in config:
+            config.human = human_defaults()
+    elif args.teacher:
         config.teacher = teacher_config(args.teacher)
     config = apply_overrides(config, args.set or [])
     if args.out:
@@ -90,7 +97,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override config fields, "
                                                                  "e.g. --set num_seeds=4 feedback.budget=200")
     p.add_argument("--teacher", help="B-Pref teacher preset: oracle, stochastic, myopic, mistake, "
-                                     "skip, equal")
+                                     "skip, equal; or human (train: label in a browser, one seed; "
+                                     "--set human.port=… human.host=… human.token=…)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--no-compile-cache", action="store_true",
@@ -128,9 +136,18 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--height", type=int, default=240)
     r.add_argument("--camera", default="front", help="MuJoCo camera name (default front)")
     r.add_argument("--fps", type=float, default=25.0)
+    lab = sub.add_parser("label", help="serve the labelling page of a human-feedback run (the trainer "
+                                       "may be running, stopped or not yet resumed)")
+    lab.add_argument("--run", required=True, metavar="DIR", help="run directory of a --teacher human run")
+    lab.add_argument("--host", default=None,
+                     help="address to bind (default: the run's human.host, 127.0.0.1)")
+    lab.add_argument("--port", type=int, default=None, help="port (default: the run's human.port)")
+    lab.add_argument("--token", default=None, help="require this token on every request")
     args = parser.parse_args(argv)
     if args.command == "render":
         return _render(args)
+    if args.command == "label":
+        return _label(args)
     if getattr(args, "distributed", False):
         import jax
 
@@ -213,6 +230,18 @@ def _render(args) -> int:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
     print(f"seed {args.seed}: ground-truth return {ret:.2f} over one episode, {frames} frames → {path}")
+    return 0
+
+
+def _label(args) -> int:
+    """``pbrl label``: the run's labelling page, served until interrupted."""
+    from pbrl_jax.human.loop import serve_run
+
+    try:
+        serve_run(args.run, host=args.host, port=args.port, token=args.token)
+    except ConfigError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,0 +1,428 @@
+"""The host loop of a human-feedback run (``pbrl train --teacher human``, one seed, PrefPPO).
+
+The learner (``human.program.HumanTrain``) runs its iterations on device in stretches that end
+at each due feedback session and at each evaluation (one compiled ``lax.fori_loop`` with traced
+bounds, so any stretch length reuses one program). At a session (before iteration
+``first_session + k·session_every`` runs, on the segment pool as the previous iteration left it;
+the scripted on-device session sees that iteration's segments as well) the host:
+
+1. checkpoints the state (so a killed trainer re-selects exactly these queries);
+2. selects the queries on device (``select``: the config's query method, the budget's prefix);
+3. renders each asked pair to two WebM videos and publishes them in the store (one transaction);
+4. waits until every asked query is answered — or, with ``human.timeout_s`` > 0, until that many
+   seconds since the session was published have passed and at least ``human.min_answers`` are
+   answered; unanswered and "can't tell" queries are skips, which count against the budget
+   (B-Pref's skip);
+5. closes the session in the store and feeds its labels to ``record_and_fit`` on device;
+6. checkpoints again and trains on.
+
+Labels live only in the store (SQLite, ``store.py``), written by the server — in this process
+(``human.serve``, default) or another one (``pbrl label --run DIR``) — so labels given while the
+trainer is down are there when ``pbrl train --resume DIR`` reloads the latest checkpoint and
+re-selects the session's queries (the same pairs: ``publish_session`` checks). Host code.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pandas as pd
+
+from pbrl_jax import checkpoint, rows
+from pbrl_jax import logging as plog
+from pbrl_jax.config import (
+    ConfigError,
+    config_from_dict,
+    first_session,
+    hparams_from_config,
+    num_sessions,
+    validate,
+)
+from pbrl_jax.feedback import Labels
+from pbrl_jax.human.store import SOFT_LABEL, Store
+
+KIND = "human"  # checkpoint kind
+SUBDIR = "human"  # under the run directory: labels.sqlite, videos/
+
+
+def human_defaults() -> ml_collections.ConfigDict:
+    """The ``human`` block (host-side only: nothing here reaches a compiled program)."""
+    h = ml_collections.ConfigDict()
+    h.host = "127.0.0.1"  # where the labelling page listens (0.0.0.0: every interface)
+    h.port = 8765  # 0: any free port (printed)
+    h.token = ""  # if set, every request must carry it (?token=… or Authorization: Bearer …)
+    h.serve = True  # serve the page from the trainer; False: run `pbrl label --run DIR` yourself
+    h.timeout_s = 0.0  # > 0: a session ends this long after it was published once min_answers are in
+    h.min_answers = 0  # answers a session needs before its time-out may end it
+    h.poll_s = 0.2  # how often the trainer looks for new labels
+    h.db = ""  # the SQLite file (default <run dir>/human/labels.sqlite)
+    h.width = 240  # video frame size (even)
+    h.height = 240
+    h.fps = 10.0
+    h.camera = "front"  # MuJoCo camera (the arm scenes: front, top)
+    return h
+
+
+def human_block(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """``config.human`` over the defaults (a config without the block gets the defaults)."""
+    h = human_defaults()
+    given = config.get("human")
+    if given is not None:
+        unknown = sorted(set(given.keys()) - set(h.keys()))
+        if unknown:
+            raise ConfigError(f"unknown human.* fields {unknown}; known: {sorted(h.keys())}")
+        h.update(given.to_dict())
+    return h
+
+
+def core_config(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The learner's config: ``config`` without the host-only ``human`` block."""
+    d = config.to_dict()
+    d.pop("human", None)
+    return ml_collections.ConfigDict(d)
+
+
+def check(config: ml_collections.ConfigDict) -> None:
+    """What a human run needs beyond ``config.validate``."""
+    validate(core_config(config))
+    h, problems = human_block(config), []
+    if config.learner != "ppo":
+        problems.append(f"human feedback is built for PrefPPO (learner='ppo'), not {config.learner!r}")
+    if config.num_seeds != 1:
+        problems.append(f"a human labels one run: num_seeds must be 1, got {config.num_seeds}")
+    if config.reward_source != "learned":
+        problems.append("human feedback trains on the learned reward (reward_source='learned')")
+    if config.learner == "ppo" and first_session(core_config(config)) < 1:
+        problems.append("the first session must come after at least one iteration (the pool is empty "
+                        "before it): set prefppo.pretrain_steps > 0 or feedback.first_session ≥ 1")
+    if h.width % 2 or h.height % 2 or h.width <= 0 or h.height <= 0:
+        problems.append(f"human.width and human.height must be even and positive, got {h.width}×{h.height}")
+    if h.timeout_s < 0 or h.min_answers < 0 or h.poll_s <= 0 or h.fps <= 0:
+        problems.append("human.timeout_s and human.min_answers must be ≥ 0, human.poll_s and fps > 0")
+    if problems:
+        raise ConfigError("invalid human-feedback config:\n  - " + "\n  - ".join(problems))
+
+
+class HumanRun:
+    """One human-feedback run: its program and compiled pieces, store, server and loop state."""
+
+    def __init__(self, config, out_dir: str, env: Any = None, resume: bool = False, progress: bool = True):
+        import envs
+        from pbrl_jax.human.program import HumanTrain
+
+        check(config)
+        self.config, self.h, self.out_dir, self.progress = config, human_block(config), out_dir, progress
+        self.core = core_config(config)
+        self.env = env if env is not None else envs.make(self.core.env)
+        self.program = p = HumanTrain(self.core, self.env)
+        self.hp = hparams_from_config(self.core)
+        self.run_id = os.path.basename(os.path.abspath(out_dir))
+        self.video_dir = os.path.join(out_dir, SUBDIR, "videos")
+        os.makedirs(self.video_dir, exist_ok=True)
+        self.db_path = self.h.db or os.path.join(out_dir, SUBDIR, "labels.sqlite")
+        self.store = Store(self.db_path)
+        self.store.ensure_run(self.run_id, out_dir=os.path.abspath(out_dir),
+                              config=plog.to_jsonable(config.to_dict()))
+        c = self.core
+        self.first, self.every = first_session(c), c.feedback.session_every
+        self.num_sessions = num_sessions(c)
+        self.num_iterations = p.num_iterations
+
+        self._init = jax.jit(p.init)
+        self._evaluate = jax.jit(lambda ts, k, use_random: p.evaluate_either(ts, k, use_random))
+        self._select = jax.jit(p.select)
+        self._fit = jax.jit(p.record_and_fit)
+        self._run = jax.jit(self._iterations)
+        self.server = None
+        self.t_start = time.time()
+        self.rows: list[dict] = []
+        self.pending: list[dict] = []  # session metrics since the last evaluation
+        self.step = 0  # checkpoint counter
+        self._acc: dict[str, tuple[float, float]] = {}  # training metrics' (sum, count) since the last eval
+        self.ckpt = checkpoint.Checkpointer(out_dir, 0, config.get("keep_checkpoints", 2), 1)
+        if resume:
+            self._restore()
+        else:
+            self._fresh()
+
+    # --- compiled stretch of iterations ------------------------------------------------------
+    def _iterations(self, ts, hp, it0, it1):
+        """Iterations ``it0 … it1 − 1`` (traced bounds); returns the state and, per metric, the
+        sum and count of its finite values (NaN-aware: sparse metrics are NaN off-session)."""
+        shapes = jax.eval_shape(self.program.iteration, ts, hp, jnp.int32(0))[1]
+        zeros = {k: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)) for k in shapes}
+
+        def body(it, carry):
+            ts, acc = carry
+            ts, m = self.program.iteration(ts, hp, it)
+            acc = {k: (s + jnp.where(jnp.isnan(m[k]), 0.0, m[k]), n + (~jnp.isnan(m[k])))
+                   for k, (s, n) in acc.items()}
+            return ts, acc
+
+        return jax.lax.fori_loop(it0, it1, body, (ts, zeros))
+
+    # --- start / restore ---------------------------------------------------------------------
+    def _keys(self, seed_key):
+        return jax.random.split(jnp.asarray(seed_key), 3)  # init, first evaluation, random baseline
+
+    def _fresh(self) -> None:
+        self.seed_key = np.asarray(jax.random.split(jax.random.PRNGKey(self.core.seed), 1)[0])
+        key_init, key_eval0, key_random = self._keys(self.seed_key)
+        self.ts = self._init(key_init, self.hp)
+        rand = jax.device_get(self._evaluate(self.ts, key_random, jnp.bool_(True)))
+        self.random = {f"{rows.RANDOM_PREFIX}{k}": float(v) for k, v in rand.items()}
+        first = jax.device_get(self._evaluate(self.ts, key_eval0, jnp.bool_(False)))
+        self.it, self.session = 0, 0
+        self._row(0, {f"{rows.EVAL_PREFIX}{k}": float(v) for k, v in first.items()}, {})
+
+    def _restore(self) -> None:
+        step = checkpoint.latest_step(self.out_dir)
+        meta = checkpoint.read_meta(self.out_dir, step)
+        if meta.get("kind") != KIND:
+            raise ConfigError(f"{self.out_dir!r} holds a {meta.get('kind')!r} checkpoint, not a human run's")
+        target = jax.eval_shape(self.program.init, jax.random.PRNGKey(0), self.hp)
+        arrays = checkpoint.restore(self.out_dir, {"state": target, "hp": self.hp,
+                                                   "keys": np.zeros(2, np.uint32)}, step)
+        self.ts = jax.tree.map(jnp.asarray, arrays["state"])
+        self.hp = jax.tree.map(jnp.asarray, arrays["hp"])
+        self.seed_key = arrays["keys"]
+        self.it, self.session, self.step = meta["it"], meta["session"], meta["step"]
+        self.rows, self.pending, self.random = meta["rows"], meta["pending"], meta["random"]
+        self._acc = {k: tuple(v) for k, v in meta["acc"].items()}
+        self.t_start = time.time() - meta["wall_s"]
+
+    def save(self) -> None:
+        self.step += 1
+        self.ckpt.save(self.step, {"state": jax.device_get(self.ts), "hp": jax.device_get(self.hp),
+                                   "keys": self.seed_key},
+                       {"kind": KIND, "config": plog.to_jsonable(self.config.to_dict()), "it": self.it,
+                        "session": self.session, "step": self.step, "rows": self.rows,
+                        "pending": self.pending, "acc": self._acc, "random": self.random,
+                        "wall_s": time.time() - self.t_start,
+                        "grid": {}, "seeds": 1, "num_runs": 1, "jax_version": jax.__version__})
+        self.ckpt.manager.wait_until_finished()  # a session's labels are never ahead of its state
+
+    # --- the loop ----------------------------------------------------------------------------
+    def session_iteration(self, k: int) -> int | None:
+        return self.first + k * self.every if k < self.num_sessions else None
+
+    def train(self) -> dict:
+        c = self.core
+        if self.h.serve:
+            self.start_server()
+        try:
+            while self.it < self.num_iterations:
+                due = self.session_iteration(self.session)
+                if due == self.it:
+                    self.save()  # before select: a resumed run re-selects these queries
+                    self.run_session(self.session)
+                    self.session += 1
+                    self.save()
+                    continue
+                next_eval = (self.it // c.eval_every + 1) * c.eval_every
+                stop = min(next_eval, due) if due is not None else next_eval
+                self.ts, acc = self._run(self.ts, self.hp, jnp.int32(self.it), jnp.int32(stop))
+                self._accumulate(jax.device_get(acc))
+                self.it = stop
+                if self.it % c.eval_every == 0:
+                    self.evaluate()
+                    if (c.get("checkpoint_every", 0) and (self.it // c.eval_every) % c.checkpoint_every == 0):
+                        self.save()
+            self.save()
+        finally:
+            self.ckpt.close()
+            if self.server is not None:
+                self.server.close()
+        return self.summary()
+
+    def _accumulate(self, acc) -> None:
+        for k, (s, n) in acc.items():
+            s0, n0 = self._acc.get(k, (0.0, 0.0))
+            self._acc[k] = (s0 + float(s), n0 + float(n))
+
+    def evaluate(self) -> None:
+        self.ts, key_eval = self._split_key(self.ts)
+        m = jax.device_get(self._evaluate(self.ts, key_eval, jnp.bool_(False)))
+        train = {k: (s / n if n else math.nan) for k, (s, n) in self._acc.items()}
+        for name in ("reward_loss", "reward_acc", "reward_epochs"):  # the host sessions' fits
+            vals = [p[name] for p in self.pending if name in p]
+            train[name] = float(np.mean(vals)) if vals else math.nan
+        self._acc, self.pending = {}, []
+        self._row(self.it // self.core.eval_every, {f"{rows.EVAL_PREFIX}{k}": float(v) for k, v in m.items()},
+                  train)
+        if self.progress:
+            r = self.rows[-1]
+            print(f"pbrl human: iteration {self.it}/{self.num_iterations}, labels {r['labels_used']:.0f}, "
+                  f"GT return {r['eval_gt_return']:.2f}", file=sys.stderr, flush=True)
+
+    def _split_key(self, ts):
+        key, key_eval = jax.random.split(ts.key)
+        return ts.replace(key=key), key_eval
+
+    def _row(self, chunk: int, evals: dict, train: dict) -> None:
+        self.rows.append({"chunk": chunk, "iteration": self.it, "seed": 0,
+                          "wall_s": round(time.time() - self.t_start, 3), **train,
+                          "labels_used": float(self.ts.labels_used), "env_steps": float(self.ts.env_steps),
+                          **evals})
+        self.metrics().to_csv(os.path.join(self.out_dir, "metrics.csv"), index=False)
+
+    def metrics(self) -> pd.DataFrame:
+        return pd.DataFrame(self.rows)
+
+    # --- a session -----------------------------------------------------------------------------
+    def run_session(self, k: int) -> None:
+        self.ts, q = self._select(self.ts, jnp.int32(k))
+        qh = jax.device_get(q)
+        asked = np.flatnonzero(qh.asked)
+        render = np.asarray(jax.device_get(self.ts.render_pool.x))
+        gt = np.asarray(qh.gt).sum(-1)  # [Q, 2] segment returns (kept for analysis, never shown)
+        published = []
+        for pos in asked:
+            seg = [int(i) for i in qh.index[pos]]
+            names = [f"s{k:03d}_q{pos:03d}_{side}.webm" for side in ("left", "right")]
+            for s, name in zip(seg, names, strict=True):
+                path = os.path.join(self.video_dir, name)
+                if not os.path.isfile(path):
+                    self.write_video(render[s], path)
+            published.append({"seg_left": seg[0], "seg_right": seg[1], "video_left": names[0],
+                               "video_right": names[1],
+                               "meta": {"iteration": self.it, "session": k, "gt_return": gt[pos].tolist()}})
+        ids = self.store.publish_session(self.run_id, k, published) if len(asked) else []
+        if self.progress and len(asked):
+            where = self.server.url if self.server is not None else f"pbrl label --run {self.out_dir}"
+            print(f"pbrl human: session {k}: {len(asked)} queries waiting at {where}", file=sys.stderr,
+                  flush=True)
+        answers = self.wait(k, ids)
+        y = np.zeros(qh.asked.shape, np.float32)
+        labelled = np.zeros(qh.asked.shape, bool)
+        for pos, value in zip(asked, answers, strict=True):
+            if value in SOFT_LABEL:
+                y[pos], labelled[pos] = SOFT_LABEL[value], True
+        self.ts, m = self._fit(self.ts, self.hp, q, Labels(y=jnp.asarray(y), labelled=jnp.asarray(labelled)),
+                               jnp.int32(k))
+        self.pending.append({name: float(v) for name, v in jax.device_get(m).items()})
+
+    def wait(self, k: int, ids: list[int]) -> list[str | None]:
+        """Block until session ``k`` may end; close it; its answers in query order (None: none)."""
+        if not ids:
+            return []
+        h = self.h
+        while True:
+            qs = self.store.queries(self.run_id, k)
+            answers = [q["value"] for q in qs]
+            answered = sum(a is not None for a in answers)
+            sess = self.store.session(self.run_id, k)
+            if answered == len(ids) or sess["status"] == "closed":
+                break
+            if h.timeout_s > 0 and time.time() - sess["created"] >= h.timeout_s \
+                    and answered >= min(h.min_answers, len(ids)):
+                break
+            time.sleep(h.poll_s)
+        self.store.close_session(self.run_id, k)
+        return [q["value"] for q in self.store.queries(self.run_id, k)]  # final: closed, frozen
+
+    def write_video(self, flat_states: np.ndarray, path: str) -> None:
+        from pbrl_jax.human.video import segment_frames, write_webm
+
+        states = self.program.layout.unflatten(flat_states)
+        frames = segment_frames(self.env, states, self.h.width, self.h.height, self.h.camera)
+        write_webm(frames, path, self.h.fps)
+
+    # --- server and summary ------------------------------------------------------------------------
+    def start_server(self) -> None:
+        from pbrl_jax.human.server import Server, make_app
+
+        app = make_app(self.store, self.run_id, self.video_dir, os.path.join(self.out_dir, "metrics.csv"),
+                       token=self.h.token or None, random_return=self.random.get("random_gt_return"))
+        self.server = Server(app, self.h.host, self.h.port)
+        url = self.server.url + (f"?token={self.h.token}" if self.h.token else "")
+        print(f"pbrl human: label at {url}", file=sys.stderr, flush=True)
+        with open(os.path.join(self.out_dir, SUBDIR, "url.txt"), "w") as f:
+            f.write(url + "\n")
+
+    def summary(self) -> dict:
+        df = self.metrics()
+        labels = self.store.labels(self.run_id)
+        counts = {v: sum(lab["value"] == v for lab in labels) for v in ("left", "right", "equal", "skip")}
+        final = df.iloc[[-1]]
+        out = {"env": self.core.env if isinstance(self.core.env, str) else type(self.env).__name__,
+               "learner": self.core.learner, "reward_source": "learned", "teacher": "human",
+               "num_seeds": 1, "env_steps": int(final["env_steps"].iloc[0]),
+               "labels_used": float(final["labels_used"].iloc[0]), "label_budget": self.core.feedback.budget,
+               **rows.final_summary(df.assign(run=0), self.random),
+               "human_labels": counts, "human_db": os.path.abspath(self.db_path), "human_run_id": self.run_id,
+               "wall_s": round(time.time() - self.t_start, 2), "jax_version": jax.__version__}
+        plog.write_json(os.path.join(self.out_dir, "summary.json"), out)
+        return out
+
+
+def train_human(config, out_dir: str | None = None, env: Any = None, progress: bool = True,
+                resume: str | None = None):
+    """``pbrl train --teacher human``: train one PrefPPO run on a person's labels (see the module
+    docstring). With ``resume`` (a run directory), continue from its latest checkpoint; a given
+    config may change only the ``human`` block and host fields. Returns ``api.RunResult``."""
+    from pbrl_jax.api import RunResult, default_out_dir
+
+    if resume is not None:
+        meta = checkpoint.read_meta(resume)
+        if meta.get("kind") != KIND:
+            raise ConfigError(f"{resume!r} holds a {meta.get('kind')!r} checkpoint, not a human run's")
+        saved = config_from_dict(meta["config"])
+        if config is not None:
+            from pbrl_jax.restore import config_differences
+
+            diffs = config_differences(core_config(config), core_config(saved))
+            if diffs:
+                raise ConfigError(f"cannot resume {resume!r}: the config differs:\n  - "
+                                  + "\n  - ".join(diffs))
+            if config.get("human") is not None:
+                saved.human = config.human
+        config, out_dir = saved, checkpoint.run_directory(resume)
+    out_dir = out_dir or config.get("out") or default_out_dir(config)
+    os.makedirs(os.path.join(out_dir, SUBDIR), exist_ok=True)
+    plog.write_json(os.path.join(out_dir, "config.json"), config.to_dict())
+    run = HumanRun(config, out_dir, env=env, resume=resume is not None, progress=progress)
+    summary = run.train()
+    return RunResult(out_dir=out_dir, summary=summary, metrics=run.metrics(), state=run.ts)
+
+
+def serve_run(run_dir: str, host: str | None = None, port: int | None = None, token: str | None = None,
+              block: bool = True):
+    """Serve the labelling page of the human run in ``run_dir`` (``pbrl label``), from its
+    ``config.json`` and store; the trainer need not be running. ``block``: until interrupted
+    (else the ``Server`` is returned)."""
+    import json
+
+    from pbrl_jax.human.server import Server, make_app
+
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(path):
+        raise ConfigError(f"{run_dir!r} has no config.json: not a run directory")
+    with open(path) as f:
+        config = config_from_dict(json.load(f))
+    h = human_block(config)
+    db = h.db or os.path.join(run_dir, SUBDIR, "labels.sqlite")
+    if not os.path.isfile(db):
+        raise ConfigError(f"{db!r} does not exist: start the run with pbrl train --teacher human first")
+    token = h.token if token is None else token
+    run_id = os.path.basename(os.path.abspath(run_dir))
+    app = make_app(Store(db), run_id, os.path.join(run_dir, SUBDIR, "videos"),
+                   os.path.join(run_dir, "metrics.csv"), token=token or None)
+    server = Server(app, host or h.host, h.port if port is None else port)
+    print(f"pbrl label: {server.url}" + (f"?token={token}" if token else ""), file=sys.stderr, flush=True)
+    if not block:
+        return server
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        server.close()
+    return server

@@ -124,7 +124,7 @@ def test_browser_labels_a_human_run_end_to_end(tmp_path):
     assert summary["labels_used"] == 32 and len(clicks) == 32
     assert all(lab["response_s"] is not None and lab["response_s"] >= 0 for lab in labels)
     final, rand = summary["final_gt_return"], summary["random_gt_return"]
-    assert final - rand > 0.3 * abs(rand), (final, rand)
+    assert final > rand, (final, rand)  # the issue's bar; 32 labels is far from the scripted tests' 200
     shutil.copy(tmp_path / "page.png", os.environ.get("PBRL_SCREENSHOT", str(tmp_path / "copy.png")))
 
 

@@ -11,7 +11,6 @@
     state, metrics = jax.jit(jax.vmap(train))(keys, hparams)
 """
 
-import pbrl_jax.human  # noqa: F401  (registers feedback.source='human')
 from pbrl_jax.config import ConfigError, HParams, default_config, hparams_from_config, validate
 from pbrl_jax.learners import make_train
 from pbrl_jax.prefppo import Train

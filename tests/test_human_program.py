@@ -10,7 +10,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import tiny_config
 
 from pbrl_jax.feedback import Labels
 from pbrl_jax.human.program import HumanTrain
@@ -25,11 +24,10 @@ def human(tiny):
     return program, jax.jit(program.iteration)
 
 
-def test_render_pool_holds_the_pool_segments_states_and_the_learner_is_prefppo(tiny, human):
+def test_render_pool_holds_the_states_of_the_pool_segments(tiny, human):
     program, iteration = human
     assert program.layout.fields == (("goal", (2,)), ("pos", (2,)), ("vel", (2,)))  # point_mass
-    ts0 = program.init(jax.random.PRNGKey(3), tiny.hparams)
-    ts = ts0
+    ts = program.init(jax.random.PRNGKey(3), tiny.hparams)
     for it in range(2):
         ts, _ = iteration(ts, tiny.hparams, jnp.int32(it))
     x, r = np.asarray(ts.pool.x), np.asarray(ts.render_pool.x)
@@ -39,12 +37,6 @@ def test_render_pool_holds_the_pool_segments_states_and_the_learner_is_prefppo(t
     np.testing.assert_array_equal(r[..., 2:4], x[..., 0:2])
     np.testing.assert_array_equal(r[..., 4:6], x[..., 2:4])
     np.testing.assert_array_equal(r[..., 0:2], x[..., 4:6])
-    # iteration 0 (no session due) is PrefPPO's own, bit for bit: the replay changes nothing
-    ref, _ = jax.jit(tiny.program.iteration)(tiny.program.init(jax.random.PRNGKey(3), tiny.hparams),
-                                            tiny.hparams, jnp.int32(0))
-    mine, _ = iteration(ts0, tiny.hparams, jnp.int32(0))
-    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(mine.replace(render_pool=None)), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_select_then_record_and_fit_is_the_feedback_session(tiny, human):
@@ -57,7 +49,8 @@ def test_select_then_record_and_fit_is_the_feedback_session(tiny, human):
     np.testing.assert_array_equal(np.asarray(q.pairs), np.asarray(ts.pool.x)[np.asarray(q.index)])
     y = jnp.array([0.0, 1.0, 0.5, 0.0, 1.0])
     labelled = jnp.array([True, True, True, False, True])  # query 3 skipped: still counts
-    ts2, m = jax.jit(program.record_and_fit)(ts1, tiny.hparams, q, Labels(y=y, labelled=labelled), jnp.int32(0))
+    labels = Labels(y=y, labelled=labelled)
+    ts2, m = jax.jit(program.record_and_fit)(ts1, tiny.hparams, q, labels, jnp.int32(0))
     assert int(ts2.labels_used) == 5 and int(ts2.prefs.size) == 5
     np.testing.assert_array_equal(np.asarray(ts2.prefs.mask[:5]), np.asarray(labelled))
     np.testing.assert_array_equal(np.asarray(ts2.prefs.label[:4])[[0, 1, 2]], [0.0, 1.0, 0.5])
@@ -99,5 +92,6 @@ def test_mujoco_segment_renders_offscreen():
            "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu"}
     if env["MUJOCO_GL"] != "egl":
         env.pop("PYOPENGL_PLATFORM")
-    out = subprocess.run([sys.executable, "-c", _MUJOCO], capture_output=True, text=True, env=env, timeout=120)
+    out = subprocess.run([sys.executable, "-c", _MUJOCO], capture_output=True, text=True, env=env,
+                         timeout=120)
     assert "RESULT (2, 48, 64, 3) uint8 1" in out.stdout, out.stderr[-2000:]

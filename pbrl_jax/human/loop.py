@@ -84,9 +84,12 @@ def human_block(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
 
 
 def core_config(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-    """The learner's config: ``config`` without the host-only ``human`` block."""
+    """The learner's config: ``config`` without the host-only ``human`` block, and with the
+    on-device source ``"scripted"`` (the human learner never calls it: its sessions are the
+    host's), so that ``config.validate`` checks the rest as for any PrefPPO run."""
     d = config.to_dict()
     d.pop("human", None)
+    d["feedback"]["source"] = "scripted"
     return ml_collections.ConfigDict(d)
 
 

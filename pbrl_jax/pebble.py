@@ -57,7 +57,7 @@ class TrainState:
     entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
     labels_used: jax.Array  # int32
     env_steps: jax.Array  # int32
-    fit_state: tuple = ()  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
+    fit_state: tuple  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
 
 
 @register_learner("sac")

@@ -58,7 +58,7 @@ class TrainState:
     env_steps: jax.Array  # int32
     pretrain_obs: jax.Array  # [P·T, N, o] observations of the P pre-training rollouts (0 rows: none)
     entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
-    fit_state: tuple = ()  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
+    fit_state: tuple  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
 
 
 def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int):
@@ -113,8 +113,8 @@ class Train(Program):
         return TrainState(
             key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes),
             agent=self.agent.init(key_agent, hp.ppo), reward=self.rm.init(key_rm, hp.reward_lr),
-            pool=SegmentPool.create(fb.pool_capacity, fb.segment_length, d),
-            prefs=self.fb.create_prefs(d),
+            pool=SegmentPool.create(fb.pool_capacity, self.fb.stored_length, d),
+            prefs=self.fb.create_prefs(d), fit_state=self.fb.init_hook_states(),
             labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             pretrain_obs=jnp.zeros((self.pretrain_iters * c.rollout_length, c.num_envs, self.obs_dim)),
             entropy_stats=exploration.RunningMeanStd.create())
@@ -167,7 +167,7 @@ class Train(Program):
         ts = ts.replace(key=key, env=env_carry, env_steps=ts.env_steps + self.env_steps_per_iter)
         metrics = {}
         if self.learned:
-            x, gt, valid = cut_segments(key_seg, tr, fb.segments_per_iter, fb.segment_length)
+            x, gt, valid = cut_segments(key_seg, tr, fb.segments_per_iter, self.fb.stored_length)
             ts = ts.replace(pool=ts.pool.add(x, gt, valid))
             due, session = self.fb.due(it, self.first_session, fb.session_every, self.num_sessions)
             skip = lambda ts, *_: (ts, self.fb.skipped_metrics())

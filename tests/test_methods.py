@@ -275,6 +275,23 @@ def test_stored_segments_carry_the_crop_context_and_the_teacher_sees_the_core():
     assert np.isfinite(float(m["reward_loss"])) and int(st.labels_used) == q
 
 
+@pytest.mark.parametrize("learner", ["ppo", "sac"])
+def test_both_learners_store_segments_with_context_and_keep_the_hook_states(learner):
+    c = tiny_config() if learner == "ppo" else tiny_pebble_config()
+    c.crop.enabled, c.crop.window, c.crop.range, c.rime.enabled = True, 2, 2, True
+    if learner == "sac":
+        c.feedback.query_window = max(c.feedback.query_window, c.feedback.segment_length + 4)
+    pbrl_jax.validate(c)
+    program = pbrl_jax.make_train(c)
+    ts = jax.eval_shape(program.init, jax.random.PRNGKey(0), hparams_from_config(c))
+    stored = c.feedback.segment_length + 4
+    assert program.fb.stored_length == stored and ts.prefs.pairs.shape[2] == stored
+    if learner == "ppo":
+        assert ts.pool.x.shape[1] == stored  # the pool's segments carry the context
+    # the hooks' states live in the train state (crop: none, RIME: its statistics)
+    assert ts.fit_state[0] == () and isinstance(ts.fit_state[1], rime.RIMEState)
+
+
 def _runs(metrics: dict) -> dict:
     return {k: [float(x).hex() for x in np.asarray(v, np.float64).ravel()] for k, v in metrics.items()}
 

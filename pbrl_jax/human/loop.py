@@ -38,16 +38,10 @@ import pandas as pd
 
 from pbrl_jax import checkpoint, rows
 from pbrl_jax import logging as plog
-from pbrl_jax.config import (
-    ConfigError,
-    config_from_dict,
-    first_session,
-    hparams_from_config,
-    num_sessions,
-    validate,
-)
+from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, num_sessions, validate
 from pbrl_jax.feedback import Labels
 from pbrl_jax.human.store import SOFT_LABEL, Store
+from pbrl_jax.prefppo import first_session
 
 KIND = "human"  # checkpoint kind
 SUBDIR = "human"  # under the run directory: labels.sqlite, videos/

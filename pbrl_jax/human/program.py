@@ -24,7 +24,7 @@ from flax import struct
 
 from pbrl_jax import rollout
 from pbrl_jax.buffers import SegmentPool
-from pbrl_jax.feedback import Feedback, FeedbackState, Segments
+from pbrl_jax.feedback import FeedbackState, Segments
 from pbrl_jax.prefppo import Train, TrainState, cut_segments
 
 MJX_RENDER_FIELDS = ("qpos", "mocap_pos", "mocap_quat")  # what envs.render needs to draw a pose
@@ -90,7 +90,7 @@ class HumanTrain(Train):
 
     def feedback(self, ts, hp, key, session):
         """No session on device: the host loop holds them between iterations."""
-        return ts, Feedback.skipped_metrics()
+        return ts, self.fb.skipped_metrics()
 
     def iteration(self, ts: HumanTrainState, hp, it: jax.Array):
         new, metrics = super().iteration(ts, hp, it)

@@ -155,6 +155,17 @@ def latest_step(out_dir: str) -> int | None:
         manager.close()
 
 
+def all_steps(out_dir: str) -> list[int]:
+    """Every complete checkpoint's chunk index, oldest first (empty: no checkpoint)."""
+    if not os.path.isdir(directory(out_dir)):
+        return []
+    manager = _manager(out_dir, read_only=True)
+    try:
+        return sorted(manager.all_steps())
+    finally:
+        manager.close()
+
+
 def read_meta(out_dir: str, step: int | None = None) -> dict[str, Any]:
     """The ``meta`` item of checkpoint ``step`` (default: the latest complete one)."""
     import orbax.checkpoint as ocp

@@ -4,6 +4,8 @@
     pbrl sweep [--config FILE] [--seeds N] [--grid key=v1,v2 ...] [--set key=value ...] [--out DIR]
                [--resume DIR]
     pbrl render --run DIR [--seed 0] [--out video.gif]
+    pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
+    pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
 
 ``sweep`` trains ``product(grid) × seeds`` runs in one compiled program and writes the results
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md``, ``curves.png``, ``config.json``,
@@ -15,7 +17,10 @@
 grid and seeds from it; a ``--config`` / ``--set`` / ``--grid`` given as well must match it (host
 fields such as ``checkpoint_every`` may change). ``render`` rolls out one seed's deterministic
 policy from a run directory's final checkpoint and writes a GIF (MuJoCo envs through
-``envs.render``, with ``MUJOCO_GL=egl`` unless set).
+``envs.render``, with ``MUJOCO_GL=egl`` unless set). ``expert`` trains a ground-truth-reward SAC
+expert (PEBBLE's config with ``reward_source=ground_truth``) and writes its bundles
+(``pbrl_jax.expert``: ``DIR/expert``, ``--checkpoints N`` intermediate ones under ``DIR/experts``,
+``DIR/experts.json``).
 """
 
 from __future__ import annotations
@@ -128,9 +133,22 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--height", type=int, default=240)
     r.add_argument("--camera", default="front", help="MuJoCo camera name (default front)")
     r.add_argument("--fps", type=float, default=25.0)
+    x = sub.add_parser("expert", help="train a ground-truth-reward SAC expert and write its bundle "
+                                      "(policy + Q-function) for intervention feedback")
+    _add_common(x)
+    x.add_argument("--env", help="registered env name (default: the config's, arm_reach)")
+    x.add_argument("--checkpoints", type=int, default=0, metavar="N",
+                   help="also keep N intermediate experts, evenly spaced over training (graded quality)")
+    x.add_argument("--eval-episodes", type=int, default=128, metavar="N",
+                   help="fresh episodes each exported expert's success is measured over")
+    x.add_argument("--out", help="run directory (default runs/<env>-expert-<time>)")
+    x.add_argument("--from-run", metavar="DIR", help="export the experts of an existing ground-truth "
+                                                     "SAC run directory instead of training")
     args = parser.parse_args(argv)
     if args.command == "render":
         return _render(args)
+    if args.command == "expert":
+        return _expert(args)
     if getattr(args, "distributed", False):
         import jax
 
@@ -198,6 +216,47 @@ def _sweep(args, config) -> int:
         print(f"{len(info['diverged'])} runs turned non-finite and were stopped: "
               f"{[d['run'] for d in info['diverged']]} (rows flagged 'diverged')")
     return 0
+
+
+def _expert(args) -> int:
+    from pbrl_jax import compile_cache
+    from pbrl_jax import expert as pexpert
+
+    compile_cache.enable(not args.no_compile_cache)
+    try:
+        if args.from_run:
+            experts = pexpert.export_experts(args.from_run, eval_episodes=args.eval_episodes)
+        else:
+            config = load_module(args.config).get_config() if args.config else pexpert.expert_config()
+            config = ml_collections_copy(config)
+            if args.env:
+                config.env = args.env
+            if args.teacher:
+                raise ConfigError("--teacher has no meaning for an expert (it trains on the true reward)")
+            config = apply_overrides(config, args.set or [])
+            config.reward_source = "ground_truth"
+            if args.print_config:
+                print(config)
+                return 0
+            run = pexpert.train_expert(config, out_dir=args.out, checkpoints=args.checkpoints,
+                                       eval_episodes=args.eval_episodes, progress=not args.no_progress,
+                                       compile_cache=not args.no_compile_cache)
+            experts = run.experts
+    except ConfigError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(experts, indent=2))
+    final = experts[-1]
+    print(f"expert: success {final['success']:.2f} (any step; {final['success_at_end']:.2f} at the last "
+          f"step), return {final['gt_return']:.1f} over {args.eval_episodes} episodes after "
+          f"{final['env_steps']} env steps; {len(experts) - 1} intermediate experts → {final['path']}")
+    return 0
+
+
+def ml_collections_copy(config):
+    import ml_collections
+
+    return ml_collections.ConfigDict(config.to_dict())
 
 
 def _render(args) -> int:

@@ -114,7 +114,11 @@ class SAC:
         return self.sample_with_log_prob(state.actor, key, obs)[0]
 
     def mean_action(self, state: SACState, obs: jax.Array) -> jax.Array:
-        return jnp.tanh(self._dist(state.actor, obs)[0])
+        return self.deterministic_action(state.actor, obs)
+
+    def deterministic_action(self, actor_params, obs: jax.Array) -> jax.Array:
+        """The deterministic (mean) action ``tanh(μ(obs))`` ``[..., a]`` of actor parameters."""
+        return jnp.tanh(self._dist(actor_params, obs)[0])
 
     def q_values(self, critic_params, obs: jax.Array, action: jax.Array) -> jax.Array:
         """Both critics' Q ``[2, B]`` for ``obs [B, o]``, ``action [B, a]``."""

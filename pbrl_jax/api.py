@@ -90,7 +90,10 @@ def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_sta
     summary = {
         "env": env_name, "learner": config.learner, "reward_source": config.reward_source,
         "num_seeds": plan.seeds, "num_envs": config.num_envs, "env_steps": int(final["env_steps"].iloc[0]),
-        "labels_used": float(final["labels_used"].mean()), "label_budget": config.feedback.budget,
+        "labels_used": float(final["labels_used"].mean()),
+        "label_budget": config.feedback.budget if "feedback" in config else 0,
+        "effort": float(final["effort"].mean()), "effort_std": rows.sample_std(final["effort"].to_numpy()),
+        "effort_unit": plan_effort_unit(config),
         **rows.final_summary(df, batch.random),
         "device": batch.info["device"], "num_devices": batch.info["num_devices"],
         "jax_version": jax.__version__, "compile_s": batch.info["compile_s"],
@@ -104,6 +107,13 @@ def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_sta
     if config.reward_source == "ground_truth":
         summary["labels_used"] = 0.0
     return summary
+
+
+def plan_effort_unit(config) -> str:
+    """The unit of ``effort`` for ``config``'s learner (``Program.effort_unit``)."""
+    from pbrl_jax.program import learner_class
+
+    return learner_class(config.learner).effort_unit
 
 
 def resume(path: str, env: Any = None, progress: bool = True):

@@ -166,3 +166,79 @@ class ReplayBuffer:
         e = env_idx[:, None]
         x = step_features(self.obs[seg_rows, e], self.action[seg_rows, e])
         return x, self.gt_reward[seg_rows, e], valid
+
+
+@struct.dataclass
+class InterventionReplayBuffer(ReplayBuffer):
+    """A ``ReplayBuffer`` whose transitions are marked by the intervention teacher.
+
+    ``action`` is the executed action (the expert's while it intervenes); additionally
+    agent_action ``[C, N, a]`` (what the agent proposed: equal to ``action`` when the expert did
+    not act), intervened ``[C, N]`` (the expert acted) and onset ``[C, N]`` (the first step of an
+    intervention). The learners of intervention feedback store zeros as ``gt_reward``: they never
+    hold the ground truth.
+    """
+
+    agent_action: jax.Array = None
+    intervened: jax.Array = None
+    onset: jax.Array = None
+
+    @classmethod
+    def create(cls, rows: int, num_envs: int, obs_dim: int, act_dim: int) -> InterventionReplayBuffer:
+        base = ReplayBuffer.create(rows, num_envs, obs_dim, act_dim)
+        return cls(**{f: getattr(base, f) for f in base.__dataclass_fields__},
+                   agent_action=jnp.zeros((rows, num_envs, act_dim)),
+                   intervened=jnp.zeros((rows, num_envs), bool), onset=jnp.zeros((rows, num_envs), bool))
+
+    def add_marked(self, obs, action, next_obs, done, terminated, agent_action, intervened, onset):
+        """Write a block of T rows (``[T, N, ...]``) with the teacher's marks; ``gt_reward`` zeros."""
+        t = obs.shape[0]
+        chex.assert_shape(agent_action, (t,) + self.agent_action.shape[1:])
+        chex.assert_shape([intervened, onset], (t,) + self.intervened.shape[1:])
+        idx = (self.ptr + jnp.arange(t)) % self.rows
+        new = self.add(obs, action, next_obs, jnp.zeros(done.shape, jnp.float32), done, terminated)
+        return new.replace(agent_action=self.agent_action.at[idx].set(agent_action),
+                           intervened=self.intervened.at[idx].set(intervened),
+                           onset=self.onset.at[idx].set(onset))
+
+
+@struct.dataclass
+class DemoBuffer:
+    """The expert's intervention steps only, compacted: obs ``[C, o]``, action ``[C, a]`` (the
+    expert's), ring ``ptr`` and ``count`` (≤ C) — HG-DAgger's aggregated data set."""
+
+    obs: jax.Array
+    action: jax.Array
+    ptr: jax.Array
+    count: jax.Array
+
+    @classmethod
+    def create(cls, capacity: int, obs_dim: int, act_dim: int) -> DemoBuffer:
+        return cls(obs=jnp.zeros((capacity, obs_dim)), action=jnp.zeros((capacity, act_dim)),
+                   ptr=jnp.zeros((), jnp.int32), count=jnp.zeros((), jnp.int32))
+
+    @property
+    def capacity(self) -> int:
+        return self.obs.shape[0]
+
+    def add(self, obs: jax.Array, action: jax.Array, mask: jax.Array) -> DemoBuffer:
+        """Append the rows of ``obs [K, o]``, ``action [K, a]`` where ``mask [K]``, in order,
+        overwriting the oldest; rows without the mask are dropped (static shapes: a scatter to an
+        out-of-range slot). ``K`` may exceed the capacity (only the newest rows are kept)."""
+        k = obs.shape[0]
+        chex.assert_shape(obs, (k,) + self.obs.shape[1:])
+        chex.assert_shape(action, (k,) + self.action.shape[1:])
+        chex.assert_shape(mask, (k,))
+        n = mask.sum().astype(jnp.int32)
+        rank = jnp.cumsum(mask) - 1  # position among the kept rows
+        keep = mask & (rank >= n - self.capacity)  # the newest `capacity` of them
+        slot = jnp.where(keep, (self.ptr + rank) % self.capacity, self.capacity)  # capacity: dropped
+        return self.replace(obs=self.obs.at[slot].set(obs, mode="drop"),
+                            action=self.action.at[slot].set(action, mode="drop"),
+                            ptr=(self.ptr + n) % self.capacity,
+                            count=jnp.minimum(self.count + n, self.capacity))
+
+    def sample(self, key: jax.Array, batch: int) -> tuple[jax.Array, jax.Array]:
+        """Uniform rows (obs ``[B, o]``, action ``[B, a]``) over the written ones."""
+        i = jax.random.randint(key, (batch,), 0, jnp.maximum(self.count, 1))
+        return self.obs[i], self.action[i]

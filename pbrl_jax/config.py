@@ -22,7 +22,8 @@ from pbrl_jax.agents.sac import SACHParams
 from pbrl_jax.feedback import FEEDBACK_SOURCES, FIT_MODES, RENORMALIZE, REWARD_FIT_HOOKS
 
 REWARD_SOURCES = ("learned", "ground_truth")
-LEARNERS = ("ppo", "sac")  # ppo → PrefPPO, sac → PEBBLE
+LEARNERS = ("ppo", "sac", "rlif", "hgdagger")  # ppo → PrefPPO, sac → PEBBLE, rlif / hgdagger → rlif.py
+_INTERVENTION_LEARNERS = ("rlif", "hgdagger")  # their config lives in rlif.py (until per-component config)
 
 
 def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
@@ -30,6 +31,10 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     2 CPU cores: ``"ppo"`` → PrefPPO, ``"sac"`` → PEBBLE."""
     if learner == "sac":
         return pebble_config()
+    if learner in _INTERVENTION_LEARNERS:
+        from pbrl_jax import rlif
+
+        return rlif.default_config(learner)
     if learner != "ppo":
         raise ConfigError(f"unknown learner {learner!r}; choose one of {LEARNERS}")
     c = ml_collections.ConfigDict()
@@ -225,6 +230,10 @@ TRACED_FIELDS = PPO_TRACED_FIELDS  # the default learner's
 
 def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
     """Dotted config keys a sweep may vary for ``c``'s learner (leaves of its hparams)."""
+    if c.learner in _INTERVENTION_LEARNERS:
+        from pbrl_jax import rlif
+
+        return rlif.TRACED_FIELDS
     return tuple(SAC_TRACED_FIELDS if c.learner == "sac" else PPO_TRACED_FIELDS)
 
 
@@ -253,6 +262,10 @@ class PEBBLEHParams:
 def hparams_from_config(c: ml_collections.ConfigDict) -> HParams | PEBBLEHParams:
     """The traced hyperparameters of ``c``'s learner (float32 scalars)."""
     f32 = lambda v: jnp.asarray(v, jnp.float32)
+    if c.learner in _INTERVENTION_LEARNERS:
+        from pbrl_jax import rlif
+
+        return rlif.hparams(c)
     teacher = teachers.as_arrays(teachers.TeacherParams(**c.teacher.to_dict()))
     if c.learner == "sac":
         s = c.sac
@@ -427,6 +440,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     add_host_fields(host)  # the defaults stand in for host fields an older config lacks
     given = set(flat_keys(c))
     get = lambda name: host[name] if name in host and name not in given else _get(c, name)
+    if lr in _INTERVENTION_LEARNERS:
+        _validate_intervention(c, problems, bad, host)
+        return
 
     def check(name: str, ok, message: str) -> None:
         if name in bad:
@@ -463,6 +479,24 @@ def validate(c: ml_collections.ConfigDict) -> None:
     if lr == "sac":
         check("sac.log_std_min", lambda v: _is_number(v), "{name} must be a number, got {v!r}")
     problems += _relations(c, bad)
+    if problems:
+        raise ConfigError("invalid config:\n  - " + "\n  - ".join(problems))
+
+
+def _validate_intervention(c, problems: list[str], bad: set[str], host) -> None:
+    """``validate`` for the learners of intervention feedback: their rules are ``rlif.check``."""
+    import envs
+    from pbrl_jax import rlif
+    from pbrl_jax.configlib import Checker
+    from pbrl_jax.networks import ACTIVATIONS
+
+    chk = Checker(c, default_config(c.learner), problems, bad, fallback={k: host[k] for k in host})
+    rlif.check(c, chk)
+    chk.choice("sac.activation", sorted(ACTIVATIONS))
+    chk.number("sac.log_std_min", "sac.log_std_max")
+    chk.choice("on_nan", ON_NAN)
+    if "env" not in bad and isinstance(c.env, str) and c.env not in envs.registered():
+        problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")
     if problems:
         raise ConfigError("invalid config:\n  - " + "\n  - ".join(problems))
 

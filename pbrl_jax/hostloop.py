@@ -195,7 +195,7 @@ def _fresh(plan: Plan, cp, hp, key_init, key_eval0, key_random, num_padded: int,
     random = {f"{rows.RANDOM_PREFIX}{k}": np.asarray(v)[:num_runs] for k, v in random_eval.items()}
     first = compiled.fetch(cp.evaluate(state, key_eval0, np.bool_(False)))
     zeros = np.zeros(num_padded)
-    first_rows = rows.chunk_rows({"env_steps": zeros, "labels_used": zeros,
+    first_rows = rows.chunk_rows({"env_steps": zeros, "labels_used": zeros, "effort": zeros,
                                   **{f"{rows.EVAL_PREFIX}{k}": v for k, v in first.items()}},
                                  num_runs, 0, 0, time.time() - t_start)
     first_rows["diverged"] = False
@@ -278,6 +278,7 @@ def _info(plan: Plan, cp, loop: _Loop, table: pd.DataFrame, *, compile_s: float,
         "bytes_limit_per_device": compiled.device_memory_limit(),
         "resumed_from_chunk": loop.start if plan.resume_from is not None else None,
         "stopped_early": stopped,
+        "effort_unit": cp.program.effort_unit,  # what the metrics' ``effort`` counts
         "diverged": [{k: v for k, v in d.items() if k != "message"} for d in loop.diverged],
     }
 

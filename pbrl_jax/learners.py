@@ -9,7 +9,7 @@ from typing import Any
 
 import ml_collections
 
-from pbrl_jax import pebble, prefppo  # noqa: F401  (the built-in learners register themselves)
+from pbrl_jax import pebble, prefppo, rlif  # noqa: F401  (the built-in learners register themselves)
 from pbrl_jax.program import Program, learner_class, register_learner, registered_learners
 
 __all__ = ["Program", "build", "learner_class", "make_train", "register_learner", "registered_learners"]

@@ -60,6 +60,14 @@ class Program:
     """
 
     sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc", "reward_epochs")
+    # What one unit of human effort is for this learner's feedback (``effort``): preference
+    # labels here; env steps under expert control for intervention feedback (``rlif.py``).
+    effort_unit: str = "labels"
+
+    def effort(self, ts) -> jax.Array:
+        """Feedback effort spent so far (int32 scalar, in ``effort_unit``): the labels asked
+        (skipped queries included; 0 for a ground-truth run, which asks none)."""
+        return ts.labels_used
 
     def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
@@ -101,7 +109,7 @@ class Program:
         Returns the state and a flat dict of scalars: the chunk's mean training metrics —
         NaN-aware for ``sparse_metrics``, which are NaN in iterations without a feedback session
         (or, for PEBBLE, without updates), and plain for the rest, so a diverged loss still
-        shows — labels used, env steps and the evaluation.
+        shows — labels used, env steps, the effort (``effort``) and the evaluation.
         """
         its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
         ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
@@ -109,7 +117,7 @@ class Program:
         key, key_eval = jax.random.split(ts.key)
         ts = ts.replace(key=key)
         out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
-        out["labels_used"], out["env_steps"] = ts.labels_used, ts.env_steps
+        out["labels_used"], out["env_steps"], out["effort"] = ts.labels_used, ts.env_steps, self.effort(ts)
         return ts, out
 
     def train(self, key: jax.Array, hp):

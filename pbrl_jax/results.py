@@ -89,7 +89,8 @@ class Results:
 
     def summary(self) -> pd.DataFrame:
         """Final performance per grid point (B-Pref style): ``seeds``, ``env_steps``,
-        ``labels_used`` (when some run turned non-finite: ``diverged``, their count, and
+        ``labels_used``, ``effort`` (feedback effort in ``info["effort_unit"]``: labels, or
+        env steps under expert control) (when some run turned non-finite: ``diverged``, their count, and
         every statistic over the other runs of the grid point); for every evaluation metric
         (``metric_names``: GT return, success, …) the mean, sample std (ddof=1,
         ``rows.sample_std``) and the half-width of the 95% Student-t confidence interval of the
@@ -109,6 +110,8 @@ class Results:
             n = len(g)
             row.update(seeds=n, env_steps=int(g["env_steps"].iloc[0]) if n else 0,
                        labels_used=float(g["labels_used"].mean()))
+            if "effort" in g:  # feedback effort (labels, or intervention steps: info["effort_unit"])
+                row["effort"] = float(g["effort"].mean())
             for name in self.metric_names:
                 values = g[prows.EVAL_PREFIX + name].to_numpy()
                 row[f"{name}_mean"] = float(g[prows.EVAL_PREFIX + name].mean())
@@ -132,6 +135,9 @@ class Results:
             table[f"{label} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd, strict=True)]
             table[f"{label} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
         table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
+        if "effort" in s:
+            unit = self.info.get("effort_unit", "labels")
+            table[f"effort ({unit})"] = s["effort"].map(lambda v: f"{v:.0f}")
         if "reward_acc" in s:
             table["reward acc"] = s["reward_acc"].map(lambda v: "–" if math.isnan(v) else f"{v:.2f}")
         for col in self.random_columns:

@@ -1,0 +1,202 @@
+"""Learners on intervention feedback (RLIF, HG-DAgger): the RLIF reward is −1 exactly on the
+penalty view of onset rows, no ground-truth reward reaches either learner (the reward source is
+checked, and a NaN-poisoned env reward leaves training bit for bit unchanged), and the effort —
+labels for PbRL, env steps under expert control here — sums exactly into metrics and summary.json."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import tiny_pebble_config
+
+import envs
+import pbrl_jax
+from pbrl_jax import expert as pexpert
+from pbrl_jax import rlif
+from pbrl_jax.agents.sac import SACHParams
+from pbrl_jax.buffers import InterventionReplayBuffer
+from pbrl_jax.config import ConfigError, apply_overrides, hparams_from_config, validate
+from pbrl_jax.results import Results
+
+
+@pytest.fixture(scope="module")
+def expert_path(tmp_path_factory):
+    """A point_mass expert bundle with untrained (random) networks: enough to intervene."""
+    c = tiny_pebble_config()
+    c.sac.hidden = (16, 16)
+    env = envs.make("point_mass")
+    sac = pexpert.sac_from_config(c, env.observation_size, env.action_size)
+    state = jax.jit(lambda k: sac.init(k, SACHParams()))(jax.random.PRNGKey(7))
+    path = str(tmp_path_factory.mktemp("expert") / "expert")
+    meta = {**pexpert._sac_meta(sac, c), "success": 0.0, "env": "point_mass"}
+    return pexpert.save_expert(path, sac, pexpert.ExpertParams(state.actor, state.critic), meta)
+
+
+def tiny_rlif_config(expert_path, learner="rlif"):
+    c = pbrl_jax.default_config(learner)
+    c.env = "point_mass"
+    c.num_seeds = 2
+    c.num_envs = 4
+    c.episode_length = 20
+    c.rollout_length = 10
+    c.total_env_steps = 4 * 10 * 6  # 6 iterations, 2 chunks
+    c.eval_every = 3
+    c.num_eval_envs = 4
+    c.sac.hidden = (16, 16)
+    c.sac.batch_size = 16
+    c.sac.utd = 0.5  # 5 updates per iteration
+    c.sac.buffer_capacity = 4 * 60  # every step of the run stays in the buffer
+    c.rlif.random_steps = 40  # the first iteration
+    c.intervention.expert = expert_path
+    c.intervention.threshold = 0.0
+    c.intervention.duration = 3.0
+    return c
+
+
+# --- the RLIF reward ------------------------------------------------------------------------------
+def test_rlif_reward_is_minus_one_exactly_on_the_penalty_view_of_onsets():
+    rows, n, a = 4, 2, 1
+    buf = InterventionReplayBuffer.create(rows, n, 1, a)
+    obs = jnp.arange(rows * n, dtype=jnp.float32).reshape(rows, n, 1)
+    executed = 10 + obs
+    proposed = -10 - obs
+    onset = jnp.array([[1, 0], [0, 0], [0, 1], [1, 1]], bool)
+    intervened = onset | jnp.array([[0, 0], [1, 0], [0, 1], [0, 1]], bool)
+    terminated = jnp.zeros((rows, n), bool).at[1, 0].set(True)
+    buf = buf.add_marked(obs, executed, obs + 0.5, terminated, terminated, proposed, intervened, onset)
+    assert float(jnp.abs(buf.gt_reward).sum()) == 0.0  # the ground truth is never stored
+    row = jnp.array([0, 0, 1, 2, 3, 3, 2, 1])
+    env = jnp.array([0, 0, 0, 1, 1, 0, 0, 1])
+    view = jnp.array([1, 0, 1, 1, 0, 1, 1, 1], bool)
+    b = rlif.batch_from_rows(buf, row, env, view)
+    expected_pen = np.array([1, 0, 0, 1, 0, 1, 0, 0], bool)  # onset & view, by hand
+    np.testing.assert_array_equal(np.asarray(b.reward), np.where(expected_pen, -1.0, 0.0))
+    o = np.asarray(obs)[row, env, 0]
+    np.testing.assert_array_equal(np.asarray(b.action[:, 0]), np.where(expected_pen, -10 - o, 10 + o))
+    # the penalty ends the agent's control (discount 0); row (1, 0) terminated on its own
+    np.testing.assert_array_equal(np.asarray(b.discount), [0, 1, 0, 0, 1, 0, 1, 1])
+    np.testing.assert_array_equal(np.asarray(b.obs[:, 0]), o)
+
+
+# --- no ground truth reaches the learners -------------------------------------------------------
+@pytest.mark.parametrize("source", ["ground_truth", "learned"])
+def test_reward_source_must_be_intervention(expert_path, source):
+    c = tiny_rlif_config(expert_path)
+    c.reward_source = source
+    with pytest.raises(ConfigError, match="reward_source must be one of \\('intervention',\\)"):
+        validate(c)
+    with pytest.raises(ConfigError, match="learns from interventions only"):
+        rlif.RLIF(c, envs.make("point_mass"))
+
+
+def test_bad_intervention_configs_fail_before_compiling(expert_path, tmp_path):
+    c = tiny_rlif_config(expert_path)
+    for changes, message in [({"intervention.expert": str(tmp_path)}, "must be the path of an expert bundle"),
+                             ({"intervention.duration": 0.5}, "intervention.duration must be ≥ 1"),
+                             ({"intervention.random_prob": 1.5}, "random_prob must be in [0, 1]"),
+                             ({"rlif.random_steps": 10_000}, "is not shorter than the run"),
+                             ({"intervention.treshold": 1.0}, "did you mean 'intervention.threshold'")]:
+        bad = c.copy_and_resolve_references()
+        for k, v in changes.items():
+            if k in ("intervention.treshold",):
+                bad.intervention[k.split(".")[1]] = v
+            else:
+                bad = apply_overrides(bad, [f"{k}={v!r}"])
+        with pytest.raises(ConfigError) as err:
+            validate(bad)
+        assert message in str(err.value)
+
+
+class PoisonedReward:
+    """An env whose reward is the base env's plus ``offset`` (set to a traced value inside the
+    traced function, so one compile serves a clean and a NaN-poisoned run)."""
+
+    def __init__(self, env):
+        self.env, self.offset = env, 0.0
+        self.observation_size, self.action_size = env.observation_size, env.action_size
+
+    def reset(self, rng):
+        return self.env.reset(rng)
+
+    def step(self, state, action):
+        s = self.env.step(state, action)
+        return s.replace(reward=s.reward + self.offset)
+
+
+@pytest.fixture(scope="module", params=["rlif", "hgdagger"])
+def poisoned_runs(request, expert_path):
+    """(program, clean (state, metrics), poisoned (state, metrics)) of one seed: one compile."""
+    c = tiny_rlif_config(expert_path, request.param)
+    validate(c)
+    env = PoisonedReward(envs.make("point_mass"))
+    program = pbrl_jax.learners.build(c, env)
+    hp = hparams_from_config(c)
+
+    @jax.jit
+    def run(offset):
+        env.offset = offset
+        return program.train(jax.random.PRNGKey(0), hp)
+
+    return program, run(jnp.float32(0.0)), run(jnp.float32(jnp.nan))
+
+
+def test_a_poisoned_env_reward_changes_nothing_the_learner_holds(poisoned_runs):
+    program, (clean, m_clean), (poisoned, m_poisoned) = poisoned_runs
+    assert np.isnan(np.asarray(m_poisoned["eval_gt_return"])).all()  # the poison did reach the env…
+    for name in ("agent", "buffer", "demos", "remaining", "intervention_steps"):  # …and nothing else
+        for a, b in zip(jax.tree.leaves(getattr(clean, name)), jax.tree.leaves(getattr(poisoned, name)),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(poisoned.agent))
+    losses = "critic_loss" if isinstance(program, rlif.RLIF) and not isinstance(program, rlif.HGDAgger) \
+        else "bc_loss"
+    assert np.isfinite(np.asarray(m_poisoned[losses])[-1])
+
+
+# --- effort ------------------------------------------------------------------------------------
+def test_effort_is_the_exact_count_of_expert_steps(poisoned_runs):
+    program, (ts, m), _ = poisoned_runs
+    steps = int(ts.intervention_steps)
+    assert program.effort_unit == "intervention_steps"
+    assert 0 < steps < int(ts.env_steps)  # the random expert intervened, but not always
+    # the buffer holds every step of the run: its marks sum to the effort exactly
+    assert int(ts.buffer.count) * program.config.num_envs == int(ts.env_steps)
+    assert int(ts.buffer.intervened.sum()) == steps == int(ts.demos.count)
+    assert int(ts.buffer.onset.sum()) == int(ts.onsets) and int(ts.onsets) <= steps
+    assert not bool((ts.buffer.onset & ~ts.buffer.intervened).any())
+    effort = np.asarray(m["effort"])
+    assert int(effort[-1]) == steps and (np.diff(effort) >= 0).all()
+    assert (np.asarray(m["labels_used"]) == 0).all()
+    # the chunk's mean intervention rate × its env steps: the effort added in the chunk
+    per_chunk = np.diff(np.concatenate([[0], effort]))
+    chunk_steps = program.env_steps_per_iter * program.config.eval_every
+    np.testing.assert_allclose(np.asarray(m["intervention_rate"]) * chunk_steps, per_chunk, rtol=1e-5)
+
+
+def test_pbrl_effort_is_labels_used(tiny):
+    _, _, state, m = tiny.two_seed_run
+    np.testing.assert_array_equal(np.asarray(m["effort"]), np.asarray(m["labels_used"]))
+    assert int(state.labels_used[0]) == tiny.config.feedback.budget
+
+
+def test_summary_json_and_sweep_table_count_effort(expert_path, tmp_path):
+    c = tiny_rlif_config(expert_path)
+    result = pbrl_jax.train(c, out_dir=str(tmp_path / "run"), progress=False)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    final = result.metrics[result.metrics["chunk"] == result.metrics["chunk"].max()]
+    state_effort = np.asarray(result.state.intervention_steps)
+    np.testing.assert_array_equal(final.sort_values("seed")["effort"].to_numpy(), state_effort)
+    assert summary["effort"] == pytest.approx(state_effort.mean())
+    assert summary["effort_unit"] == "intervention_steps" and summary["labels_used"] == 0
+    assert summary["reward_source"] == "intervention"
+    # the sweep table: mean effort per grid point, its unit in the column name
+    metrics = result.metrics.rename(columns={"seed": "run"}).assign(seed=lambda d: d["run"], diverged=False)
+    runs = metrics[["run", "seed"]].drop_duplicates().assign(random_gt_return=0.0)
+    table = Results(metrics=metrics, runs=runs, grid={}, config=c.to_dict(),
+                    info={"effort_unit": "intervention_steps"})
+    assert table.summary()["effort"].iloc[0] == pytest.approx(state_effort.mean())
+    assert "effort (intervention_steps)" in table.to_markdown()
+    assert not math.isnan(summary["final_gt_return"])

@@ -102,7 +102,8 @@ class RLIF(Program):
         self.expert = expert if expert is not None else load_expert(c.intervention.expert)
         if (self.expert.sac.obs_dim, self.expert.sac.act_dim) != (self.obs_dim, self.act_dim):
             raise ConfigError(f"expert {c.intervention.expert!r} acts on obs {self.expert.sac.obs_dim} / "
-                              f"action {self.expert.sac.act_dim}, the env has {self.obs_dim} / {self.act_dim}")
+                              f"action {self.expert.sac.act_dim}, the env has {self.obs_dim} / "
+                              f"{self.act_dim}")
         per_iter = c.num_envs * c.rollout_length
         self.env_steps_per_iter = per_iter
         self.num_iterations = -(-c.total_env_steps // (per_iter * c.eval_every)) * c.eval_every

@@ -23,7 +23,7 @@ from pbrl_jax.feedback import FEEDBACK_SOURCES, FIT_MODES, RENORMALIZE, REWARD_F
 
 REWARD_SOURCES = ("learned", "ground_truth")
 LEARNERS = ("ppo", "sac", "rlif", "hgdagger")  # ppo → PrefPPO, sac → PEBBLE, rlif / hgdagger → rlif.py
-_INTERVENTION_LEARNERS = ("rlif", "hgdagger")  # their config lives in rlif.py (until per-component config)
+_INTERVENTION_LEARNERS = ("rlif", "hgdagger")  # configured by rlif_config.py (until per-component config)
 
 
 def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
@@ -32,9 +32,9 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     if learner == "sac":
         return pebble_config()
     if learner in _INTERVENTION_LEARNERS:
-        from pbrl_jax import rlif
+        from pbrl_jax import rlif_config
 
-        return rlif.default_config(learner)
+        return rlif_config.default_config(learner, pebble_config(), add_host_fields)
     if learner != "ppo":
         raise ConfigError(f"unknown learner {learner!r}; choose one of {LEARNERS}")
     c = ml_collections.ConfigDict()
@@ -231,9 +231,9 @@ TRACED_FIELDS = PPO_TRACED_FIELDS  # the default learner's
 def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
     """Dotted config keys a sweep may vary for ``c``'s learner (leaves of its hparams)."""
     if c.learner in _INTERVENTION_LEARNERS:
-        from pbrl_jax import rlif
+        from pbrl_jax import rlif_config
 
-        return rlif.TRACED_FIELDS
+        return rlif_config.TRACED_FIELDS
     return tuple(SAC_TRACED_FIELDS if c.learner == "sac" else PPO_TRACED_FIELDS)
 
 
@@ -263,9 +263,9 @@ def hparams_from_config(c: ml_collections.ConfigDict) -> HParams | PEBBLEHParams
     """The traced hyperparameters of ``c``'s learner (float32 scalars)."""
     f32 = lambda v: jnp.asarray(v, jnp.float32)
     if c.learner in _INTERVENTION_LEARNERS:
-        from pbrl_jax import rlif
+        from pbrl_jax import rlif_config
 
-        return rlif.hparams(c)
+        return rlif_config.hparams(c)
     teacher = teachers.as_arrays(teachers.TeacherParams(**c.teacher.to_dict()))
     if c.learner == "sac":
         s = c.sac
@@ -484,14 +484,14 @@ def validate(c: ml_collections.ConfigDict) -> None:
 
 
 def _validate_intervention(c, problems: list[str], bad: set[str], host) -> None:
-    """``validate`` for the learners of intervention feedback: their rules are ``rlif.check``."""
+    """``validate`` for the learners of intervention feedback: their rules are ``rlif_config.check``."""
     import envs
-    from pbrl_jax import rlif
+    from pbrl_jax import rlif_config
     from pbrl_jax.configlib import Checker
     from pbrl_jax.networks import ACTIVATIONS
 
     chk = Checker(c, default_config(c.learner), problems, bad, fallback={k: host[k] for k in host})
-    rlif.check(c, chk)
+    rlif_config.check(c, chk)
     chk.choice("sac.activation", sorted(ACTIVATIONS))
     chk.number("sac.log_std_min", "sac.log_std_max")
     chk.choice("on_nan", ON_NAN)

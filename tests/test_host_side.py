@@ -117,7 +117,7 @@ def test_a_new_learner_registers_itself():
         assert "toy" in program.registered_learners()
     finally:
         program._LEARNERS.pop("toy")
-    with pytest.raises(KeyError, match="registered: \\['ppo', 'sac'\\]"):
+    with pytest.raises(KeyError, match="registered: \\['hgdagger', 'ppo', 'rlif', 'sac'\\]"):
         program.learner_class("toy")
     with pytest.raises(TypeError, match="Program subclass"):
         program.register_learner("bad")(object)

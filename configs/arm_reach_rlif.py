@@ -6,7 +6,8 @@ teacher (threshold 0.5 in the expert's Q units, 5 expert steps per intervention)
     pbrl expert --env arm_reach --out runs/arm_reach-expert        # or train your own expert:
     pbrl train --config configs/arm_reach_rlif.py --set intervention.expert=runs/arm_reach-expert/expert
     # random interventions instead (the value trigger off):
-    pbrl train --config configs/arm_reach_rlif.py --set intervention.threshold=1e9 intervention.random_prob=0.2
+    pbrl train --config configs/arm_reach_rlif.py --set intervention.threshold=1e9 \
+        intervention.random_prob=0.2
     # HG-DAgger on the same teacher:
     pbrl train --config configs/arm_reach_rlif.py --set learner=hgdagger
 

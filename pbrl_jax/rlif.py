@@ -41,7 +41,7 @@ from pbrl_jax.agents.sac import Batch, SACState
 from pbrl_jax.buffers import DemoBuffer, InterventionReplayBuffer
 from pbrl_jax.expert_bundle import ExpertParams, expert_action, expert_q, load_expert, sac_from_config
 from pbrl_jax.program import Program, register_learner
-from pbrl_jax.rlif_config import REWARD_SOURCE, RLIFHParams
+from pbrl_jax.rlif_config import REWARD_SOURCE, RLIFHParams, teacher_params
 
 ONSET_PENALTY_SHARE = 0.5  # probability that a sampled onset row is its penalty transition
 PENALTY = -1.0  # the RLIF reward of the agent's rejected proposal
@@ -129,7 +129,7 @@ class RLIF(Program):
         """``rollout_length`` steps under the intervention teacher. Returns (env carry, remaining,
         transitions ``[T, N, ...]``, agent proposals ``[T, N, a]``, intervened, onset, Q gap ``[T, N]``)."""
         c, n, a = self.config, self.config.num_envs, self.act_dim
-        teacher, sac_e = hp.intervention, self.expert.sac
+        teacher, sac_e = teacher_params(hp), self.expert.sac
         key_reset, key_steps = jax.random.split(key)
         fresh = rollout.fresh_states(self.env, key_reset, n)
 

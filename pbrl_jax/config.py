@@ -32,6 +32,8 @@ from pbrl_jax.reward_model import reward_model_config  # noqa: F401  (re-exporte
 from pbrl_jax.teachers import TeacherParams, teacher_config  # noqa: F401  (re-exported)
 
 REWARD_SOURCES = ("learned", "ground_truth")
+# A learner whose feedback is not a reward model's declares its own reward sources here (rlif_config).
+LEARNER_REWARD_SOURCES: dict[str, tuple[str, ...]] = {}
 ON_NAN = ("stop_run", "stop_sweep")
 # Fields only the host loop reads: not part of a compile, free to differ on resume.
 HOST_FIELDS = ("out", "checkpoint_every", "keep_checkpoints", "on_nan")
@@ -93,7 +95,7 @@ def _check_run(c, v) -> None:
     v.positive("num_seeds", "num_envs", "episode_length", "rollout_length", "total_env_steps", "eval_every",
                "num_eval_envs", "keep_checkpoints")
     v.non_negative("checkpoint_every")
-    v.choice("reward_source", REWARD_SOURCES)
+    v.choice("reward_source", LEARNER_REWARD_SOURCES.get(c.learner, REWARD_SOURCES))
     v.choice("on_nan", ON_NAN)
     if "env" not in v.bad and isinstance(c.env, str) and c.env not in envs.registered():
         v.problems.append(f"env {c.env!r} is not registered; choose one of {envs.registered()}")

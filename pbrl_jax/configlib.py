@@ -78,6 +78,10 @@ class Component:
         return tuple(f"{self.name}.{f}" if self.name else f for f in self.traced)
 
 
+# The learners of preference feedback: only their configs hold the reward_model, feedback and
+# teacher blocks (a learner on other feedback, e.g. rlif.py's, declares its own blocks).
+PBRL_LEARNERS = ("ppo", "sac")
+
 _COMPONENTS: dict[tuple, Component] = {}  # (name, learners, order) -> component
 
 

@@ -35,7 +35,7 @@ import ml_collections
 
 from pbrl_jax import queries, teachers
 from pbrl_jax.buffers import PreferenceBuffer
-from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.configlib import PBRL_LEARNERS, Component, register_component
 from pbrl_jax.networks import with_learning_rate
 from pbrl_jax.reward_model import FIT_MODES, RENORMALIZE, RewardModel, RewardModelState  # noqa: F401
 
@@ -481,4 +481,5 @@ def _check(c, v) -> None:
                   f"({c.episode_length})")
 
 
-register_component(Component(name="feedback", defaults=feedback_config, order=50, check=_check))
+register_component(Component(name="feedback", defaults=feedback_config, learners=PBRL_LEARNERS, order=50,
+                             check=_check))

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import ml_collections
 import optax
 
-from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.configlib import PBRL_LEARNERS, Component, register_component
 from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
 STD_FLOOR = 1e-2  # features with a smaller std (in their own units) are centred, not scaled
@@ -241,5 +241,6 @@ def _check(c, v) -> None:
     # reward_model.fit_hooks names entries of feedback.REWARD_FIT_HOOKS: checked by feedback's rules
 
 
-register_component(Component(name="reward_model", defaults=reward_model_config, order=40,
+register_component(Component(name="reward_model", defaults=reward_model_config, learners=PBRL_LEARNERS,
+                             order=40,
                              traced=("learning_rate", "stop_accuracy"), check=_check))

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax.configlib import Component, is_number, register_component
+from pbrl_jax.configlib import PBRL_LEARNERS, Component, is_number, register_component
 
 
 @struct.dataclass
@@ -118,5 +118,6 @@ def _check(c, v) -> None:
            "{name} must be a number (inf or ≤ 0: the rational teacher), got {v!r}")
 
 
-register_component(Component(name="teacher", defaults=lambda learner: teacher_config("oracle"), order=60,
+register_component(Component(name="teacher", defaults=lambda learner: teacher_config("oracle"),
+                             learners=PBRL_LEARNERS, order=60,
                              traced=FIELDS, check=_check))

@@ -1,0 +1,126 @@
+"""Config components of the learners on intervention feedback (``rlif.py``: ``learner = "rlif"``
+and ``"hgdagger"``), registered with ``configlib.register_component``:
+
+- run fields (order 10): sizes as PEBBLE's CPU default (2 seeds × 16 envs, rollout 10), 60k env
+  steps, ``reward_source = "intervention"`` — the only one these learners accept;
+- ``sac`` (20): the PEBBLE program's SAC block (``agents/sac.py``; HG-DAgger uses its actor,
+  ``actor_lr`` and ``batch_size``);
+- ``rlif`` (30): ``random_steps`` of uniform agent actions before any update;
+- ``intervention`` (55): the expert bundle and the teacher's traced parameters, which reach the
+  program as ``hp.extra["intervention"]`` (``intervention.InterventionParams``).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax.numpy as jnp
+import ml_collections
+from flax import struct
+
+from pbrl_jax import intervention
+from pbrl_jax.agents.sac import TRACED as SAC_TRACED
+from pbrl_jax.agents.sac import SACHParams, check_sac_config, sac_config, sac_hparams
+from pbrl_jax.config import LEARNER_REWARD_SOURCES
+from pbrl_jax.configlib import Component, register_component
+
+LEARNERS = ("rlif", "hgdagger")
+REWARD_SOURCE = "intervention"  # the only reward source of these learners
+INTERVENTION_TRACED = ("threshold", "random_prob", "duration")  # InterventionParams
+
+
+@struct.dataclass
+class RLIFHParams:
+    """Traced hyperparameters of one RLIF / HG-DAgger run; ``extra["intervention"]`` holds the
+    teacher's ``InterventionParams``."""
+
+    sac: SACHParams
+    extra: dict[str, Any] = struct.field(default_factory=dict)
+
+
+def _run_fields(learner: str) -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.reward_source = REWARD_SOURCE  # the learner never sees a reward from the env
+    c.num_seeds = 2
+    c.num_envs = 16
+    c.episode_length = 100
+    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
+    c.rollout_length = 10  # env steps per env per iteration
+    c.total_env_steps = 60_000  # per run; rounded up to whole evaluation chunks
+    c.eval_every = 25  # iterations between evaluations
+    c.num_eval_envs = 32
+    return c
+
+
+def _rlif_fields(learner: str) -> ml_collections.ConfigDict:
+    r = ml_collections.ConfigDict()
+    r.random_steps = 1_000  # env steps of uniform random agent actions (the teacher watches), no updates
+    return r
+
+
+def _intervention_fields(learner: str) -> ml_collections.ConfigDict:
+    i = ml_collections.ConfigDict()
+    i.expert = ""  # path of an expert bundle (pbrl expert --env NAME → DIR/expert)
+    # traced: intervene when Q_E(s, a_E) − Q_E(s, a_agent) > threshold (1e9: never by value). In the
+    # expert's Q units; on arm_reach (Q_E ≈ 35) a uniform-random action's gap has median 0.83, a
+    # 0.8-success policy's 0.10 (measured; README "Intervention feedback").
+    i.threshold = 0.5
+    i.random_prob = 0.0  # traced: per-step probability of a random intervention (0: off)
+    i.duration = 5.0  # traced: steps the expert acts once it intervenes (rounded, ≥ 1)
+    return i
+
+
+def _check_sac(c, v) -> None:
+    check_sac_config(c, v)
+    rows = lambda: c.sac.buffer_capacity // c.num_envs
+    v.rel(("sac.buffer_capacity", "num_envs", "rollout_length"), lambda: rows() < c.rollout_length,
+          lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer than "
+                  f"one iteration's rollout_length ({c.rollout_length})")
+    v.rel(("sac.utd", "rollout_length"), lambda: round(c.sac.utd * c.rollout_length) < 1,
+          lambda: f"sac.utd ({c.sac.utd}) × rollout_length ({c.rollout_length}) rounds to 0 updates per "
+                  "iteration")
+
+
+def _check_rlif(c, v) -> None:
+    v.non_negative("rlif.random_steps")
+    v.rel(("rlif.random_steps", "total_env_steps"), lambda: c.rlif.random_steps >= c.total_env_steps,
+          lambda: f"rlif.random_steps ({c.rlif.random_steps}) is not shorter than the run "
+                  f"(total_env_steps = {c.total_env_steps})")
+
+
+def _check_intervention(c, v) -> None:
+    v.unit("intervention.random_prob")
+    v.rule("intervention.threshold", lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)
+           and x == x, "{name} must be a number (1e9: no value-based interventions), got {v!r}")
+    v.rule("intervention.duration", lambda x: isinstance(x, (int, float)) and x >= 1,
+           "{name} must be ≥ 1 (steps the expert acts per intervention), got {v!r}")
+    v.rule("intervention.expert", lambda x: isinstance(x, str) and os.path.isdir(os.path.join(x, "meta")),
+           "{name} must be the path of an expert bundle (train one with `pbrl expert --env NAME`: "
+           "DIR/expert), got {v!r}")
+
+
+def rlif_hparams(c) -> RLIFHParams:
+    return RLIFHParams(sac=sac_hparams(c.sac))
+
+
+def intervention_hparams(c) -> intervention.InterventionParams:
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return intervention.InterventionParams(**{f: f32(c.intervention[f]) for f in INTERVENTION_TRACED})
+
+
+def teacher_params(hp) -> intervention.InterventionParams:
+    """The intervention teacher's traced parameters of a run's hparams."""
+    return hp.extra["intervention"]
+
+
+LEARNER_REWARD_SOURCES.update({learner: (REWARD_SOURCE,) for learner in LEARNERS})
+register_component(Component(name="", defaults=_run_fields, learners=LEARNERS, order=10,
+                             hparams=rlif_hparams))
+register_component(Component(name="sac", defaults=lambda learner: sac_config(), learners=LEARNERS, order=20,
+                             traced=SAC_TRACED, check=_check_sac))
+register_component(Component(name="rlif", defaults=_rlif_fields, learners=LEARNERS, order=30,
+                             check=_check_rlif))
+register_component(Component(name="intervention", defaults=_intervention_fields, learners=LEARNERS,
+                             order=55, traced=INTERVENTION_TRACED, check=_check_intervention,
+                             hparams=intervention_hparams))

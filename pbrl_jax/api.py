@@ -6,7 +6,6 @@ iterations; between chunks the host draws progress and writes the run directory.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from typing import Any
@@ -19,19 +18,7 @@ from pbrl_jax import checkpoint, hostloop, rows
 from pbrl_jax import compile_cache as _compile_cache
 from pbrl_jax import logging as plog
 from pbrl_jax.render import draw_planar, load_run_state, policy_episode, render_run  # noqa: F401
-
-
-@dataclasses.dataclass
-class RunResult:
-    out_dir: str
-    summary: dict[str, Any]
-    metrics: pd.DataFrame  # one row per evaluation per seed
-    state: Any  # final TrainState, leading axis = seed
-
-
-def default_out_dir(config) -> str:
-    env_name = config.env if isinstance(config.env, str) else type(config.env).__name__
-    return os.path.join("runs", f"{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
+from pbrl_jax.run_result import RunResult, default_out_dir  # noqa: F401  (re-exported)
 
 
 def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_dir: str | None = None,
@@ -89,7 +76,8 @@ def _is_human(config, resume: str | None) -> bool:
     """Whether this train is a human-feedback run (``feedback.source='human'``, or resuming one)."""
     if resume is not None:
         return checkpoint.read_meta(resume).get("kind") == "human"
-    return config is not None and config.feedback.get("source") == "human"
+    feedback = config.get("feedback") if config is not None else None  # RLIF configs have none
+    return feedback is not None and feedback.get("source") == "human"
 
 
 def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_start: float) -> dict:

@@ -12,14 +12,10 @@ Two extension points, each a registry that a new component adds itself to (no ed
   teacher (``"scripted"``) is a pure function of traced ``hp.teacher``, so the whole session
   stays on device. The session is also available in pieces — ``select``, ``record``, ``fit`` —
   for sources that must leave the device (a human in a browser, replayed labels).
-- **Reward-fit hooks** (``REWARD_FIT_HOOKS``, ``@register_fit_hook(name)``, listed in
-  ``reward_model.fit_hooks``, or switched on by a method's config block with
-  ``@register_fit_hook(name, enabled_by=block)``): each pass over the labels starts with every
-  hook's ``prepare`` (filter or relabel the whole preference buffer, with a state of its own that
-  persists across sessions: RIME's denoising); every minibatch step then passes through each
-  hook's ``batch`` (augment: temporal crops) and adds its ``loss`` (extra terms: SURF's
-  pseudo-labels). A hook that crops declares ``context``: the steps of context every stored
-  segment keeps on each side of the H steps the teacher judges.
+- **Reward-fit hooks** (``pbrl_jax.fit_hooks``, listed in ``reward_model.fit_hooks`` or switched
+  on by a method block's ``enabled``): each pass over the labels starts with every hook's
+  ``prepare`` of the whole buffer (RIME), every minibatch step goes through its ``batch`` (the
+  crop) and adds its ``loss`` (SURF); stored segments keep the hooks' ``context`` steps.
 """
 
 from __future__ import annotations
@@ -36,6 +32,15 @@ import ml_collections
 from pbrl_jax import queries, teachers
 from pbrl_jax.buffers import PreferenceBuffer
 from pbrl_jax.configlib import PBRL_LEARNERS, Component, register_component
+from pbrl_jax.fit_hooks import (
+    METHOD_HOOKS,  # noqa: F401  (re-exported: the hook API lives in fit_hooks)
+    REWARD_FIT_HOOKS,
+    FitContext,
+    Minibatch,
+    RewardFitHook,  # noqa: F401
+    fit_hook_names,
+    register_fit_hook,  # noqa: F401
+)
 from pbrl_jax.networks import with_learning_rate
 from pbrl_jax.reward_model import FIT_MODES, RENORMALIZE, RewardModel, RewardModelState  # noqa: F401
 
@@ -55,34 +60,6 @@ class FeedbackState(NamedTuple):
     prefs: PreferenceBuffer
     labels_used: jax.Array  # int32: queries asked so far (skipped ones included)
     hooks: tuple = ()  # each fit hook's persistent state (``RewardFitHook.init_state``)
-
-
-class Minibatch(NamedTuple):
-    """One fit step's pairs, per member: pairs ``[E, B, 2, S, d]`` (raw step features of the
-    stored segments), labels ``[E, B]`` (soft P(σ¹ ≻ σ⁰)), weights ``[E, B]`` (0: not trained
-    on), steps ``[E, B, 2, S]`` (per-step weights of each segment's return: 1 on the teacher's H
-    core steps, or a crop's mask)."""
-
-    pairs: jax.Array
-    labels: jax.Array
-    weights: jax.Array
-    steps: jax.Array
-
-
-class FitContext(NamedTuple):
-    """What a fit hook may read: the model (``rm``) and its state before this step or pass
-    (``state``), the session's recent segments (``segs``: unlabelled pairs come from here; None
-    in a bare ``fit_reward``), the preference buffer (``prefs``), and where the teacher's H
-    steps sit in a stored segment (``core``: slice start, ``horizon``: H)."""
-
-    rm: RewardModel
-    state: RewardModelState
-    segs: Segments
-    prefs: PreferenceBuffer
-    core: int
-    horizon: int
-
-
 
 
 class Queries(NamedTuple):
@@ -118,49 +95,7 @@ class FeedbackSource:
         raise NotImplementedError
 
 
-class RewardFitHook:
-    """A switchable part of the reward fit; every method is pure. Constructed once per program
-    with the run's ``config``. The defaults do nothing.
-
-    - ``context`` (class or instance attribute): steps of context each stored segment needs on
-      each side of the teacher's H steps (a temporal crop's reach; the largest of all hooks
-      is used).
-    - ``init_state()``: the hook's persistent state (a pytree; kept in ``FeedbackState.hooks``);
-      ``summary(state)``: scalars every session reports (same keys for every state).
-    - ``prepare(key, hp, ctx, labels, weights, state)``: before each pass over the labels (each
-      epoch in ``epochs`` mode, once per session in ``steps`` mode) with the whole buffer's
-      labels ``[P]`` and weights ``[P]`` (1 = labelled); returns (labels, weights, state).
-    - ``batch(key, hp, ctx, mb)``: transforms one step's ``Minibatch``.
-    - ``loss(key, hp, ctx, params, mb)``: an extra loss term of the member params being trained,
-      (scalar, metrics).
-
-    ``hp`` is the learner's traced hyperparameters (a method's own in ``hp.extra[block]``).
-    """
-
-    context: int = 0
-
-    def __init__(self, config):
-        self.config = config
-
-    def init_state(self):
-        return ()
-
-    def summary(self, state) -> dict[str, jax.Array]:
-        """Scalars of the state that each session reports (e.g. the share of labels kept)."""
-        return {}
-
-    def prepare(self, key, hp, ctx: FitContext, labels, weights, state):
-        return labels, weights, state
-
-    def batch(self, key, hp, ctx: FitContext, mb: Minibatch) -> Minibatch:
-        return mb
-
-    def loss(self, key, hp, ctx: FitContext, params, mb: Minibatch):
-        return jnp.zeros(()), {}
-
-
 FEEDBACK_SOURCES: dict[str, type[FeedbackSource]] = {}
-REWARD_FIT_HOOKS: dict[str, type[RewardFitHook]] = {}
 
 
 def register_feedback_source(name: str):
@@ -169,28 +104,6 @@ def register_feedback_source(name: str):
         FEEDBACK_SOURCES[name] = cls
         return cls
     return add
-
-
-METHOD_HOOKS: dict[str, str] = {}  # hook name -> the config block whose ``enabled`` switches it on
-
-
-def register_fit_hook(name: str, enabled_by: str | None = None):
-    """Class decorator: make a ``RewardFitHook`` available in ``reward_model.fit_hooks``; with
-    ``enabled_by=block`` it is also on whenever ``config[block].enabled`` is (a method's switch)."""
-    def add(cls):
-        REWARD_FIT_HOOKS[name] = cls
-        if enabled_by is not None:
-            METHOD_HOOKS[name] = enabled_by
-        return cls
-    return add
-
-
-def fit_hook_names(config) -> tuple[str, ...]:
-    """The hooks a run's fit applies, in order: those its methods switch on (in registration
-    order), then ``reward_model.fit_hooks``."""
-    on = tuple(n for n, block in METHOD_HOOKS.items()
-               if block in config and config[block].get("enabled", False))
-    return on + tuple(n for n in config.reward_model.get("fit_hooks", ()) if n not in on)
 
 
 @register_feedback_source("scripted")

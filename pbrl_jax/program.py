@@ -73,7 +73,8 @@ class Program:
     def nan_metrics(self) -> tuple[str, ...]:
         """Metrics that are NaN where they did not happen (``sparse_metrics`` and every metric a
         feedback session reports): chunk means skip their NaNs, the NaN guard allows them."""
-        return tuple(dict.fromkeys(self.sparse_metrics + self.fb.metric_names))
+        fb = getattr(self, "fb", None)  # learners without preference feedback have none
+        return tuple(dict.fromkeys(self.sparse_metrics + (fb.metric_names if fb is not None else ())))
 
     def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the

@@ -122,8 +122,20 @@ def _method_sweep(config, seeds, grid, env, out_dir, progress, resume, compile_c
     results = Results(metrics=pd.concat([p[0] for p in parts], ignore_index=True),
                       runs=pd.concat([p[1] for p in parts], ignore_index=True),
                       grid={METHOD_AXIS: names, **sub.grid}, config=config.to_dict(),
-                      info={"methods": infos})
+                      info=_joined_info(infos))
     if out_dir and jax.process_index() == 0:
         results.save(out_dir)
         results.plot(os.path.join(out_dir, "curves.png"))
     return results
+
+
+def _joined_info(infos: dict[str, dict]) -> dict:
+    """The per-method sweeps' info, with the totals the CLI prints (runs, time, throughput)."""
+    first = next(iter(infos.values()))
+    wall = sum(i["wall_s"] for i in infos.values())
+    steps = sum(i["env_steps_per_s"] * i["wall_s"] for i in infos.values())
+    return {"device": first["device"], "num_devices": first["num_devices"],
+            "num_runs": sum(i["num_runs"] for i in infos.values()), "wall_s": wall,
+            "compile_s": sum(i["compile_s"] for i in infos.values()),
+            "env_steps_per_s": steps / wall if wall else 0.0,
+            "diverged": [d for i in infos.values() for d in i.get("diverged", [])], "methods": infos}

@@ -129,6 +129,9 @@ def toy_component(monkeypatch):
 def test_a_component_declared_outside_config_is_composed_traced_and_checked(toy_component, learner):
     c = pbrl_jax.default_config(learner)
     assert c.toy_method.to_dict() == {"enabled": False, "weight": 0.5, "window": 3}
+    assert not any(k.startswith("toy_method.") for k in traced_fields(c))  # a switch that is off
+    assert "toy_method" not in pbrl_jax.hparams_from_config(c).extra
+    c.toy_method.enabled = True
     assert "toy_method.weight" in traced_fields(c) and "toy_method.window" not in traced_fields(c)
     c.toy_method.weight = 0.25
     hp = pbrl_jax.hparams_from_config(c)

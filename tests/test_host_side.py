@@ -26,9 +26,7 @@ REPO = os.path.dirname(TESTS_DIR)
 PACKAGE = os.path.join(REPO, "pbrl_jax")
 MAX_MODULE_LINES = 400
 MAX_HOST_LOOP_FUNCTION_LINES = 80
-# Over the limit for a reason given elsewhere: config.py is split into per-component configs
-# by its own piece of issue 14 (not this layout).
-LONG_MODULES = {"config.py"}
+LONG_MODULES: set[str] = set()  # over the limit for a reason its docstring gives (none now)
 
 
 def _modules() -> dict[str, str]:

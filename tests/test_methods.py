@@ -303,8 +303,10 @@ def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
     golden = json.load(open(GOLDEN))
     if golden["jax"] != jax.__version__:
         pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
-    assert _runs(tiny.two_seed_run[3]) == golden["prefppo_two_seed"]
-    assert _runs(tiny_pebble.run[1]) == golden["pebble"]
+    for now, then in ((_runs(tiny.two_seed_run[3]), golden["prefppo_two_seed"]),
+                      (_runs(tiny_pebble.run[1]), golden["pebble"])):
+        assert set(then) <= set(now)  # metrics added since (e.g. ``effort``) are new columns
+        assert {k: now[k] for k in then} == then
 
 
 def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():
@@ -351,6 +353,7 @@ def test_a_method_grid_axis_runs_one_sweep_per_method_and_joins_them(tiny, tmp_p
     assert not np.array_equal(rune_rows["eval_gt_return"], same["eval_gt_return"])  # the bonus acted
     summary = r.summary()
     assert list(summary["method"]) == ["prefppo", "prefppo", "rune", "rune"]
+    assert r.info["num_runs"] == 8 and set(r.info["methods"]) == {"prefppo", "rune"}  # what the CLI prints
     assert (tmp_path / "method-rune").is_dir() and (tmp_path / "metrics.csv").exists()
     with pytest.raises(ConfigError, match="unknown method 'surff'"):
         pbrl_jax.sweep(tiny.config, seeds=2, grid={"method": ["surff"]}, progress=False)

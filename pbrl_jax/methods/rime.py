@@ -25,7 +25,7 @@ import ml_collections
 from flax import struct
 
 from pbrl_jax.configlib import Component, register_component
-from pbrl_jax.feedback import FitContext, RewardFitHook, register_fit_hook
+from pbrl_jax.fit_hooks import FitContext, RewardFitHook, register_fit_hook
 
 _UNCERTAINTY_CAP = 3.0  # RIME's min(β_t · Var, 3)
 _EPS = 1e-8

@@ -246,7 +246,7 @@ def updates_per_iter(c) -> int:
     return round(c.sac.utd * c.rollout_length)
 
 
-def _run_fields(learner: str) -> ml_collections.ConfigDict:
+def run_fields(learner: str) -> ml_collections.ConfigDict:
     """PEBBLE's run sizes, CPU-sized: 2 seeds × 16 envs, 100k env steps per seed.
 
     One iteration = ``rollout_length`` env steps of ``num_envs`` envs into the replay buffer, then
@@ -342,7 +342,7 @@ def pebble_hparams(c) -> PEBBLEHParams:
                          reward_stop_acc=f32(c.reward_model.stop_accuracy))
 
 
-register_component(Component(name="", defaults=_run_fields, learners=("sac",), order=10,
+register_component(Component(name="", defaults=run_fields, learners=("sac",), order=10,
                              hparams=pebble_hparams))
 register_component(Component(name="sac", defaults=lambda learner: sac_config(), learners=("sac",), order=20,
                              traced=SAC_TRACED, check=_check_sac))

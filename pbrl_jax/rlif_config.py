@@ -24,6 +24,7 @@ from pbrl_jax.agents.sac import TRACED as SAC_TRACED
 from pbrl_jax.agents.sac import SACHParams, check_sac_config, sac_config, sac_hparams
 from pbrl_jax.config import LEARNER_REWARD_SOURCES
 from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.pebble import run_fields
 
 LEARNERS = ("rlif", "hgdagger")
 REWARD_SOURCE = "intervention"  # the only reward source of these learners
@@ -40,16 +41,11 @@ class RLIFHParams:
 
 
 def _run_fields(learner: str) -> ml_collections.ConfigDict:
-    c = ml_collections.ConfigDict()
-    c.reward_source = REWARD_SOURCE  # the learner never sees a reward from the env
-    c.num_seeds = 2
-    c.num_envs = 16
-    c.episode_length = 100
-    c.stagger_episodes = True  # each env's episode clock starts at a uniform t ∈ [0, episode_length)
-    c.rollout_length = 10  # env steps per env per iteration
+    """PEBBLE's run sizes (``pebble.run_fields``) over 60k env steps; no reward from the env."""
+    c = ml_collections.ConfigDict({"reward_source": REWARD_SOURCE})  # the learner never sees an env reward
+    for k, v in run_fields(learner).items():
+        c[k] = v
     c.total_env_steps = 60_000  # per run; rounded up to whole evaluation chunks
-    c.eval_every = 25  # iterations between evaluations
-    c.num_eval_envs = 32
     return c
 
 

@@ -11,28 +11,15 @@ take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` 
 method's preset (``pbrl_jax.methods.PRESETS``) is applied on top; QPA's window is one episode of
 every env per session interval. ``--set env=arm_push`` for the other manipulation task."""
 
-from pbrl_jax.config import default_config
+import os
+
+from pbrl_jax.cli import load_module
 
 
 def get_config():
-    c = default_config("sac")
+    here = os.path.dirname(os.path.abspath(__file__))
+    c = load_module(os.path.join(here, "arm_reach_pebble_gpu.py")).get_config()  # the sizes
     c.env = "arm_button_press"
     c.num_seeds = 4
-    c.num_envs = 32
-    c.rollout_length = 10
-    c.total_env_steps = 500_000  # rounded up to 32 chunks of 50 iterations = 512,000
-    c.eval_every = 50
-    c.num_eval_envs = 64
-    c.sac.hidden = (256, 256)
-    c.sac.batch_size = 512
-    c.sac.utd = 4.0
-    c.sac.buffer_capacity = 512_000  # the whole run: nothing is evicted
-    c.reward_model.hidden = (256, 256, 256)
-    c.reward_model.batch_size = 128
-    c.reward_model.updates_per_session = 200
-    c.feedback.budget = 1000
-    c.feedback.queries_per_session = 50
-    c.feedback.session_every = 40
-    c.feedback.query_window = 400
-    c.qpa.window = 400
+    c.qpa.window = 400  # = feedback.query_window
     return c

@@ -287,7 +287,8 @@ def _feedback_fields(learner: str) -> ml_collections.ConfigDict:
     return f
 
 
-def _check_sac(c, v) -> None:
+def check_sac_run(c, v) -> None:
+    """The ``sac`` block's rules and its relations to the run sizes (every SAC learner's)."""
     check_sac_config(c, v)
     rows = lambda: c.sac.buffer_capacity // c.num_envs
     v.rel(("sac.buffer_capacity", "num_envs", "rollout_length"), lambda: rows() < c.rollout_length,
@@ -345,7 +346,7 @@ def pebble_hparams(c) -> PEBBLEHParams:
 register_component(Component(name="", defaults=run_fields, learners=("sac",), order=10,
                              hparams=pebble_hparams))
 register_component(Component(name="sac", defaults=lambda learner: sac_config(), learners=("sac",), order=20,
-                             traced=SAC_TRACED, check=_check_sac))
+                             traced=SAC_TRACED, check=check_sac_run))
 register_component(Component(name="pebble", defaults=_pebble_fields, learners=("sac",), order=30,
                              traced=("entropy_scale",), check=_check_pebble))
 register_component(Component(name="feedback", defaults=_feedback_fields, learners=("sac",), order=51,

@@ -21,10 +21,10 @@ from flax import struct
 
 from pbrl_jax import intervention
 from pbrl_jax.agents.sac import TRACED as SAC_TRACED
-from pbrl_jax.agents.sac import SACHParams, check_sac_config, sac_config, sac_hparams
+from pbrl_jax.agents.sac import SACHParams, sac_config, sac_hparams
 from pbrl_jax.config import LEARNER_REWARD_SOURCES
 from pbrl_jax.configlib import Component, register_component
-from pbrl_jax.pebble import run_fields
+from pbrl_jax.pebble import check_sac_run, run_fields
 
 LEARNERS = ("rlif", "hgdagger")
 REWARD_SOURCE = "intervention"  # the only reward source of these learners
@@ -67,17 +67,6 @@ def _intervention_fields(learner: str) -> ml_collections.ConfigDict:
     return i
 
 
-def _check_sac(c, v) -> None:
-    check_sac_config(c, v)
-    rows = lambda: c.sac.buffer_capacity // c.num_envs
-    v.rel(("sac.buffer_capacity", "num_envs", "rollout_length"), lambda: rows() < c.rollout_length,
-          lambda: f"sac.buffer_capacity ({c.sac.buffer_capacity}) holds {rows()} steps per env, fewer than "
-                  f"one iteration's rollout_length ({c.rollout_length})")
-    v.rel(("sac.utd", "rollout_length"), lambda: round(c.sac.utd * c.rollout_length) < 1,
-          lambda: f"sac.utd ({c.sac.utd}) × rollout_length ({c.rollout_length}) rounds to 0 updates per "
-                  "iteration")
-
-
 def _check_rlif(c, v) -> None:
     v.non_negative("rlif.random_steps")
     v.rel(("rlif.random_steps", "total_env_steps"), lambda: c.rlif.random_steps >= c.total_env_steps,
@@ -114,7 +103,7 @@ LEARNER_REWARD_SOURCES.update({learner: (REWARD_SOURCE,) for learner in LEARNERS
 register_component(Component(name="", defaults=_run_fields, learners=LEARNERS, order=10,
                              hparams=rlif_hparams))
 register_component(Component(name="sac", defaults=lambda learner: sac_config(), learners=LEARNERS, order=20,
-                             traced=SAC_TRACED, check=_check_sac))
+                             traced=SAC_TRACED, check=check_sac_run))
 register_component(Component(name="rlif", defaults=_rlif_fields, learners=LEARNERS, order=30,
                              check=_check_rlif))
 register_component(Component(name="intervention", defaults=_intervention_fields, learners=LEARNERS,

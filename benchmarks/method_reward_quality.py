@@ -52,6 +52,7 @@ def base_config(args, budget: int, teacher: str) -> ml_collections.ConfigDict:
     c.env = args.env
     c.feedback.budget, c.feedback.queries_per_session = budget, args.queries
     c.feedback.query_method = "uniform"
+    c.feedback.session_every = 1  # the sessions here are back to back (no learner between them)
     c.teacher = pbrl_jax.config.teacher_config(teacher)
     if teacher == "mistake":
         c.teacher.eps_mistake = args.eps_mistake

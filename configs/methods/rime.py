@@ -1,4 +1,4 @@
-"""RIME (Cheng et al., 2024): PEBBLE + the denoising discriminator (α = 0.5, β 3 → 1 over 30 passes,
+"""RIME (Cheng et al., 2024): PEBBLE + the denoising discriminator (α = 0.5, β 3 → 1 over 600 passes,
 τ = 0.001), with B-Pref's epoch fit (RIME re-selects before every epoch). Not included: RIME's
 warm start of the reward model from the pre-training bonus (README, Methods).
 

@@ -126,7 +126,7 @@ def _defaults(learner: str) -> ml_collections.ConfigDict:
     c.alpha = 0.5  # traced: α of the lower threshold (RIME: 0.5)
     c.beta_init = 3.0  # traced: β_t starts here … (RIME: 3)
     c.beta_min = 1.0  # traced: … and decays linearly to here (RIME: 1)
-    c.decay_passes = 30.0  # traced: passes over the labels the decay takes (our choice)
+    c.decay_passes = 600.0  # traced: passes the decay takes (RIME's k: 600 on Meta-World, 60 on DMC)
     c.tau = 0.001  # traced: flip pairs whose loss exceeds −ln τ (RIME: 0.001)
     c.stats_rate = 0.1  # static: rate of the running mean / max of trusted losses (RIME: 0.1)
     return c

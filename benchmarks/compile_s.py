@@ -17,7 +17,6 @@ each).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -34,6 +33,7 @@ import pbrl_jax  # noqa: E402
 from pbrl_jax import compiled, grid  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.logging import write_json  # noqa: E402
 
 
 def hlo_stats(compiled) -> dict:
@@ -113,9 +113,7 @@ def main(argv=None) -> int:
         records.append({**common, "program": "compiled_programs (as pbrl train)", "wall_s": wall})
         print(f"compiled_programs as `pbrl train` builds them: {wall:.1f} s wall")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out + ".tmp", "w") as f:
-        json.dump(records, f, indent=2)
-    os.replace(out + ".tmp", out)
+    write_json(out, records)
     print(f"wrote {out}")
     return 0
 

@@ -43,6 +43,7 @@ import pbrl_jax  # noqa: E402
 from pbrl_jax import rollout  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
 from pbrl_jax.feedback import Feedback, FeedbackState, Segments  # noqa: E402
+from pbrl_jax.logging import write_json  # noqa: E402
 from pbrl_jax.prefppo import cut_segments  # noqa: E402
 from pbrl_jax.reward_model import RewardModel  # noqa: E402
 
@@ -178,8 +179,7 @@ def main():
         print(json.dumps({budget: result["runs"][str(budget)]["summary"]}, indent=1), flush=True)
     if args.out:
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
+        write_json(args.out, result)
 
 
 if __name__ == "__main__":

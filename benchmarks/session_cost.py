@@ -23,7 +23,6 @@ Writes a JSON list of records (device, jax version, command in each).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -40,6 +39,7 @@ from jax.sharding import PartitionSpec as P  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax import compiled, grid  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.logging import write_json  # noqa: E402
 
 
 def interleaved_best(calls: dict, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
@@ -200,9 +200,7 @@ def main(argv=None) -> int:
               f"fit {r['fit_alone_s']:.3f} s = {r['fit_flops_per_s'] / 1e9:.1f} GFLOP/s vs matmul "
               f"{r['matmul_flops_per_s'] / 1e9:.1f} (×{r['fit_over_flop_bound']:.2f} of the bound; "
               f"{r['fit_share_of_session']:.0%} of the session)", flush=True)
-        with open(out + ".tmp", "w") as f:
-            json.dump(records, f, indent=2)
-        os.replace(out + ".tmp", out)
+        write_json(out, records)
     print(f"wrote {out}")
     return 0
 

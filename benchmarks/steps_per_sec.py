@@ -21,7 +21,6 @@ is the best of ``--repeats`` calls. Prints a table and writes a JSON list of rec
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -35,6 +34,7 @@ import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.logging import write_json  # noqa: E402
 
 
 def best_time(fn, args, repeats: int) -> tuple[float, float]:
@@ -232,9 +232,7 @@ def main(argv=None) -> int:
 
 def _write(records: list[dict], out: str, quiet: bool = False) -> int:
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out + ".tmp", "w") as f:
-        json.dump(records, f, indent=2)
-    os.replace(out + ".tmp", out)
+    write_json(out, records)
     if not quiet:
         print(f"wrote {out}")
     return 0

@@ -82,7 +82,7 @@ def build_config(args) -> object:
         return None  # the checkpoint's
     config = load_config(args.config)
     if args.teacher == "human":  # a person labels in a browser (pbrl_jax/human); one seed
-        from pbrl_jax.human.loop import human_defaults
+        from pbrl_jax.human.config import human_defaults
 
         config.feedback.source = "human"
         config.num_seeds = 1

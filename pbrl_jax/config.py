@@ -58,11 +58,6 @@ def default_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     return configlib.compose(learner)
 
 
-def pebble_config() -> ml_collections.ConfigDict:
-    """PEBBLE's default config (``default_config("sac")``)."""
-    return default_config("sac")
-
-
 def _run_fields(learner: str) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.env = "arm_reach"  # registry name in envs.make

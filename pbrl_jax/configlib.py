@@ -113,6 +113,11 @@ def compose(learner: str) -> ml_collections.ConfigDict:
     return c
 
 
+def switched_on(c, block: str) -> bool:
+    """Whether config ``c`` has the switch block ``block`` with ``enabled`` True (absent: off)."""
+    return block in c and bool(c[block].get("enabled", False))
+
+
 def optional_blocks(learner: str) -> set[str]:
     """The switch blocks of ``learner``'s config (``Component.is_switch``)."""
     return {c.name for c in components(learner) if c.name and c.is_switch()}

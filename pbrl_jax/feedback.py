@@ -205,9 +205,11 @@ class Feedback:
         else:
             preserve = (session > 0) & (self.renormalize == "preserve")
             reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=preserve)
-        hook_states = st.hooks if len(st.hooks) == len(self.hooks) else self.init_hook_states()
-        reward, fit, hook_states = self._fit(reward, st.prefs, key, hp.reward_lr, hp.reward_stop_acc, hp,
-                                             segs, hook_states)
+        if len(st.hooks) != len(self.hooks):
+            raise ValueError(f"FeedbackState.hooks: {len(st.hooks)} states for {len(self.hooks)} fit hooks "
+                             "(start from Feedback.init_hook_states(), keep what fit returns)")
+        lr, stop = hp.reward_lr, hp.reward_stop_acc
+        reward, fit, hook_states = self._fit(reward, st.prefs, key, lr, stop, hp, segs, st.hooks)
         metrics = {"reward_loss": fit["reward_loss"], "reward_acc": self.reward_accuracy(reward, st.prefs),
                    "reward_epochs": fit["reward_epochs"]}
         for hook, hs in zip(self.hooks, hook_states, strict=True):

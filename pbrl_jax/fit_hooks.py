@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from pbrl_jax.buffers import PreferenceBuffer
+from pbrl_jax.configlib import switched_on
 from pbrl_jax.reward_model import RewardModel, RewardModelState
 
 
@@ -102,6 +103,5 @@ def register_fit_hook(name: str, enabled_by: str | None = None):
 def fit_hook_names(config) -> tuple[str, ...]:
     """The hooks a run's fit applies, in order: those its methods switch on (in registration
     order), then ``reward_model.fit_hooks``."""
-    on = tuple(n for n, block in METHOD_HOOKS.items()
-               if block in config and config[block].get("enabled", False))
+    on = tuple(n for n, block in METHOD_HOOKS.items() if switched_on(config, block))
     return on + tuple(n for n in config.reward_model.get("fit_hooks", ()) if n not in on)

@@ -148,14 +148,16 @@ class Train(Program):
     # --- feedback --------------------------------------------------------------------------
     def feedback(self, ts: TrainState, hp: HParams, key: jax.Array, session: jax.Array):
         """One feedback session on the recent-segment pool (``feedback.Feedback.session``)."""
+        return self.session(ts, hp, key, session, self.segments(ts))
+
+    def segments(self, ts: TrainState) -> Segments:
+        """The segments a session's queries come from: the pool, or with QPA its newest slots."""
         pool = ts.pool
         if self.qpa_slots:  # QPA: only the segments of the newest rollouts
             idx = qpa.newest_slots(pool.ptr, pool.capacity, self.qpa_slots)
-            segs = Segments(x=pool.x[idx], gt=pool.gt_reward[idx], valid=pool.valid[idx],
+            return Segments(x=pool.x[idx], gt=pool.gt_reward[idx], valid=pool.valid[idx],
                             count=jnp.minimum(pool.count, self.qpa_slots))
-        else:
-            segs = Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
-        return self.session(ts, hp, key, session, segs)
+        return Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
 
     # --- one PPO iteration -----------------------------------------------------------------
     def iteration(self, ts: TrainState, hp: HParams, it: jax.Array):

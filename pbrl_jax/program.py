@@ -56,7 +56,7 @@ class Program:
     A subclass sets ``config``, ``env``, ``act_dim``, ``agent`` (with ``mean_action(state, obs)``),
     ``fb`` (a ``feedback.Feedback``) and ``num_chunks``, and defines ``init(key, hp)`` and
     ``iteration(state, hp, it)``; its state has ``key``, ``agent``, ``reward``, ``prefs``,
-    ``labels_used`` and ``env_steps`` fields.
+    ``labels_used``, ``env_steps`` and ``fit_state`` (``fb.init_hook_states()``) fields.
     """
 
     sparse_metrics: tuple[str, ...] = ("reward_loss", "reward_acc", "reward_epochs")
@@ -78,13 +78,18 @@ class Program:
 
     def session(self, ts, hp, key: jax.Array, session: jax.Array, segs: Segments):
         """One feedback session (``self.fb``, a ``feedback.Feedback``) on ``segs``, updating the
-        state's reward model, preference buffer, label count and fit-hook states
-        (``ts.fit_state``, if the learner's state has it)."""
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used,
-                           hooks=getattr(ts, "fit_state", ()))
-        st, metrics = self.fb.session(st, segs, hp, key, session)
-        ts = ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used)
-        return (ts.replace(fit_state=st.hooks) if hasattr(ts, "fit_state") else ts), metrics
+        state's reward model, preference buffer, label count and fit-hook states."""
+        st, metrics = self.fb.session(self.feedback_state(ts), segs, hp, key, session)
+        return self.with_feedback_state(ts, st), metrics
+
+    @staticmethod
+    def feedback_state(ts) -> FeedbackState:
+        """The feedback part of a train state (``fb.init_hook_states()`` in ``ts.fit_state``)."""
+        return FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used, hooks=ts.fit_state)
+
+    @staticmethod
+    def with_feedback_state(ts, st: FeedbackState):
+        return ts.replace(reward=st.reward, prefs=st.prefs, labels_used=st.labels_used, fit_state=st.hooks)
 
     def evaluate(self, ts, key: jax.Array) -> dict[str, jax.Array]:
         """Deterministic (mean-action) policy: ground-truth return, success at any step and at the

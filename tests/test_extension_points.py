@@ -75,7 +75,7 @@ def _session(source, hooks):
         segs = Segments(x=jax.random.normal(key_x, (S, H, D)), gt=jax.random.uniform(key_gt, (S, H)),
                         valid=jnp.ones(S, bool), count=jnp.int32(S))
         st = FeedbackState(reward=rm.init(key_rm, jnp.float32(1e-2)), prefs=fb.create_prefs(D),
-                           labels_used=jnp.int32(0))
+                           labels_used=jnp.int32(0), hooks=fb.init_hook_states())
         hp = SimpleNamespace(teacher=teachers.preset("oracle"), reward_lr=jnp.float32(1e-2),
                              reward_stop_acc=0.97)
         st, m = fb.session(st, segs, hp, key_s, jnp.int32(0))

@@ -30,7 +30,7 @@ BROWSER_CONFIG = [  # point_mass, one seed, 32 labels in 4 sessions
 def human_config(out_dir):
     import pbrl_jax
     from pbrl_jax.config import apply_overrides
-    from pbrl_jax.human.loop import human_defaults
+    from pbrl_jax.human.config import human_defaults
 
     c = apply_overrides(pbrl_jax.default_config(), BROWSER_CONFIG)
     c.feedback.source = "human"

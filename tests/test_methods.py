@@ -227,8 +227,20 @@ def test_prefppo_qpa_queries_come_from_the_newest_pool_slots():
     idx = np.asarray(qpa.newest_slots(jnp.int32(3), 10, 4))
     assert list(idx) == [2, 1, 0, 9]
     c = tiny_config()
-    c.qpa.enabled, c.qpa.window = True, c.rollout_length  # one iteration's segments
-    assert qpa.recent_slots(c) == c.feedback.segments_per_iter
+    c.qpa.enabled, c.qpa.window = True, 2 * c.rollout_length  # two iterations' segments
+    k = 2 * c.feedback.segments_per_iter
+    assert qpa.recent_slots(c) == k
+    program = pbrl_jax.make_train(c)
+    ts = jax.eval_shape(program.init, jax.random.PRNGKey(0), hparams_from_config(c))
+    pool = ts.pool
+    cap, s, d = pool.x.shape
+    tag = jnp.arange(cap, dtype=jnp.float32)  # slot i's segments carry i
+    ptr = 5  # the newest write was slot 4: the k newest are 4, 3, …, wrapping to the end
+    full = pool.replace(x=jnp.broadcast_to(tag[:, None, None], (cap, s, d)), gt_reward=jnp.zeros((cap, s)),
+                        valid=jnp.ones(cap, bool), ptr=jnp.int32(ptr), count=jnp.int32(cap))
+    segs = program.segments(ts.replace(pool=full))  # what a session's queries are drawn from
+    np.testing.assert_array_equal(np.asarray(segs.x[:, 0, 0]), (ptr - 1 - np.arange(k)) % cap)
+    assert int(segs.count) == k
 
 
 # --- composition, validation, off = today, one compile per static structure --------------------

@@ -39,7 +39,7 @@ from pbrl_jax import checkpoint, rows
 from pbrl_jax import logging as plog
 from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, num_sessions
 from pbrl_jax.feedback import Labels
-from pbrl_jax.human.config import check, core_config, human_block, human_defaults  # noqa: F401
+from pbrl_jax.human.config import check, core_config, human_block
 from pbrl_jax.human.store import SOFT_LABEL, Store
 from pbrl_jax.prefppo import first_session
 

@@ -24,7 +24,6 @@ from flax import struct
 
 from pbrl_jax import rollout
 from pbrl_jax.buffers import SegmentPool
-from pbrl_jax.feedback import FeedbackState, Segments
 from pbrl_jax.prefppo import Train, TrainState, cut_segments
 
 MJX_RENDER_FIELDS = ("qpos", "mocap_pos", "mocap_quat")  # what envs.render needs to draw a pose
@@ -121,24 +120,18 @@ class HumanTrain(Train):
         return tr, states
 
     # --- the session, in pieces the host calls -----------------------------------------------
-    def segments(self, ts: TrainState) -> Segments:
-        pool = ts.pool
-        return Segments(x=pool.x, gt=pool.gt_reward, valid=pool.valid, count=pool.count)
-
     def select(self, ts: HumanTrainState, session: jax.Array):
         """Session ``session``'s queries (``Feedback.select``, the config's query method) and the
         state with its key advanced. Returns (state, queries)."""
         key, key_cand, key_sel = jax.random.split(ts.key, 3)
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        q = self.fb.select(st, self.segments(ts), (key_cand, key_sel), session)
+        q = self.fb.select(self.feedback_state(ts), self.segments(ts), (key_cand, key_sel), session)
         return ts.replace(key=key), q
 
     def record_and_fit(self, ts: HumanTrainState, hp, q, labels, session: jax.Array):
         """Store the session's labels (``Feedback.record``: asked queries count against the
         budget, skipped or not) and refit the ensemble (``Feedback.fit``). Returns (state, metrics)."""
         key, key_fit = jax.random.split(ts.key)
-        st = FeedbackState(reward=ts.reward, prefs=ts.prefs, labels_used=ts.labels_used)
-        st = self.fb.record(st, q, labels)
+        st = self.fb.record(self.feedback_state(ts), q, labels)
         st, metrics = self.fb.fit(st, self.segments(ts), hp, key_fit, session)
-        return ts.replace(key=key, reward=st.reward, prefs=st.prefs, labels_used=st.labels_used), metrics
+        return self.with_feedback_state(ts, st).replace(key=key), metrics
 

@@ -17,11 +17,11 @@ import math
 import jax.numpy as jnp
 import ml_collections
 
-from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.configlib import Component, register_component, switched_on
 
 
 def enabled(config) -> bool:
-    return "qpa" in config and bool(config.qpa.enabled)
+    return switched_on(config, "qpa")
 
 
 def recent_slots(config) -> int:

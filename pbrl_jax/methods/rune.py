@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.configlib import Component, register_component, switched_on
 
 
 @struct.dataclass
@@ -30,7 +30,7 @@ def weight(hp: RUNEHParams, env_steps: jax.Array) -> jax.Array:
 
 
 def enabled(config) -> bool:
-    return "rune" in config and bool(config.rune.enabled)
+    return switched_on(config, "rune")
 
 
 def shaped(hp, mean: jax.Array, std: jax.Array, env_steps: jax.Array) -> jax.Array:

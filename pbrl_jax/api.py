@@ -73,11 +73,14 @@ def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_
 
 
 def _is_human(config, resume: str | None) -> bool:
-    """Whether this train is a human-feedback run (``feedback.source='human'``, or resuming one)."""
+    """Whether this train is a host-feedback run (``feedback.source`` 'human' or 'replay', or
+    resuming one)."""
     if resume is not None:
         return checkpoint.read_meta(resume).get("kind") == "human"
     feedback = config.get("feedback") if config is not None else None  # RLIF configs have none
-    return feedback is not None and feedback.get("source") == "human"
+    from pbrl_jax.feedback import HOST_FEEDBACK_SOURCES
+
+    return feedback is not None and feedback.get("source") in HOST_FEEDBACK_SOURCES
 
 
 def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_start: float) -> dict:

@@ -4,6 +4,9 @@
     pbrl sweep [--config FILE] [--seeds N] [--grid key=v1,v2 ...] [--set key=value ...] [--out DIR]
                [--resume DIR]
     pbrl render --run DIR [--seed 0] [--out video.gif]
+    pbrl train --teacher human | --teacher replay --replay-db PATH [--replay-run ID]
+    pbrl label --run DIR [--host H --port P --token T]
+    pbrl agreement --db PATH [--run ID] --out DIR
     pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
     pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
 
@@ -81,13 +84,21 @@ def build_config(args) -> object:
     if getattr(args, "resume", None) and not (args.config or args.set or args.teacher):
         return None  # the checkpoint's
     config = load_config(args.config)
-    if args.teacher == "human":  # a person labels in a browser (pbrl_jax/human); one seed
+    replay = getattr(args, "replay_db", None) or getattr(args, "replay_run", None)
+    if replay and args.teacher != "replay":
+        raise ConfigError("--replay-db / --replay-run go with --teacher replay")
+    if args.teacher in ("human", "replay"):  # the host labels (pbrl_jax/human); one seed
         from pbrl_jax.human.config import human_defaults
 
-        config.feedback.source = "human"
+        config.feedback.source = args.teacher
         config.num_seeds = 1
-        if "human" not in config:
+        if "human" not in config:  # a config file written before the block existed
             config.human = human_defaults()
+        if args.teacher == "replay":
+            if not args.replay_db:
+                raise ConfigError("--teacher replay needs --replay-db PATH (a recorded run's labels.sqlite)")
+            config.human.replay_db = args.replay_db
+            config.human.replay_run = args.replay_run or ""
     elif args.teacher:
         config.teacher = teacher_config(args.teacher)
     config = apply_overrides(config, args.set or [])
@@ -103,7 +114,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                                                                  "e.g. --set num_seeds=4 feedback.budget=200")
     p.add_argument("--teacher", help="B-Pref teacher preset: oracle, stochastic, myopic, mistake, "
                                      "skip, equal; or human (train: label in a browser, one seed; "
-                                     "--set human.port=… human.host=… human.token=…)")
+                                     "--set human.port=… human.host=… human.token=…); or replay "
+                                     "(train: a recorded human run's labels, --replay-db PATH)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--no-compile-cache", action="store_true",
@@ -118,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     _add_common(t)
     t.add_argument("--out", help="run directory (default runs/<env>-<learner>-<time>)")
     t.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    t.add_argument("--replay-db", metavar="PATH", help="with --teacher replay: the recorded human run's "
+                                                       "label store (its human/labels.sqlite)")
+    t.add_argument("--replay-run", metavar="ID", help="with --teacher replay: the recorded run's id (its "
+                                                      "directory's name; default: the store's only run)")
     s = sub.add_parser("sweep", help="train product(grid) × seeds runs in one compiled program "
                                      "and print the B-Pref-style table")
     _add_common(s)
@@ -148,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
                      help="address to bind (default: the run's human.host, 127.0.0.1)")
     lab.add_argument("--port", type=int, default=None, help="port (default: the run's human.port)")
     lab.add_argument("--token", default=None, help="require this token on every request")
+    ag = sub.add_parser("agreement", help="agreement of the oracle and each B-Pref teacher with a recorded "
+                                          "human run's labels, on its queries (CSV + markdown)")
+    ag.add_argument("--db", required=True, metavar="PATH", help="the run's label store (human/labels.sqlite)")
+    ag.add_argument("--run", metavar="ID", help="the run's id (default: the store's only run)")
+    ag.add_argument("--out", required=True, metavar="DIR",
+                    help="writes DIR/agreement.csv and DIR/agreement.md")
+    ag.add_argument("--seed", type=int, default=0, help="key of the one-draw column (default 0)")
     x = sub.add_parser("expert", help="train a ground-truth-reward SAC expert and write its bundle "
                                       "(policy + Q-function) for intervention feedback")
     _add_common(x)
@@ -164,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         return _render(args)
     if args.command == "label":
         return _label(args)
+    if args.command == "agreement":
+        return _agreement(args)
     if args.command == "expert":
         return _expert(args)
     if getattr(args, "distributed", False):
@@ -301,6 +326,25 @@ def _label(args) -> int:
     except ConfigError as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
+    return 0
+
+
+def _agreement(args) -> int:
+    """``pbrl agreement``: the scripted teachers' agreement with a human run (human.agreement)."""
+    from pbrl_jax.human.agreement import agreement_table, write_table
+    from pbrl_jax.human.store import StoreError
+
+    if not os.path.isfile(args.db):
+        print(f"pbrl: {args.db!r} does not exist", file=sys.stderr)
+        return 2
+    try:
+        df, info = agreement_table(args.db, run_id=args.run, seed=args.seed)
+    except StoreError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    csv_path, md_path = write_table(df, info, args.out)
+    print(open(md_path).read())
+    print(f"→ {csv_path}, {md_path}")
     return 0
 
 

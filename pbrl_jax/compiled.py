@@ -43,7 +43,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from pbrl_jax import learners
-from pbrl_jax.config import HOST_FIELDS, ConfigError, _get, flat_keys, traced_fields
+from pbrl_jax.config import HOST_FIELDS, ConfigError, _get, flat_keys, is_host_key, traced_fields
 from pbrl_jax.nan_guard import guarded_chunk
 
 RUN_AXIS = "runs"  # mesh axis the runs are laid over
@@ -136,7 +136,7 @@ def _static_key(config: ml_collections.ConfigDict, env: Any, num_padded: int) ->
     the run count and the devices. Traced fields must reach the program only through hparams
     (their contract)."""
     dropped = {*traced_fields(config), "seed", "num_seeds", *HOST_FIELDS}
-    static = {k: _get(config, k) for k in flat_keys(config) if k not in dropped}
+    static = {k: _get(config, k) for k in flat_keys(config) if k not in dropped and not is_host_key(k)}
     env_key = ("name", config.env) if env is None else ("instance", id(env))
     return (json.dumps(static, sort_keys=True, default=repr), env_key, num_padded,
             tuple(d.id for d in jax.devices()))

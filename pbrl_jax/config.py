@@ -39,6 +39,12 @@ ON_NAN = ("stop_run", "stop_sweep")
 HOST_FIELDS = ("out", "checkpoint_every", "keep_checkpoints", "on_nan")
 
 
+def is_host_key(key: str) -> bool:
+    """Whether the dotted config key is read by host loops only (``HOST_FIELDS`` or a field of a
+    ``host`` block such as ``human.*``): it fixes no compile and may change on resume."""
+    return key in HOST_FIELDS or key.split(".")[0] in configlib.host_blocks()
+
+
 class ConfigError(ValueError):
     """A config failed validation; the message lists every problem."""
 
@@ -261,6 +267,21 @@ def validate(c: ml_collections.ConfigDict) -> None:
             comp.check(c, v)
     if problems:
         raise ConfigError("invalid config:\n  - " + "\n  - ".join(problems))
+
+
+def validate_on_device(c: ml_collections.ConfigDict) -> None:
+    """Refuse a feedback source that only a host loop can label (``feedback.HOST_FEEDBACK_SOURCES``:
+    a person, a replayed recording), then ``validate`` — for the builders of a compiled program
+    (``make_train``, the sweep's host loop)."""
+    from pbrl_jax.feedback import FEEDBACK_SOURCES, HOST_FEEDBACK_SOURCES
+
+    source = c.feedback.get("source") if "feedback" in c else None
+    if source in HOST_FEEDBACK_SOURCES:
+        raise ConfigError(f"invalid config:\n  - feedback.source must be one of {tuple(FEEDBACK_SOURCES)!r} "
+                          f"for a compiled program (make_train, a sweep); {source!r} is labelled by the "
+                          f"host: train it with pbrl_jax.train or pbrl train "
+                          f"({HOST_FEEDBACK_SOURCES[source]})")
+    validate(c)
 
 
 def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_collections.ConfigDict:

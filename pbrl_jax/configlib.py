@@ -16,6 +16,10 @@ method such as SURF) registers one ``Component``::
 A block with an ``enabled`` field is a switch: its traced fields and hparams exist only while it
 is on (``Component.active``), so a method that is off leaves the traced program as it was.
 
+A ``host=True`` block (e.g. ``human``: the labelling page and the replay teacher) is read by a host
+loop only: it never reaches a compiled program, may change on resume, and is optional in a config
+(a config without it — one saved before it existed — has its defaults).
+
 ``name=""`` declares top-level fields (``num_envs``, …) instead of a block. Several components may
 add fields to one block: the feedback session declares ``feedback.budget`` for every learner and
 PrefPPO adds its segment-pool fields to the same block for itself; a later component's value of a
@@ -52,6 +56,7 @@ class Component:
     check: Callable[[ml_collections.ConfigDict, Checker], None] | None = None
     hparams: Callable[[ml_collections.ConfigDict], Any] | None = None
     order: int = 50  # place in the composed config (0 run fields … 90 host fields)
+    host: bool = False  # read by host loops only: optional, no compile, free to change on resume
 
     def applies_to(self, learner: str) -> bool:
         return self.learners is None or learner in self.learners
@@ -63,7 +68,7 @@ class Component:
         if not self.name:
             return True
         if self.name not in c:
-            return not self.is_switch()
+            return not (self.is_switch() or self.host)
         block = c[self.name]
         return "enabled" not in block or bool(block.enabled)
 
@@ -119,8 +124,15 @@ def switched_on(c, block: str) -> bool:
 
 
 def optional_blocks(learner: str) -> set[str]:
-    """The switch blocks of ``learner``'s config (``Component.is_switch``)."""
-    return {c.name for c in components(learner) if c.name and c.is_switch()}
+    """The blocks ``learner``'s config may leave out: switches (``Component.is_switch``) and
+    host-only blocks (``Component.host``)."""
+    return {c.name for c in components(learner) if c.name and (c.is_switch() or c.host)}
+
+
+def host_blocks(learner: str | None = None) -> set[str]:
+    """The host-only blocks (``Component.host``) of ``learner``'s config (None: of any learner)."""
+    comps = _COMPONENTS.values() if learner is None else components(learner)
+    return {c.name for c in comps if c.name and c.host}
 
 
 def get(c, dotted: str):

@@ -96,6 +96,17 @@ class FeedbackSource:
 
 
 FEEDBACK_SOURCES: dict[str, type[FeedbackSource]] = {}
+# Sources whose labels come from the host, between compiled pieces of the session (``select`` →
+# labels → ``record`` → ``fit``): name → the host loop that runs them (``human/config.py`` adds
+# ``human`` and ``replay``). ``pbrl_jax.train`` sends such a config to that loop; no on-device
+# program is built for them.
+HOST_FEEDBACK_SOURCES: dict[str, str] = {}
+
+
+def register_host_source(name: str, loop: str) -> None:
+    """Make ``feedback.source = name`` valid for a source labelled by the host loop ``loop``
+    (a description, used in errors)."""
+    HOST_FEEDBACK_SOURCES[name] = loop
 
 
 def register_feedback_source(name: str):
@@ -130,7 +141,11 @@ class Feedback:
         if config is None:
             config = ml_collections.ConfigDict({"feedback": feedback_config.to_dict(),
                                                 "reward_model": reward_config.to_dict()})
-        self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
+        source = feedback_config.get("source", "scripted")
+        if source in HOST_FEEDBACK_SOURCES:
+            raise ValueError(f"feedback.source={source!r} is labelled on the host, not on device: train "
+                             f"it with pbrl_jax.train / pbrl train ({HOST_FEEDBACK_SOURCES[source]})")
+        self.source = FEEDBACK_SOURCES[source](feedback_config)
         self.hooks = tuple(REWARD_FIT_HOOKS[name](config) for name in fit_hook_names(config))
         self.context = max((int(h.context) for h in self.hooks), default=0)
         self.horizon = feedback_config.get("segment_length")  # H (a bare fit-only config may lack it)
@@ -385,7 +400,7 @@ def _check(c, v) -> None:
     v.positive(*(f"feedback.{n}" for n in ("budget", "queries_per_session", "session_every",
                                              "segment_length", "candidates_factor")))
     v.choice("feedback.query_method", queries.METHODS)
-    v.choice("feedback.source", tuple(FEEDBACK_SOURCES))  # the registries as they are now
+    v.choice("feedback.source", tuple(FEEDBACK_SOURCES) + tuple(HOST_FEEDBACK_SOURCES))  # the registries now
     v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
            "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
     v.rel(("feedback.budget", "feedback.queries_per_session"), lambda: fb.budget < fb.queries_per_session,

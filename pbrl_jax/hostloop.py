@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from pbrl_jax import checkpoint, compiled, nan_guard, rows
-from pbrl_jax.config import ConfigError, hparams_from_config, validate
+from pbrl_jax.config import ConfigError, hparams_from_config, validate_on_device
 from pbrl_jax.grid import expand_grid, point_config, seed_keys, stack_hparams
 from pbrl_jax.logging import to_jsonable
 from pbrl_jax.restore import restore_runs, resume_inputs
@@ -81,7 +81,7 @@ def prepare(kind: str, config: ml_collections.ConfigDict | None, seeds: int | No
     seeds = config.num_seeds if seeds is None else seeds
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
-    validate(config)
+    validate_on_device(config)
     axes, points = expand_grid(config, grid or {})
     runs = pd.DataFrame([{"run": g * seeds + s, **p, "seed": s}
                          for g, p in enumerate(points) for s in range(seeds)])

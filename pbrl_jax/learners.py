@@ -10,6 +10,7 @@ from typing import Any
 import ml_collections
 
 from pbrl_jax import pebble, prefppo, rlif  # noqa: F401  (the built-in learners register themselves)
+from pbrl_jax.human import config as _human_config  # noqa: F401  (the host-only human block, its sources)
 from pbrl_jax.program import Program, learner_class, register_learner, registered_learners
 
 __all__ = ["Program", "build", "learner_class", "make_train", "register_learner", "registered_learners"]
@@ -28,7 +29,7 @@ def build(config: ml_collections.ConfigDict, env: Any = None):
 def make_train(config: ml_collections.ConfigDict, env: Any = None):
     """Validate ``config`` and build its program. ``env``: a brax ``Env`` instance; default
     ``envs.make(config.env)``."""
-    from pbrl_jax.config import validate
+    from pbrl_jax.config import validate_on_device
 
-    validate(config)
+    validate_on_device(config)
     return build(config, env)

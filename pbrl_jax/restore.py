@@ -20,6 +20,7 @@ from pbrl_jax.config import (
     config_from_dict,
     flat_keys,
     hparams_from_config,
+    is_host_key,
     traced_fields,
 )
 from pbrl_jax.grid import expand_grid, stack_hparams
@@ -27,10 +28,11 @@ from pbrl_jax.logging import to_jsonable
 
 
 def config_differences(given: ml_collections.ConfigDict, saved: ml_collections.ConfigDict) -> list[str]:
-    """Fields (other than ``HOST_FIELDS``) where ``given`` differs from ``saved``, static first."""
+    """Fields (other than host-only ones: ``config.is_host_key``) where ``given`` differs from
+    ``saved``, static first."""
     a, b = _json_fields(given), _json_fields(saved)
     traced = set(traced_fields(saved)) | {"seed", "num_seeds"}
-    diffs = [k for k in sorted(set(a) | set(b)) if k not in HOST_FIELDS
+    diffs = [k for k in sorted(set(a) | set(b)) if not is_host_key(k)
              and json.dumps(a.get(k)) != json.dumps(b.get(k))]
     static = [k for k in diffs if k not in traced]
     return ([f"{k} (static): {a.get(k, '<missing>')!r}, checkpoint has {b.get(k, '<missing>')!r}"

@@ -65,6 +65,24 @@ def as_arrays(params: TeacherParams) -> TeacherParams:
     return jax.tree.map(lambda v: jnp.asarray(v, jnp.float32), params)
 
 
+def _judge(params: TeacherParams, rewards0: jax.Array, rewards1: jax.Array, margin: jax.Array):
+    """The deterministic parts of a teacher's judgement of ``[Q]`` queries: (labelled, equal,
+    rational y, whether it is stochastic, P(y = 1) of its Boltzmann choice before mistakes)."""
+    horizon = rewards0.shape[-1]
+    sum0, sum1 = rewards0.sum(-1), rewards1.sum(-1)
+    skip_threshold = margin * params.eps_skip
+    labelled = (skip_threshold <= 0) | (jnp.maximum(sum0, sum1) > skip_threshold)
+    equal = jnp.abs(sum0 - sum1) < jnp.abs(margin) * params.eps_equal
+
+    weights = params.gamma ** jnp.arange(horizon - 1, -1, -1, dtype=jnp.float32)
+    disc0, disc1 = rewards0 @ weights, rewards1 @ weights
+    rational_y = (disc0 < disc1).astype(jnp.float32)
+    stochastic = jnp.isfinite(params.beta) & (params.beta > 0)
+    beta = jnp.where(stochastic, params.beta, 1.0)
+    p1 = jax.nn.sigmoid(beta * (disc1 - disc0))
+    return labelled, equal, rational_y, stochastic, p1
+
+
 def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: jax.Array,
           margin: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Label a batch of queries.
@@ -80,18 +98,7 @@ def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: 
       the teacher skipped).
     """
     key_beta, key_mistake = jax.random.split(key)
-    horizon = rewards0.shape[-1]
-    sum0, sum1 = rewards0.sum(-1), rewards1.sum(-1)
-    skip_threshold = margin * params.eps_skip
-    labelled = (skip_threshold <= 0) | (jnp.maximum(sum0, sum1) > skip_threshold)
-    equal = jnp.abs(sum0 - sum1) < jnp.abs(margin) * params.eps_equal
-
-    weights = params.gamma ** jnp.arange(horizon - 1, -1, -1, dtype=jnp.float32)
-    disc0, disc1 = rewards0 @ weights, rewards1 @ weights
-    rational_y = (disc0 < disc1).astype(jnp.float32)
-    stochastic = jnp.isfinite(params.beta) & (params.beta > 0)
-    beta = jnp.where(stochastic, params.beta, 1.0)
-    p1 = jax.nn.sigmoid(beta * (disc1 - disc0))
+    labelled, equal, rational_y, stochastic, p1 = _judge(params, rewards0, rewards1, margin)
     sampled_y = jax.random.bernoulli(key_beta, p1).astype(jnp.float32)
     y = jnp.where(stochastic, sampled_y, rational_y)
 
@@ -99,6 +106,20 @@ def label(key: jax.Array, params: TeacherParams, rewards0: jax.Array, rewards1: 
     y = jnp.where(flip, 1.0 - y, y)
     y = jnp.where(equal, 0.5, y)
     return y, labelled
+
+
+def label_distribution(params: TeacherParams, rewards0: jax.Array, rewards1: jax.Array,
+                       margin: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The distribution of ``label``'s answer over its key, for a batch of queries (shapes as
+    ``label``): probs ``[Q, 3]`` of y = 0, 0.5, 1 (σ⁰ preferred, equal, σ¹ preferred) and
+    labelled ``[Q]`` (deterministic). An equal query is y = 0.5 surely; otherwise P(y = 1) is the
+    Boltzmann (or rational, 0/1) choice p, after the mistake flip (1 − ε) p + ε (1 − p)."""
+    labelled, equal, rational_y, stochastic, p1 = _judge(params, rewards0, rewards1, margin)
+    p = jnp.where(stochastic, p1, rational_y)
+    p = (1.0 - params.eps_mistake) * p + params.eps_mistake * (1.0 - p)
+    probs = jnp.stack([1.0 - p, jnp.zeros_like(p), p], axis=-1)
+    probs = jnp.where(equal[..., None], jnp.array([0.0, 1.0, 0.0]), probs)
+    return probs, labelled
 
 
 FIELDS = ("beta", "gamma", "eps_mistake", "eps_skip", "eps_equal")

@@ -1,15 +1,23 @@
-"""The ``human`` config block (host-only: it never reaches a compiled program) and the checks of a
-human-feedback run beyond ``config.validate``."""
+"""The ``human`` config block — a registered host-only component (``configlib.Component(host=True)``:
+it never reaches a compiled program, may change on resume, and a config without it, e.g. one saved
+before it existed, has its defaults) — and the checks of a run whose feedback the host supplies:
+``feedback.source = "human"`` (a person, ``pbrl train --teacher human``) or ``"replay"`` (a
+recorded human run's labels, ``pbrl train --teacher replay --replay-db PATH``)."""
 
 from __future__ import annotations
 
 import ml_collections
 
 from pbrl_jax.config import ConfigError, validate
+from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.feedback import register_host_source
 from pbrl_jax.prefppo import first_session
 
+HOST_SOURCES = ("human", "replay")
+HUMAN_LEARNERS = ("ppo",)  # the learners with a human mode (human.program)
 
-def human_defaults() -> ml_collections.ConfigDict:
+
+def human_defaults(learner: str = "ppo") -> ml_collections.ConfigDict:
     """The ``human`` block (host-side only: nothing here reaches a compiled program)."""
     h = ml_collections.ConfigDict()
     h.host = "127.0.0.1"  # where the labelling page listens (0.0.0.0: every interface)
@@ -24,6 +32,10 @@ def human_defaults() -> ml_collections.ConfigDict:
     h.height = 240
     h.fps = 10.0
     h.camera = "front"  # MuJoCo camera (the arm scenes: front, top)
+    # The replay teacher (feedback.source = "replay"; human.replay): the recorded run's labels.
+    h.replay_db = ""  # the recorded run's label store (its <run dir>/human/labels.sqlite)
+    h.replay_run = ""  # the recorded run's id (its run directory's name); "": the store's only run
+    h.replay_tolerance = 0.1  # largest pair distance of a nearest match (standardised RMS); beyond: a skip
     return h
 
 
@@ -39,32 +51,57 @@ def human_block(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return h
 
 
+def with_human_block(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """A copy of ``config`` whose ``human`` block has every field (defaults for those missing)."""
+    d = config.to_dict()
+    d["human"] = human_block(config).to_dict()
+    return ml_collections.ConfigDict(d)
+
+
 def core_config(config: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     """The learner's config: ``config`` without the host-only ``human`` block, and with the
     on-device source ``"scripted"`` (the human learner never calls it: its sessions are the
-    host's), so that ``config.validate`` checks the rest as for any PrefPPO run."""
+    host's) — what the compiled program is built from."""
     d = config.to_dict()
     d.pop("human", None)
     d["feedback"]["source"] = "scripted"
     return ml_collections.ConfigDict(d)
 
 
+def _check(c, v) -> None:
+    """The block's rules, and — when the host supplies the feedback — the run's."""
+    v.positive("human.width", "human.height", "human.poll_s", "human.fps")
+    v.non_negative("human.timeout_s", "human.min_answers", "human.port", "human.replay_tolerance")
+    for name in ("human.width", "human.height"):
+        v.rule(name, lambda n: n % 2 == 0, "{name} must be even (the video encoder's), got {v!r}")
+    source = c.get("feedback", {}).get("source")
+    if source not in HOST_SOURCES:
+        return
+    if c.learner not in HUMAN_LEARNERS:
+        v.problems.append(f"feedback.source={source!r} is built for PrefPPO (learner='ppo'), "
+                          f"not {c.learner!r}")
+        return
+    v.rule("num_seeds", lambda n: n == 1, f"a {source} run labels one run: " + "{name} must be 1, got {v!r}")
+    v.rule("reward_source", lambda r: r == "learned",
+           f"a {source} run trains on the learned reward: " + "{name} must be 'learned', got {v!r}")
+    schedule = ("prefppo.pretrain_steps", "feedback.first_session", "num_envs", "rollout_length")
+    v.rel(schedule, lambda: first_session(c) < 1,
+          lambda: "the first session must come after at least one iteration (the pool is empty before it): "
+                  "set prefppo.pretrain_steps > 0 or feedback.first_session ≥ 1")
+    if source == "replay":
+        v.rule("human.replay_db", lambda p: isinstance(p, str) and p != "",
+               "feedback.source='replay' needs {name}: the recorded run's label store (--replay-db PATH)")
+
+
 def check(config: ml_collections.ConfigDict) -> None:
-    """What a human run needs beyond ``config.validate``."""
-    validate(core_config(config))
-    h, problems = human_block(config), []
-    if config.learner != "ppo":
-        problems.append(f"human feedback is built for PrefPPO (learner='ppo'), not {config.learner!r}")
-    if config.num_seeds != 1:
-        problems.append(f"a human labels one run: num_seeds must be 1, got {config.num_seeds}")
-    if config.reward_source != "learned":
-        problems.append("human feedback trains on the learned reward (reward_source='learned')")
-    if config.learner == "ppo" and first_session(core_config(config)) < 1:
-        problems.append("the first session must come after at least one iteration (the pool is empty "
-                        "before it): set prefppo.pretrain_steps > 0 or feedback.first_session ≥ 1")
-    if h.width % 2 or h.height % 2 or h.width <= 0 or h.height <= 0:
-        problems.append(f"human.width and human.height must be even and positive, got {h.width}×{h.height}")
-    if h.timeout_s < 0 or h.min_answers < 0 or h.poll_s <= 0 or h.fps <= 0:
-        problems.append("human.timeout_s and human.min_answers must be ≥ 0, human.poll_s and fps > 0")
-    if problems:
-        raise ConfigError("invalid human-feedback config:\n  - " + "\n  - ".join(problems))
+    """Validate a run whose feedback the host supplies (``validate`` with the ``human`` block's
+    defaults filled in: its rules and the run's)."""
+    if config.get("feedback", {}).get("source") not in HOST_SOURCES:
+        raise ConfigError(f"not a host-feedback run: feedback.source must be one of {HOST_SOURCES}")
+    validate(with_human_block(config))
+
+
+register_component(Component(name="human", defaults=human_defaults, learners=("ppo", "sac"), order=80,
+                             check=_check, host=True))
+register_host_source("human", "a person labels in a browser: pbrl_jax.human.loop")
+register_host_source("replay", "a recorded human run's labels: pbrl_jax.human.replay")

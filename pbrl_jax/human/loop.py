@@ -37,59 +37,45 @@ import pandas as pd
 
 from pbrl_jax import checkpoint, rows
 from pbrl_jax import logging as plog
-from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, num_sessions
+from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, is_host_key, num_sessions
 from pbrl_jax.feedback import Labels
 from pbrl_jax.human.config import check, core_config, human_block
-from pbrl_jax.human.store import SOFT_LABEL, Store
+from pbrl_jax.human.store import SOFT_LABEL, Store, segment_record
 from pbrl_jax.prefppo import first_session
 
 KIND = "human"  # checkpoint kind
 SUBDIR = "human"  # under the run directory: labels.sqlite, videos/
 
 
-class HumanRun:
-    """One human-feedback run: its program and compiled pieces, store, server and loop state."""
+class Pieces:
+    """The human learner of a core config and its jitted pieces, built once per process for each
+    (config, env) — a second run of the same config (a replay after a human run) traces and
+    compiles nothing again."""
 
-    def __init__(self, config, out_dir: str, env: Any = None, resume: bool = False, progress: bool = True):
-        import envs
+    _CACHE: dict[tuple, Pieces] = {}
+
+    def __init__(self, core, env):
         from pbrl_jax.human.program import HumanTrain
 
-        check(config)
-        self.config, self.h, self.out_dir, self.progress = config, human_block(config), out_dir, progress
-        self.core = core_config(config)
-        self.env = env if env is not None else envs.make(self.core.env)
-        self.program = p = HumanTrain(self.core, self.env)
-        self.hp = hparams_from_config(self.core)
-        self.run_id = os.path.basename(os.path.abspath(out_dir))
-        self.video_dir = os.path.join(out_dir, SUBDIR, "videos")
-        os.makedirs(self.video_dir, exist_ok=True)
-        self.db_path = self.h.db or os.path.join(out_dir, SUBDIR, "labels.sqlite")
-        self.store = Store(self.db_path)
-        self.store.ensure_run(self.run_id, out_dir=os.path.abspath(out_dir),
-                              config=plog.to_jsonable(config.to_dict()))
-        c = self.core
-        self.first, self.every = first_session(c), c.feedback.session_every
-        self.num_sessions = num_sessions(c)
-        self.num_iterations = p.num_iterations
+        self.program = p = HumanTrain(core, env)
+        self.init = jax.jit(p.init)
+        self.evaluate = jax.jit(lambda ts, k, use_random: p.evaluate_either(ts, k, use_random))
+        self.select = jax.jit(p.select)
+        self.fit = jax.jit(p.record_and_fit)
+        self.run = jax.jit(self._iterations)
 
-        self._init = jax.jit(p.init)
-        self._evaluate = jax.jit(lambda ts, k, use_random: p.evaluate_either(ts, k, use_random))
-        self._select = jax.jit(p.select)
-        self._fit = jax.jit(p.record_and_fit)
-        self._run = jax.jit(self._iterations)
-        self.server = None
-        self.t_start = time.time()
-        self.rows: list[dict] = []
-        self.pending: list[dict] = []  # session metrics since the last evaluation
-        self.step = 0  # checkpoint counter
-        self._acc: dict[str, tuple[float, float]] = {}  # training metrics' (sum, count) since the last eval
-        self.ckpt = checkpoint.Checkpointer(out_dir, 0, config.get("keep_checkpoints", 2), 1)
-        if resume:
-            self._restore()
-        else:
-            self._fresh()
+    @classmethod
+    def of(cls, core, env, by_name: bool) -> Pieces:
+        """The cached pieces of ``core`` on ``env`` (made by name from ``core.env`` if ``by_name``,
+        else a given instance, keyed by identity)."""
+        import json
 
-    # --- compiled stretch of iterations ------------------------------------------------------
+        fields = {k: v for k, v in core.to_dict().items() if not is_host_key(k)}  # e.g. not ``out``
+        key = (json.dumps(plog.to_jsonable(fields), sort_keys=True), core.env if by_name else id(env))
+        if key not in cls._CACHE:
+            cls._CACHE[key] = cls(core, env)
+        return cls._CACHE[key]
+
     def _iterations(self, ts, hp, it0, it1):
         """Iterations ``it0 … it1 − 1`` (traced bounds); returns the state and, per metric, the
         sum and count of its finite values (NaN-aware: sparse metrics are NaN off-session)."""
@@ -104,6 +90,48 @@ class HumanRun:
             return ts, acc
 
         return jax.lax.fori_loop(it0, it1, body, (ts, zeros))
+
+
+class HumanRun:
+    """One human-feedback run: its program and compiled pieces, store, server and loop state."""
+
+    teacher = "human"  # summary.json's teacher
+
+    def __init__(self, config, out_dir: str, env: Any = None, resume: bool = False, progress: bool = True):
+        import envs
+
+        check(config)
+        self.config, self.h, self.out_dir, self.progress = config, human_block(config), out_dir, progress
+        self.core = core_config(config)
+        self.env = env if env is not None else envs.make(self.core.env)
+        pieces = Pieces.of(self.core, self.env, env is None)
+        self.program = p = pieces.program
+        self.hp = hparams_from_config(self.core)
+        self.run_id = os.path.basename(os.path.abspath(out_dir))
+        self.video_dir = os.path.join(out_dir, SUBDIR, "videos")
+        os.makedirs(self.video_dir, exist_ok=True)
+        self.db_path = self.h.db or os.path.join(out_dir, SUBDIR, "labels.sqlite")
+        self.store = Store(self.db_path)
+        self.store.ensure_run(self.run_id, out_dir=os.path.abspath(out_dir),
+                              config=plog.to_jsonable(config.to_dict()))
+        c = self.core
+        self.first, self.every = first_session(c), c.feedback.session_every
+        self.num_sessions = num_sessions(c)
+        self.num_iterations = p.num_iterations
+
+        self._init, self._evaluate, self._select = pieces.init, pieces.evaluate, pieces.select
+        self._fit, self._run = pieces.fit, pieces.run
+        self.server = None
+        self.t_start = time.time()
+        self.rows: list[dict] = []
+        self.pending: list[dict] = []  # session metrics since the last evaluation
+        self.step = 0  # checkpoint counter
+        self._acc: dict[str, tuple[float, float]] = {}  # training metrics' (sum, count) since the last eval
+        self.ckpt = checkpoint.Checkpointer(out_dir, 0, config.get("keep_checkpoints", 2), 1)
+        if resume:
+            self._restore()
+        else:
+            self._fresh()
 
     # --- start / restore ---------------------------------------------------------------------
     def _keys(self, seed_key):
@@ -219,26 +247,44 @@ class HumanRun:
         qh = jax.device_get(q)
         asked = np.flatnonzero(qh.asked)
         render = np.asarray(jax.device_get(self.ts.render_pool.x))
-        gt = np.asarray(qh.gt).sum(-1)  # [Q, 2] segment returns (kept for analysis, never shown)
         published = []
-        for pos in asked:
+        for pos, query in zip(asked, self.query_records(qh, k), strict=True):
             seg = [int(i) for i in qh.index[pos]]
             names = [f"s{k:03d}_q{pos:03d}_{side}.webm" for side in ("left", "right")]
             for s, name in zip(seg, names, strict=True):
                 path = os.path.join(self.video_dir, name)
                 if not os.path.isfile(path):
                     self.write_video(render[s], path)
-            published.append({"seg_left": seg[0], "seg_right": seg[1], "video_left": names[0],
-                               "video_right": names[1],
-                               "meta": {"iteration": self.it, "session": k, "gt_return": gt[pos].tolist()}})
-        ids = self.store.publish_session(self.run_id, k, published) if len(asked) else []
+            published.append({**query, "video_left": names[0], "video_right": names[1]})
+        ids = (self.store.publish_session(self.run_id, k, published, margin=float(qh.margin))
+               if len(asked) else [])
         if self.progress and len(asked):
             where = self.server.url if self.server is not None else f"pbrl label --run {self.out_dir}"
             print(f"pbrl human: session {k}: {len(asked)} queries waiting at {where}", file=sys.stderr,
                   flush=True)
-        answers = self.wait(k, ids)
-        y = np.zeros(qh.asked.shape, np.float32)
-        labelled = np.zeros(qh.asked.shape, bool)
+        self.fit_answers(k, q, self.wait(k, ids))
+
+    def query_records(self, qh, k: int) -> list[dict]:
+        """The store's rows (without videos) of session ``k``'s asked queries ``qh`` (host
+        ``Queries``): pool indices, metadata, and ``store.segment_record`` of the teacher's H core
+        steps — identity keys, step features, ground-truth per-step rewards (never shown)."""
+        fb = self.program.fb
+        core = np.asarray(qh.pairs)[:, :, fb.context:fb.context + fb.horizon]  # [Q, 2, H, d]
+        gt = np.asarray(qh.gt)  # [Q, 2, H]
+        out = []
+        for pos in np.flatnonzero(qh.asked):
+            seg = [int(i) for i in qh.index[pos]]
+            out.append({"seg_left": seg[0], "seg_right": seg[1], **segment_record(core[pos], gt[pos]),
+                        "meta": {"iteration": self.it, "session": k, "gt_return": gt[pos].sum(-1).tolist()}})
+        return out
+
+    def fit_answers(self, k: int, q, answers: list[str | None]) -> None:
+        """Feed session ``k``'s answers (one per asked query, in order; None or "skip": a skip)
+        to the compiled ``record_and_fit``."""
+        asked_mask = np.asarray(jax.device_get(q.asked))
+        asked = np.flatnonzero(asked_mask)
+        y = np.zeros(asked_mask.shape, np.float32)
+        labelled = np.zeros(asked_mask.shape, bool)
         for pos, value in zip(asked, answers, strict=True):
             if value in SOFT_LABEL:
                 y[pos], labelled[pos] = SOFT_LABEL[value], True
@@ -290,14 +336,20 @@ class HumanRun:
         counts = {v: sum(lab["value"] == v for lab in labels) for v in ("left", "right", "equal", "skip")}
         final = df.iloc[[-1]]
         out = {"env": self.core.env if isinstance(self.core.env, str) else type(self.env).__name__,
-               "learner": self.core.learner, "reward_source": "learned", "teacher": "human",
+               "learner": self.core.learner, "reward_source": "learned", "teacher": self.teacher,
                "num_seeds": 1, "env_steps": int(final["env_steps"].iloc[0]),
                "labels_used": float(final["labels_used"].iloc[0]), "label_budget": self.core.feedback.budget,
                **rows.final_summary(df.assign(run=0), self.random),
                "human_labels": counts, "human_db": os.path.abspath(self.db_path), "human_run_id": self.run_id,
-               "wall_s": round(time.time() - self.t_start, 2), "jax_version": jax.__version__}
+               "wall_s": round(time.time() - self.t_start, 2), "jax_version": jax.__version__,
+               **self.summary_extra()}
         plog.write_json(os.path.join(self.out_dir, "summary.json"), out)
         return out
+
+
+    def summary_extra(self) -> dict:
+        """More summary.json fields (a subclass's)."""
+        return {}
 
 
 def train_human(config, out_dir: str | None = None, env: Any = None, progress: bool = True,
@@ -325,7 +377,11 @@ def train_human(config, out_dir: str | None = None, env: Any = None, progress: b
     out_dir = out_dir or config.get("out") or default_out_dir(config)
     os.makedirs(os.path.join(out_dir, SUBDIR), exist_ok=True)
     plog.write_json(os.path.join(out_dir, "config.json"), config.to_dict())
-    run = HumanRun(config, out_dir, env=env, resume=resume is not None, progress=progress)
+    if config.feedback.source == "replay":
+        from pbrl_jax.human.replay import ReplayRun as cls
+    else:
+        cls = HumanRun
+    run = cls(config, out_dir, env=env, resume=resume is not None, progress=progress)
     summary = run.train()
     return RunResult(out_dir=out_dir, summary=summary, metrics=run.metrics(), state=run.ts)
 

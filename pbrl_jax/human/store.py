@@ -4,12 +4,17 @@ shared by the trainer and the labelling server, each through its own connections
 Tables:
 
 - ``runs(id, created, out_dir, config)`` — one row per human run (``config``: JSON);
-- ``sessions(run_id, session, created, status, num_queries, closed)`` — a feedback session's
-  queries are published as one transaction with it; ``status`` is ``open`` while labels may still
-  change, ``closed`` once the trainer has fed them into the reward fit;
+- ``sessions(run_id, session, created, status, num_queries, closed, margin)`` — a feedback
+  session's queries are published as one transaction with it; ``status`` is ``open`` while labels
+  may still change, ``closed`` once the trainer has fed them into the reward fit; ``margin``: the
+  session's scale of a segment return (``feedback.Queries.margin``, B-Pref's skip/equal thresholds);
 - ``queries(id, run_id, session, position, seg_left, seg_right, video_left, video_right, meta,
-  created)`` — one query pair (``position`` in the session, the two segments' indices in the
-  learner's segment pool, their videos, ``meta``: JSON segment metadata);
+  created, key_left, key_right, horizon, dim, x, gt)`` — one query pair (``position`` in the
+  session, the two segments' indices in the learner's segment pool, their videos, ``meta``: JSON
+  segment metadata) and what a replay and the teacher-agreement table need (``segment_record``):
+  each segment's identity key (``segment_key``: SHA-256 of its H × d float32 step features),
+  the pair's step features ``x`` (obs ⊕ action, float32 ``[2, H, d]``, little-endian bytes) and
+  its ground-truth per-step rewards ``gt`` (float32 ``[2, H]``) — kept for analysis, never served;
 - ``labels(id, query_id, value, labeller, created, response_s, undone)`` — every answer ever
   given (an undone one keeps its row with ``undone`` set); at most one live (``undone IS NULL``)
   label per query, enforced by a partial unique index.
@@ -18,16 +23,24 @@ Every write is one transaction committed before the method returns, so a label t
 acknowledged is on disk: a killed trainer or server loses none. A second label for an answered
 query changes nothing: the same value is acknowledged again (idempotent retry), a different one is
 refused (``LabelConflict``).
+
+Schema versions (``PRAGMA user_version``): 0 — the first, without ``sessions.margin`` and the
+``queries`` columns from ``key_left`` on; 1 — with them. Opening a version-0 database adds the
+columns (empty for the queries already there: ``recorded`` gives them no arrays, and
+the replay teacher and the agreement table refuse a run none of whose queries has it).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sqlite3
 import threading
 import time
 from typing import Any
+
+import numpy as np
 
 VALUES = ("left", "right", "equal", "skip")  # skip: "can't tell" (counts against the budget)
 # P(σ¹ ≻ σ⁰) of each answer: the left video shows segment 0, the right one segment 1.
@@ -39,11 +52,12 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS sessions (
   run_id TEXT NOT NULL REFERENCES runs(id), session INTEGER NOT NULL, created REAL NOT NULL,
   status TEXT NOT NULL CHECK (status IN ('open', 'closed')), num_queries INTEGER NOT NULL,
-  closed REAL, PRIMARY KEY (run_id, session));
+  closed REAL, margin REAL, PRIMARY KEY (run_id, session));
 CREATE TABLE IF NOT EXISTS queries (
   id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT NOT NULL, session INTEGER NOT NULL,
   position INTEGER NOT NULL, seg_left INTEGER NOT NULL, seg_right INTEGER NOT NULL,
   video_left TEXT, video_right TEXT, meta TEXT, created REAL NOT NULL,
+  key_left TEXT, key_right TEXT, horizon INTEGER, dim INTEGER, x BLOB, gt BLOB,
   UNIQUE (run_id, session, position),
   FOREIGN KEY (run_id, session) REFERENCES sessions(run_id, session));
 CREATE TABLE IF NOT EXISTS labels (
@@ -52,6 +66,29 @@ CREATE TABLE IF NOT EXISTS labels (
   created REAL NOT NULL, response_s REAL, undone REAL);
 CREATE UNIQUE INDEX IF NOT EXISTS one_live_label ON labels(query_id) WHERE undone IS NULL;
 """
+SCHEMA_VERSION = 1
+# Columns version 1 added: (table, column, type). Version-0 databases get them on opening.
+ADDED_IN_1 = (("sessions", "margin", "REAL"), ("queries", "key_left", "TEXT"),
+              ("queries", "key_right", "TEXT"),
+              ("queries", "horizon", "INTEGER"), ("queries", "dim", "INTEGER"), ("queries", "x", "BLOB"),
+              ("queries", "gt", "BLOB"))
+RECORD_FIELDS = ("key_left", "key_right", "horizon", "dim", "x", "gt")  # queries' columns from segment_record
+
+
+def segment_key(x: np.ndarray) -> str:
+    """The identity key of one segment: SHA-256 (hex) of its step features ``[H, d]`` as
+    little-endian float32 bytes — equal keys mean bit-identical segments."""
+    return hashlib.sha256(np.ascontiguousarray(x, dtype="<f4").tobytes()).hexdigest()
+
+
+def segment_record(x: np.ndarray, gt: np.ndarray) -> dict[str, Any]:
+    """The columns a query stores for replay and agreement, from its pair's step features ``x``
+    ``[2, H, d]`` (the teacher's H core steps) and ground-truth per-step rewards ``gt`` ``[2, H]``."""
+    x, gt = np.asarray(x, "<f4"), np.asarray(gt, "<f4")
+    if x.ndim != 3 or x.shape[0] != 2 or gt.shape != x.shape[:2]:
+        raise ValueError(f"a query's segments are x [2, H, d] and gt [2, H], got {x.shape} and {gt.shape}")
+    return {"key_left": segment_key(x[0]), "key_right": segment_key(x[1]), "horizon": int(x.shape[1]),
+            "dim": int(x.shape[2]), "x": x.tobytes(), "gt": gt.tobytes()}
 
 
 class StoreError(ValueError):
@@ -70,6 +107,7 @@ class Store:
         self.path, self.timeout_s = os.path.abspath(path), timeout_s
         self._local = threading.local()
         self._db().executescript(SCHEMA)  # idempotent (IF NOT EXISTS); commits itself
+        self._migrate()
 
     # --- connections ---------------------------------------------------------------------
     def _db(self) -> sqlite3.Connection:
@@ -101,6 +139,17 @@ class Store:
     def _tx(self):
         return Store._Tx(self._db())
 
+    def _migrate(self) -> None:
+        """Bring a database of an older schema version to ``SCHEMA_VERSION`` (one transaction)."""
+        with self._tx() as db:
+            if db.execute("PRAGMA user_version").fetchone()[0] >= SCHEMA_VERSION:
+                return
+            for table, column, kind in ADDED_IN_1:
+                have = {r["name"] for r in db.execute(f"PRAGMA table_info({table})")}
+                if column not in have:
+                    db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {kind}")
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
     def close(self) -> None:
         db = getattr(self._local, "db", None)
         if db is not None:
@@ -114,9 +163,11 @@ class Store:
             db.execute("INSERT OR IGNORE INTO runs (id, created, out_dir, config) VALUES (?, ?, ?, ?)",
                        (run_id, time.time(), out_dir, json.dumps(config or {})))
 
-    def publish_session(self, run_id: str, session: int, queries: list[dict[str, Any]]) -> list[int]:
+    def publish_session(self, run_id: str, session: int, queries: list[dict[str, Any]],
+                        margin: float | None = None) -> list[int]:
         """Publish session ``session``'s queries (one transaction): each a dict with ``seg_left``,
-        ``seg_right``, ``video_left``, ``video_right`` and optional ``meta`` (JSON-able). Returns
+        ``seg_right``, ``video_left``, ``video_right``, optional ``meta`` (JSON-able) and optional
+        ``segment_record`` columns; ``margin``: the session's return scale. Returns
         their ids in order. Publishing a session that exists returns its ids unchanged if its
         queries are the same pairs (a resumed trainer re-selecting them), else raises."""
         with self._tx() as db:
@@ -130,15 +181,18 @@ class Store:
                                      "queries (the resumed learner selected different pairs)")
                 return [r["id"] for r in old]
             now = time.time()
-            db.execute("INSERT INTO sessions (run_id, session, created, status, num_queries) "
-                       "VALUES (?, ?, ?, 'open', ?)", (run_id, session, now, len(queries)))
+            db.execute("INSERT INTO sessions (run_id, session, created, status, num_queries, margin) "
+                       "VALUES (?, ?, ?, 'open', ?, ?)",
+                       (run_id, session, now, len(queries), None if margin is None else float(margin)))
             ids = []
             for pos, q in enumerate(queries):
                 cur = db.execute(
                     "INSERT INTO queries (run_id, session, position, seg_left, seg_right, video_left, "
-                    "video_right, meta, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "video_right, meta, created, " + ", ".join(RECORD_FIELDS) + ") "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?" + ", ?" * len(RECORD_FIELDS) + ")",
                     (run_id, session, pos, int(q["seg_left"]), int(q["seg_right"]), q.get("video_left"),
-                     q.get("video_right"), json.dumps(q.get("meta", {})), now))
+                     q.get("video_right"), json.dumps(q.get("meta", {})), now,
+                     *(q.get(f) for f in RECORD_FIELDS)))
                 ids.append(cur.lastrowid)
             return ids
 
@@ -247,7 +301,29 @@ class Store:
         return [dict(r) for r in self._db().execute(sql + " ORDER BY l.id", args)]
 
 
+    def recorded(self, run_id: str) -> list[dict]:
+        """Every query of run ``run_id`` in (session, position) order, for a replay and the
+        agreement table: ``id``, ``session``, ``position``, ``value`` (its live label; None:
+        unanswered), ``margin`` (its session's), ``key_left``/``key_right``, ``x`` ``[2, H, d]``
+        and ``gt`` ``[2, H]`` float32 arrays (None for a query stored without them: schema 0)."""
+        rows = self._db().execute(
+            "SELECT q.id, q.session, q.position, q.key_left, q.key_right, q.horizon, q.dim, q.x, q.gt, "
+            "s.margin, l.value FROM queries q "
+            "JOIN sessions s ON s.run_id = q.run_id AND s.session = q.session "
+            "LEFT JOIN labels l ON l.query_id = q.id AND l.undone IS NULL WHERE q.run_id = ? "
+            "ORDER BY q.session, q.position", (run_id,)).fetchall()
+        out = []
+        for r in rows:
+            d = dict(r)
+            h, dim = d.pop("horizon"), d.pop("dim")
+            has = d["x"] is not None and d["gt"] is not None
+            d["x"] = np.frombuffer(d["x"], "<f4").reshape(2, h, dim) if has else None
+            d["gt"] = np.frombuffer(d["gt"], "<f4").reshape(2, h) if has else None
+            out.append(d)
+        return out
+
+
 def _query_dict(row) -> dict:
-    d = dict(row)
+    d = {k: row[k] for k in row.keys() if k not in ("x", "gt")}  # the arrays: ``recorded``
     d["meta"] = json.loads(d["meta"] or "{}")
     return d

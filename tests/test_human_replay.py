@@ -257,3 +257,39 @@ def test_replay_of_a_human_run_reproduces_it_exactly(tiny, tmp_path):
     right_ones = sum(pos >= 2 for (_, pos), v in prefs.items())  # positions ≥ 2 answer by the ground truth
     assert info["preferences"] == len(prefs) == 11
     assert oracle["agreement"] == pytest.approx(right_ones / 11)
+
+
+def test_human_block_is_a_registered_host_only_component():
+    import ml_collections
+
+    import pbrl_jax
+    from pbrl_jax import configlib
+    from pbrl_jax.compiled import _static_key
+    from pbrl_jax.config import validate
+    from pbrl_jax.human.config import check
+    from pbrl_jax.restore import config_differences
+
+    assert "human" in configlib.host_blocks() and "human" in pbrl_jax.default_config("sac")
+    c = pbrl_jax.default_config()
+    old = c.to_dict()
+    old.pop("human")
+    validate(ml_collections.ConfigDict(old))  # a config saved before the block existed
+    changed = pbrl_jax.default_config()
+    changed.human.port, changed.human.token = 9000, "t"
+    assert config_differences(changed, ml_collections.ConfigDict(old)) == []  # host-only: free on resume
+    assert _static_key(changed, None, 1) == _static_key(c, None, 1)  # and no part of a compile
+    changed.feedback.budget = 200
+    assert config_differences(changed, c) == ["feedback.budget (static): 200, checkpoint has 400"]
+    bad = pbrl_jax.default_config()
+    bad.human.width, bad.human.timeout_s = 241, -1.0
+    with pytest.raises(ConfigError) as e:
+        validate(bad)
+    assert "human.width must be even" in str(e.value) and "human.timeout_s must be ≥ 0" in str(e.value)
+    replay = pbrl_jax.default_config()
+    replay.feedback.source, replay.num_seeds = "replay", 1
+    with pytest.raises(ConfigError, match="needs human.replay_db"):
+        check(replay)
+    sac = pbrl_jax.default_config("sac")
+    sac.feedback.source = "human"
+    with pytest.raises(ConfigError, match="built for PrefPPO"):
+        check(sac)

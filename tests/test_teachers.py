@@ -124,3 +124,24 @@ def test_vmap_over_teachers_is_one_function():
     for i, n in enumerate(names):
         y, lab = run(teachers.preset(n))
         assert np.asarray(ys[i]).tolist() == y and np.asarray(labs[i]).tolist() == lab
+
+
+def test_label_distribution_is_the_law_of_label():
+    """``label_distribution`` gives ``label``'s law over keys: a stochastic teacher with mistakes
+    (β = 2, ε = 0.2) on one hand-computed query, P(y = 1) = 0.8 σ(2 · 0.5) + 0.2 (1 − σ(1)), and
+    the deterministic presets on R0/R1 put all their mass on ``label``'s answer."""
+    params = teachers.as_arrays(TeacherParams(beta=2.0, eps_mistake=0.2))
+    r0, r1 = jnp.zeros((N, 5)), jnp.full((N, 5), 0.1)
+    probs, lab = teachers.label_distribution(params, r0[:1], r1[:1], jnp.float32(1.0))
+    s = 1 / (1 + math.exp(-1.0))
+    p1 = 0.8 * s + 0.2 * (1 - s)
+    np.testing.assert_allclose(np.asarray(probs[0]), [1 - p1, 0.0, p1], rtol=1e-6)
+    y, _ = label(jax.random.PRNGKey(5), params, r0, r1, jnp.float32(1.0))
+    assert binomial_ok(int(np.asarray(y).sum()), N, float(probs[0, 2]))
+    assert bool(lab[0])
+    for name in ("oracle", "myopic", "skip", "equal"):
+        y, labelled = run(teachers.preset(name))
+        probs, lab = teachers.label_distribution(teachers.preset(name), jnp.array(R0), jnp.array(R1),
+                                                 jnp.float32(MARGIN))
+        assert np.asarray(lab).tolist() == labelled, name
+        np.testing.assert_array_equal(np.asarray(probs), np.eye(3)[[int(2 * v) for v in y]])

@@ -8,7 +8,9 @@ the scripted on-device session sees that iteration's segments as well) the host:
 
 1. checkpoints the state (so a killed trainer re-selects exactly these queries);
 2. selects the queries on device (``select``: the config's query method, the budget's prefix);
-3. renders each asked pair to two WebM videos and publishes them in the store (one transaction);
+3. renders each asked pair to two WebM videos and publishes them in the store (one transaction),
+   with what a replay and the agreement table need (``query_records``: the segments' identity
+   keys, step features and per-step ground-truth rewards; the session's margin);
 4. waits until every asked query is answered — or, with ``human.timeout_s`` > 0, until that many
    seconds since the session was published have passed and at least ``human.min_answers`` are
    answered; unanswered and "can't tell" queries are skips, which count against the budget
@@ -346,7 +348,6 @@ class HumanRun:
         plog.write_json(os.path.join(self.out_dir, "summary.json"), out)
         return out
 
-
     def summary_extra(self) -> dict:
         """More summary.json fields (a subclass's)."""
         return {}
@@ -355,8 +356,9 @@ class HumanRun:
 def train_human(config, out_dir: str | None = None, env: Any = None, progress: bool = True,
                 resume: str | None = None):
     """``pbrl train --teacher human``: train one PrefPPO run on a person's labels (see the module
-    docstring). With ``resume`` (a run directory), continue from its latest checkpoint; a given
-    config may change only the ``human`` block and host fields. Returns ``api.RunResult``."""
+    docstring); with ``feedback.source = "replay"``, on a recorded run's (``human.replay``). With
+    ``resume`` (a run directory), continue from its latest checkpoint; a given config may change
+    only the ``human`` block and host fields. Returns ``api.RunResult``."""
     from pbrl_jax.run_result import RunResult, default_out_dir
 
     if resume is not None:

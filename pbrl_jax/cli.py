@@ -6,7 +6,7 @@
     pbrl render --run DIR [--seed 0] [--out video.gif]
     pbrl train --teacher human | --teacher replay --replay-db PATH [--replay-run ID]
     pbrl label --run DIR [--host H --port P --token T]
-    pbrl agreement --db PATH [--run ID] --out DIR
+    pbrl agreement --db PATH [--run ID] --out DIR [--teachers oracle,mistake] [--seed N]
     pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
     pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
 
@@ -171,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     ag.add_argument("--out", required=True, metavar="DIR",
                     help="writes DIR/agreement.csv and DIR/agreement.md")
     ag.add_argument("--seed", type=int, default=0, help="key of the one-draw column (default 0)")
+    ag.add_argument("--teachers", help="comma-separated B-Pref presets (default: all of "
+                                       "oracle,stochastic,myopic,mistake,skip,equal)")
     x = sub.add_parser("expert", help="train a ground-truth-reward SAC expert and write its bundle "
                                       "(policy + Q-function) for intervention feedback")
     _add_common(x)
@@ -332,14 +334,14 @@ def _label(args) -> int:
 def _agreement(args) -> int:
     """``pbrl agreement``: the scripted teachers' agreement with a human run (human.agreement)."""
     from pbrl_jax.human.agreement import agreement_table, write_table
-    from pbrl_jax.human.store import StoreError
 
     if not os.path.isfile(args.db):
         print(f"pbrl: {args.db!r} does not exist", file=sys.stderr)
         return 2
     try:
-        df, info = agreement_table(args.db, run_id=args.run, seed=args.seed)
-    except StoreError as e:
+        presets = tuple(t.strip() for t in args.teachers.split(",")) if args.teachers else None
+        df, info = agreement_table(args.db, run_id=args.run, presets=presets, seed=args.seed)
+    except ValueError as e:  # a StoreError, or an unknown preset name
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
     csv_path, md_path = write_table(df, info, args.out)

@@ -95,6 +95,12 @@ def test_agreement_table_is_the_hand_computed_one(tmp_path, capsys):
     md = (tmp_path / "t" / "agreement.md").read_text()
     assert "| stochastic " in md and "| agreement " in md
     assert "4 preferences, 1 can't tell, 1 unanswered" in md
+    assert main(["agreement", "--db", str(tmp_path / "labels.sqlite"), "--out", str(tmp_path / "u"),
+                 "--teachers", "oracle,equal"]) == 0
+    assert list(pd.read_csv(tmp_path / "u" / "agreement.csv")["teacher"]) == ["oracle", "equal"]
+    assert main(["agreement", "--db", str(tmp_path / "labels.sqlite"), "--out", str(tmp_path / "u"),
+                 "--teachers", "grumpy"]) == 2
+    assert "unknown teacher preset 'grumpy'" in capsys.readouterr().err
 
 
 SCHEMA_0 = """

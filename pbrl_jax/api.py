@@ -78,9 +78,9 @@ def _is_human(config, resume: str | None) -> bool:
     if resume is not None:
         return checkpoint.read_meta(resume).get("kind") == "human"
     feedback = config.get("feedback") if config is not None else None  # RLIF configs have none
-    from pbrl_jax.feedback import HOST_FEEDBACK_SOURCES
+    from pbrl_jax.configlib import HOST_SOURCES
 
-    return feedback is not None and feedback.get("source") in HOST_FEEDBACK_SOURCES
+    return feedback is not None and feedback.get("source") in HOST_SOURCES
 
 
 def _summary(plan: hostloop.Plan, df: pd.DataFrame, batch: hostloop.Batch, t_start: float) -> dict:

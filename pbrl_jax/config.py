@@ -270,17 +270,17 @@ def validate(c: ml_collections.ConfigDict) -> None:
 
 
 def validate_on_device(c: ml_collections.ConfigDict) -> None:
-    """Refuse a feedback source that only a host loop can label (``feedback.HOST_FEEDBACK_SOURCES``:
+    """Refuse a feedback source that only a host loop can label (``configlib.HOST_SOURCES``:
     a person, a replayed recording), then ``validate`` — for the builders of a compiled program
     (``make_train``, the sweep's host loop)."""
-    from pbrl_jax.feedback import FEEDBACK_SOURCES, HOST_FEEDBACK_SOURCES
+    from pbrl_jax.feedback import FEEDBACK_SOURCES
 
     source = c.feedback.get("source") if "feedback" in c else None
-    if source in HOST_FEEDBACK_SOURCES:
+    if source in configlib.HOST_SOURCES:
         raise ConfigError(f"invalid config:\n  - feedback.source must be one of {tuple(FEEDBACK_SOURCES)!r} "
                           f"for a compiled program (make_train, a sweep); {source!r} is labelled by the "
                           f"host: train it with pbrl_jax.train or pbrl train "
-                          f"({HOST_FEEDBACK_SOURCES[source]})")
+                          f"({configlib.HOST_SOURCES[source]})")
     validate(c)
 
 

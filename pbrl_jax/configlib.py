@@ -88,6 +88,10 @@ class Component:
 PBRL_LEARNERS = ("ppo", "sac")
 
 _COMPONENTS: dict[tuple, Component] = {}  # (name, learners, order) -> component
+# ``feedback.source`` values that a host loop labels between compiled pieces of the session (not
+# on-device ``feedback.FeedbackSource``s): name → that loop, for errors. ``pbrl_jax.train`` sends
+# such a config to its loop; ``human/config.py`` adds "human" and "replay".
+HOST_SOURCES: dict[str, str] = {}
 
 
 def register_component(component: Component) -> Component:

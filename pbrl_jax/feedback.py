@@ -11,7 +11,7 @@ Two extension points, each a registry that a new component adds itself to (no ed
   ``feedback.source``): turn the selected ``Queries`` into ``Labels``. The B-Pref scripted
   teacher (``"scripted"``) is a pure function of traced ``hp.teacher``, so the whole session
   stays on device. The session is also available in pieces — ``select``, ``record``, ``fit`` —
-  for sources that must leave the device (a human in a browser, replayed labels).
+  for sources that must leave the device (``configlib.HOST_SOURCES``: a person, replayed labels).
 - **Reward-fit hooks** (``pbrl_jax.fit_hooks``, listed in ``reward_model.fit_hooks`` or switched
   on by a method block's ``enabled``): each pass over the labels starts with every hook's
   ``prepare`` of the whole buffer (RIME), every minibatch step goes through its ``batch`` (the
@@ -31,7 +31,7 @@ import ml_collections
 
 from pbrl_jax import queries, teachers
 from pbrl_jax.buffers import PreferenceBuffer
-from pbrl_jax.configlib import PBRL_LEARNERS, Component, register_component
+from pbrl_jax.configlib import HOST_SOURCES, PBRL_LEARNERS, Component, register_component
 from pbrl_jax.fit_hooks import (
     METHOD_HOOKS,  # noqa: F401  (re-exported: the hook API lives in fit_hooks)
     REWARD_FIT_HOOKS,
@@ -96,17 +96,6 @@ class FeedbackSource:
 
 
 FEEDBACK_SOURCES: dict[str, type[FeedbackSource]] = {}
-# Sources whose labels come from the host, between compiled pieces of the session (``select`` →
-# labels → ``record`` → ``fit``): name → the host loop that runs them (``human/config.py`` adds
-# ``human`` and ``replay``). ``pbrl_jax.train`` sends such a config to that loop; no on-device
-# program is built for them.
-HOST_FEEDBACK_SOURCES: dict[str, str] = {}
-
-
-def register_host_source(name: str, loop: str) -> None:
-    """Make ``feedback.source = name`` valid for a source labelled by the host loop ``loop``
-    (a description, used in errors)."""
-    HOST_FEEDBACK_SOURCES[name] = loop
 
 
 def register_feedback_source(name: str):
@@ -141,11 +130,7 @@ class Feedback:
         if config is None:
             config = ml_collections.ConfigDict({"feedback": feedback_config.to_dict(),
                                                 "reward_model": reward_config.to_dict()})
-        source = feedback_config.get("source", "scripted")
-        if source in HOST_FEEDBACK_SOURCES:
-            raise ValueError(f"feedback.source={source!r} is labelled on the host, not on device: train "
-                             f"it with pbrl_jax.train / pbrl train ({HOST_FEEDBACK_SOURCES[source]})")
-        self.source = FEEDBACK_SOURCES[source](feedback_config)
+        self.source = FEEDBACK_SOURCES[feedback_config.get("source", "scripted")](feedback_config)
         self.hooks = tuple(REWARD_FIT_HOOKS[name](config) for name in fit_hook_names(config))
         self.context = max((int(h.context) for h in self.hooks), default=0)
         self.horizon = feedback_config.get("segment_length")  # H (a bare fit-only config may lack it)
@@ -400,7 +385,7 @@ def _check(c, v) -> None:
     v.positive(*(f"feedback.{n}" for n in ("budget", "queries_per_session", "session_every",
                                              "segment_length", "candidates_factor")))
     v.choice("feedback.query_method", queries.METHODS)
-    v.choice("feedback.source", tuple(FEEDBACK_SOURCES) + tuple(HOST_FEEDBACK_SOURCES))  # the registries now
+    v.choice("feedback.source", tuple(FEEDBACK_SOURCES) + tuple(HOST_SOURCES))  # the registries now
     v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
            "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
     v.rel(("feedback.budget", "feedback.queries_per_session"), lambda: fb.budget < fb.queries_per_session,

@@ -4,5 +4,5 @@ session off the device (``program``), the host loop that stops it at each feedba
 (``loop``), the replay teacher that re-serves a recorded run's labels (``replay``, ``--teacher
 replay``), the scripted teachers' agreement with a person (``agreement``) and the host-only
 ``human`` config block (``config``). ``feedback.source = "human"`` / ``"replay"`` are host sources
-(``feedback.HOST_FEEDBACK_SOURCES``), not on-device ones: ``pbrl_jax.train`` sends such a config to
+(``configlib.HOST_SOURCES``), not on-device ones: ``pbrl_jax.train`` sends such a config to
 ``loop.train_human``, whose learner holds no session on device. Host code."""

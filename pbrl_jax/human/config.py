@@ -9,11 +9,11 @@ from __future__ import annotations
 import ml_collections
 
 from pbrl_jax.config import ConfigError, validate
-from pbrl_jax.configlib import Component, register_component
-from pbrl_jax.feedback import register_host_source
+from pbrl_jax.configlib import HOST_SOURCES, Component, register_component
 from pbrl_jax.prefppo import first_session
 
-HOST_SOURCES = ("human", "replay")
+HOST_SOURCES.update({"human": "a person labels in a browser: pbrl_jax.human.loop",
+                     "replay": "a recorded human run's labels: pbrl_jax.human.replay"})
 HUMAN_LEARNERS = ("ppo",)  # the learners with a human mode (human.program)
 
 
@@ -97,11 +97,9 @@ def check(config: ml_collections.ConfigDict) -> None:
     """Validate a run whose feedback the host supplies (``validate`` with the ``human`` block's
     defaults filled in: its rules and the run's)."""
     if config.get("feedback", {}).get("source") not in HOST_SOURCES:
-        raise ConfigError(f"not a host-feedback run: feedback.source must be one of {HOST_SOURCES}")
+        raise ConfigError(f"not a host-feedback run: feedback.source must be one of {tuple(HOST_SOURCES)}")
     validate(with_human_block(config))
 
 
 register_component(Component(name="human", defaults=human_defaults, learners=("ppo", "sac"), order=80,
                              check=_check, host=True))
-register_host_source("human", "a person labels in a browser: pbrl_jax.human.loop")
-register_host_source("replay", "a recorded human run's labels: pbrl_jax.human.replay")

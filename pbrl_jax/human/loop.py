@@ -39,9 +39,10 @@ import pandas as pd
 
 from pbrl_jax import checkpoint, rows
 from pbrl_jax import logging as plog
-from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, is_host_key, num_sessions
+from pbrl_jax.config import ConfigError, config_from_dict, hparams_from_config, num_sessions
 from pbrl_jax.feedback import Labels
 from pbrl_jax.human.config import check, core_config, human_block
+from pbrl_jax.human.program import Pieces
 from pbrl_jax.human.store import SOFT_LABEL, Store, segment_record
 from pbrl_jax.prefppo import first_session
 
@@ -49,55 +50,9 @@ KIND = "human"  # checkpoint kind
 SUBDIR = "human"  # under the run directory: labels.sqlite, videos/
 
 
-class Pieces:
-    """The human learner of a core config and its jitted pieces, built once per process for each
-    (config, env) — a second run of the same config (a replay after a human run) traces and
-    compiles nothing again."""
-
-    _CACHE: dict[tuple, Pieces] = {}
-
-    def __init__(self, core, env):
-        from pbrl_jax.human.program import HumanTrain
-
-        self.program = p = HumanTrain(core, env)
-        self.init = jax.jit(p.init)
-        self.evaluate = jax.jit(lambda ts, k, use_random: p.evaluate_either(ts, k, use_random))
-        self.select = jax.jit(p.select)
-        self.fit = jax.jit(p.record_and_fit)
-        self.run = jax.jit(self._iterations)
-
-    @classmethod
-    def of(cls, core, env, by_name: bool) -> Pieces:
-        """The cached pieces of ``core`` on ``env`` (made by name from ``core.env`` if ``by_name``,
-        else a given instance, keyed by identity)."""
-        import json
-
-        fields = {k: v for k, v in core.to_dict().items() if not is_host_key(k)}  # e.g. not ``out``
-        key = (json.dumps(plog.to_jsonable(fields), sort_keys=True), core.env if by_name else id(env))
-        if key not in cls._CACHE:
-            cls._CACHE[key] = cls(core, env)
-        return cls._CACHE[key]
-
-    def _iterations(self, ts, hp, it0, it1):
-        """Iterations ``it0 … it1 − 1`` (traced bounds); returns the state and, per metric, the
-        sum and count of its finite values (NaN-aware: sparse metrics are NaN off-session)."""
-        shapes = jax.eval_shape(self.program.iteration, ts, hp, jnp.int32(0))[1]
-        zeros = {k: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)) for k in shapes}
-
-        def body(it, carry):
-            ts, acc = carry
-            ts, m = self.program.iteration(ts, hp, it)
-            acc = {k: (s + jnp.where(jnp.isnan(m[k]), 0.0, m[k]), n + (~jnp.isnan(m[k])))
-                   for k, (s, n) in acc.items()}
-            return ts, acc
-
-        return jax.lax.fori_loop(it0, it1, body, (ts, zeros))
-
-
 class HumanRun:
-    """One human-feedback run: its program and compiled pieces, store, server and loop state."""
-
-    teacher = "human"  # summary.json's teacher
+    """One human-feedback run: its program and compiled pieces, store, server and loop state;
+    with ``feedback.source = "replay"`` its answers come from a recording (``replay.Replayer``)."""
 
     def __init__(self, config, out_dir: str, env: Any = None, resume: bool = False, progress: bool = True):
         import envs
@@ -109,6 +64,11 @@ class HumanRun:
         pieces = Pieces.of(self.core, self.env, env is None)
         self.program = p = pieces.program
         self.hp = hparams_from_config(self.core)
+        self.teacher = config.feedback.source  # "human" or "replay"
+        if self.teacher == "replay":
+            from pbrl_jax.human.replay import Replayer
+
+            self.replayer = Replayer(self.h, p)
         self.run_id = os.path.basename(os.path.abspath(out_dir))
         self.video_dir = os.path.join(out_dir, SUBDIR, "videos")
         os.makedirs(self.video_dir, exist_ok=True)
@@ -182,7 +142,7 @@ class HumanRun:
 
     def train(self) -> dict:
         c = self.core
-        if self.h.serve:
+        if self.h.serve and self.teacher == "human":  # nobody labels a replay
             self.start_server()
         try:
             while self.it < self.num_iterations:
@@ -247,6 +207,10 @@ class HumanRun:
     def run_session(self, k: int) -> None:
         self.ts, q = self._select(self.ts, jnp.int32(k))
         qh = jax.device_get(q)
+        if self.teacher == "replay":
+            answers = self.replayer.session(self.store, self.run_id, k, self.query_records(qh, k),
+                                            float(qh.margin))
+            return self.fit_answers(k, q, answers)
         asked = np.flatnonzero(qh.asked)
         render = np.asarray(jax.device_get(self.ts.render_pool.x))
         published = []
@@ -349,8 +313,10 @@ class HumanRun:
         return out
 
     def summary_extra(self) -> dict:
-        """More summary.json fields (a subclass's)."""
-        return {}
+        """More summary.json fields (a replay's)."""
+        if self.teacher != "replay":
+            return {}
+        return self.replayer.summary(self.store, self.run_id, self.session)
 
 
 def train_human(config, out_dir: str | None = None, env: Any = None, progress: bool = True,
@@ -379,11 +345,7 @@ def train_human(config, out_dir: str | None = None, env: Any = None, progress: b
     out_dir = out_dir or config.get("out") or default_out_dir(config)
     os.makedirs(os.path.join(out_dir, SUBDIR), exist_ok=True)
     plog.write_json(os.path.join(out_dir, "config.json"), config.to_dict())
-    if config.feedback.source == "replay":
-        from pbrl_jax.human.replay import ReplayRun as cls
-    else:
-        cls = HumanRun
-    run = cls(config, out_dir, env=env, resume=resume is not None, progress=progress)
+    run = HumanRun(config, out_dir, env=env, resume=resume is not None, progress=progress)
     summary = run.train()
     return RunResult(out_dir=out_dir, summary=summary, metrics=run.metrics(), state=run.ts)
 

@@ -15,6 +15,7 @@ rendering.
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any
 
 import jax
@@ -24,6 +25,8 @@ from flax import struct
 
 from pbrl_jax import rollout
 from pbrl_jax.buffers import SegmentPool
+from pbrl_jax.config import is_host_key
+from pbrl_jax.logging import to_jsonable
 from pbrl_jax.prefppo import Train, TrainState, cut_segments
 
 MJX_RENDER_FIELDS = ("qpos", "mocap_pos", "mocap_quat")  # what envs.render needs to draw a pose
@@ -135,3 +138,43 @@ class HumanTrain(Train):
         st, metrics = self.fb.fit(st, self.segments(ts), hp, key_fit, session)
         return self.with_feedback_state(ts, st).replace(key=key), metrics
 
+
+class Pieces:
+    """The human learner of a core config and its jitted pieces, built once per process for each
+    (config, env) — a second run of the same config (a replay after a human run) traces and
+    compiles nothing again."""
+
+    _CACHE: dict[tuple, Pieces] = {}
+
+    def __init__(self, core, env):
+        self.program = p = HumanTrain(core, env)
+        self.init = jax.jit(p.init)
+        self.evaluate = jax.jit(lambda ts, k, use_random: p.evaluate_either(ts, k, use_random))
+        self.select = jax.jit(p.select)
+        self.fit = jax.jit(p.record_and_fit)
+        self.run = jax.jit(self._iterations)
+
+    @classmethod
+    def of(cls, core, env, by_name: bool) -> Pieces:
+        """The cached pieces of ``core`` on ``env`` (made by name from ``core.env`` if ``by_name``,
+        else a given instance, keyed by identity)."""
+        fields = {k: v for k, v in core.to_dict().items() if not is_host_key(k)}  # e.g. not ``out``
+        key = (json.dumps(to_jsonable(fields), sort_keys=True), core.env if by_name else id(env))
+        if key not in cls._CACHE:
+            cls._CACHE[key] = cls(core, env)
+        return cls._CACHE[key]
+
+    def _iterations(self, ts, hp, it0, it1):
+        """Iterations ``it0 … it1 − 1`` (traced bounds); returns the state and, per metric, the
+        sum and count of its finite values (NaN-aware: sparse metrics are NaN off-session)."""
+        shapes = jax.eval_shape(self.program.iteration, ts, hp, jnp.int32(0))[1]
+        zeros = {k: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)) for k in shapes}
+
+        def body(it, carry):
+            ts, acc = carry
+            ts, m = self.program.iteration(ts, hp, it)
+            acc = {k: (s + jnp.where(jnp.isnan(m[k]), 0.0, m[k]), n + (~jnp.isnan(m[k])))
+                   for k, (s, n) in acc.items()}
+            return ts, acc
+
+        return jax.lax.fori_loop(it0, it1, body, (ts, zeros))

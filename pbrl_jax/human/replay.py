@@ -3,9 +3,10 @@
 so that a human-labelled experiment can be re-run — and compared with scripted teachers on the
 same queries (``human.agreement``).
 
-The new run is the human learner and host loop (``human.loop``) with the person replaced by a
-look-up in the recorded run's label store. Each asked query (σ⁰, σ¹), with σ its H core steps of
-step features (obs ⊕ action, float32 ``[H, d]``), gets the label of one recorded query:
+The new run is the human learner and host loop (``human.loop.HumanRun``) with the person replaced
+by a look-up in the recorded run's label store (``Replayer``). Each asked query (σ⁰, σ¹), with σ
+its H core steps of step features (obs ⊕ action, float32 ``[H, d]``), gets the label of one
+recorded query:
 
 1. **identical** — the recorded query whose segments' identity keys (``store.segment_key``:
    SHA-256 of the bit-exact float32 features) are (key(σ⁰), key(σ¹)): its label; or, failing
@@ -38,7 +39,6 @@ import numpy as np
 
 from pbrl_jax.config import ConfigError
 from pbrl_jax.human.agreement import pick_run, recorded_with_data
-from pbrl_jax.human.loop import HumanRun
 from pbrl_jax.human.store import Store, StoreError, segment_key
 
 SCALE_FLOOR = 1e-6  # a recorded feature whose std is below this is compared unscaled
@@ -112,52 +112,43 @@ class Recording:
                 "swapped": swapped, "distance": distance}
 
 
-class ReplayRun(HumanRun):
-    """A human run whose answers come from a ``Recording`` (no page, no videos, no waiting)."""
+class Replayer:
+    """The replay teacher of a ``human.loop.HumanRun`` (``feedback.source = "replay"``): answers
+    each session from a ``Recording``, with no page, no videos and no waiting."""
 
-    teacher = "replay"
-
-    def __init__(self, config, out_dir: str, **kwargs):
-        from pbrl_jax.human.config import human_block
-
-        h = human_block(config)
+    def __init__(self, h, program):
+        """``h``: the run's ``human`` block; ``program``: its ``HumanTrain`` (the shapes)."""
         self.recording = Recording(h.replay_db, h.replay_run or None, h.replay_tolerance)
-        super().__init__(config, out_dir, **kwargs)
-        p = self.program
-        if (p.fb.horizon, p.obs_dim + p.act_dim) != self.recording.shape:
+        shape = (program.fb.horizon, program.obs_dim + program.act_dim)
+        if shape != self.recording.shape:
             raise ConfigError(f"cannot replay {self.recording.db!r}: its segments are H × d = "
-                              f"{self.recording.shape}, this run's {(p.fb.horizon, p.obs_dim + p.act_dim)}")
+                              f"{self.recording.shape}, this run's {shape}")
 
-    def start_server(self) -> None:
-        """No page: nobody labels a replay."""
-
-    def run_session(self, k: int) -> None:
-        import jax
-        import jax.numpy as jnp
-
-        self.ts, q = self._select(self.ts, jnp.int32(k))
-        qh = jax.device_get(q)
-        published, answers = [], []
-        for query in self.query_records(qh, k):
+    def session(self, store: Store, run_id: str, k: int, queries: list[dict], margin: float) -> list:
+        """Answer session ``k``'s asked queries (``HumanRun.query_records``): match each, publish
+        them with the match in their ``meta``, store the answers (labeller ``"replay"``; a skip as
+        "skip") and close the session — idempotent, so a resumed run re-answers alike. Returns the
+        answers in order (None: a skip)."""
+        answers = []
+        for query in queries:
             pair = np.frombuffer(query["x"], "<f4").reshape(2, query["horizon"], query["dim"])
             m = self.recording.match(pair)
             query["meta"]["replay"] = {"db": self.recording.db, "run": self.recording.run_id,
                                        **{f: m[f] for f in ("match", "query_id", "swapped", "distance")}}
-            published.append(query)
             answers.append(m["value"])
-        if published:
-            ids = self.store.publish_session(self.run_id, k, published, margin=float(qh.margin))
-            for qid, value in zip(ids, answers, strict=True):  # idempotent: a resumed run re-adds them
-                self.store.add_label(qid, value or "skip", labeller=LABELLER)
-            self.store.close_session(self.run_id, k)
-        self.fit_answers(k, q, answers)
+        if queries:
+            ids = store.publish_session(run_id, k, queries, margin=margin)
+            for qid, value in zip(ids, answers, strict=True):
+                store.add_label(qid, value or "skip", labeller=LABELLER)
+            store.close_session(run_id, k)
+        return answers
 
-    def summary_extra(self) -> dict:
+    def summary(self, store: Store, run_id: str, sessions: int) -> dict:
         """summary.json's ``replay``: the recording, and how many queries matched how (from the
         store, so a resumed run counts the sessions before its restart too)."""
         counts = {"identical": 0, "nearest": 0, "none": 0}
-        for k in range(self.session):
-            for q in self.store.queries(self.run_id, k):
+        for k in range(sessions):
+            for q in store.queries(run_id, k):
                 counts[q["meta"]["replay"]["match"]] += 1
         return {"replay": {"db": self.recording.db, "run": self.recording.run_id,
                            "tolerance": self.recording.tolerance, **counts}}

@@ -6,6 +6,8 @@ recorded human run's labels, ``pbrl train --teacher replay --replay-db PATH``)."
 
 from __future__ import annotations
 
+import os
+
 import ml_collections
 
 from pbrl_jax.config import ConfigError, validate
@@ -91,6 +93,8 @@ def _check(c, v) -> None:
     if source == "replay":
         v.rule("human.replay_db", lambda p: isinstance(p, str) and p != "",
                "feedback.source='replay' needs {name}: the recorded run's label store (--replay-db PATH)")
+        v.rule("human.replay_db", os.path.isfile,
+               "{name} {v!r} does not exist (the recorded run's labels.sqlite)")
 
 
 def check(config: ml_collections.ConfigDict) -> None:

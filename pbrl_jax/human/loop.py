@@ -342,6 +342,7 @@ def train_human(config, out_dir: str | None = None, env: Any = None, progress: b
             if config.get("human") is not None:
                 saved.human = config.human
         config, out_dir = saved, checkpoint.run_directory(resume)
+    check(config)  # before anything is written
     out_dir = out_dir or config.get("out") or default_out_dir(config)
     os.makedirs(os.path.join(out_dir, SUBDIR), exist_ok=True)
     plog.write_json(os.path.join(out_dir, "config.json"), config.to_dict())

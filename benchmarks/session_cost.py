@@ -2,6 +2,7 @@
 
     python benchmarks/session_cost.py                   # default config, 2 and 1 seeds
     python benchmarks/session_cost.py --num-seeds 2 --repeats 5
+    python benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py --num-seeds 1
 
 At the default config's shapes, ``--num-seeds`` seeds vmapped, everything timed in one process
 (best of ``--repeats``, calls interleaved so machine noise hits every timing alike):
@@ -38,6 +39,7 @@ from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import pbrl_jax  # noqa: E402
 from pbrl_jax import compiled, grid  # noqa: E402
+from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
 
@@ -171,6 +173,7 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--config", default=None, help="config file (default: the default config)")
     p.add_argument("--num-seeds", type=int, nargs="+", default=[2, 1])
     p.add_argument("--iters", type=int, default=3, help="PPO iterations per timed window")
     p.add_argument("--repeats", type=int, default=5)
@@ -183,11 +186,11 @@ def main(argv=None) -> int:
     out = args.out or os.path.join("benchmarks", "results",
                                    f"session_cost_{device.device_kind.replace(' ', '_')}.json")
     command = "python benchmarks/session_cost.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    config = pbrl_jax.default_config()
+    config = load_config(args.config) if args.config else pbrl_jax.default_config()
     records = []
     for seeds in args.num_seeds:
         r = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
-             "num_envs": config.num_envs, "label": args.label, **bench(config, seeds, args.iters,
+             "num_envs": config.num_envs, "config": args.config, "label": args.label, **bench(config, seeds, args.iters,
                                                                       args.repeats, args.matmul_n),
              "command": command, "xla_flags": os.environ.get("XLA_FLAGS", "")}
         records.append(r)

@@ -123,10 +123,15 @@ class Feedback:
 
     Stored segments are ``stored_length`` = H + 2 · ``context`` steps long (``context``: the
     largest of the hooks'; 0 without a cropping hook, when nothing changes): the teacher and the
-    query scores see the H core steps, a crop may reach into the context."""
+    query scores see the H core steps, a crop may reach into the context.
 
-    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None):
+    ``warm_started``: the reward model arrives at the first session already trained (RIME's warm
+    start, ``pbrl_jax.methods.rime``): the first session's input statistics then preserve its
+    function (``set_normalizer(preserve=True)``) instead of starting it afresh."""
+
+    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None, warm_started: bool = False):
         self.rm, self.fb = rm, feedback_config
+        self.warm_started = bool(warm_started)
         if config is None:
             config = ml_collections.ConfigDict({"feedback": feedback_config.to_dict(),
                                                 "reward_model": reward_config.to_dict()})
@@ -197,13 +202,16 @@ class Feedback:
         return st._replace(prefs=prefs, labels_used=st.labels_used + num_asked)
 
     def fit(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
-        """Update the input statistics from ``segs`` by ``self.renormalize`` (``RENORMALIZE``),
-        then train the ensemble on every label so far."""
+        """Update the input statistics from ``segs`` by ``self.renormalize`` (``RENORMALIZE``;
+        the first session preserves the function when ``warm_started``), then train the
+        ensemble on every label so far."""
         if self.renormalize == "freeze":
-            fresh = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=False)
+            fresh = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=self.warm_started)
             reward = jax.tree.map(lambda a, b: jnp.where(session == 0, a, b), fresh, st.reward)
         else:
             preserve = (session > 0) & (self.renormalize == "preserve")
+            if self.warm_started:  # keep the warm-started function through the first statistics
+                preserve = preserve | (session == 0)
             reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=preserve)
         if len(st.hooks) != len(self.hooks):
             raise ValueError(f"FeedbackState.hooks: {len(st.hooks)} states for {len(self.hooks)} fit hooks "

@@ -41,7 +41,7 @@ from pbrl_jax.buffers import PreferenceBuffer, ReplayBuffer
 from pbrl_jax.config import PEBBLEHParams, check_session_schedule, num_iterations, num_sessions, pretrains
 from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
-from pbrl_jax.methods import qpa, rune
+from pbrl_jax.methods import qpa, rime, rune
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
 
@@ -58,6 +58,7 @@ class TrainState:
     labels_used: jax.Array  # int32
     env_steps: jax.Array  # int32
     fit_state: tuple  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
+    warm_start: Any  # RIME's warm-start statistics (rime.WarmStartState); () without the warm start
 
 
 @register_learner("sac")
@@ -77,14 +78,18 @@ class Train(Program):
                          log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max,
                          target_update_every=c.sac.target_update_every)
         self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
-        self.fb = Feedback(self.rm, fb, c.reward_model, config=c)
+        self.random_iters, self.pretrain_end = pebble_phases(c)  # equal without pre-training
+        self.pretraining = self.pretrain_end > self.random_iters
+        # RIME's warm start of the reward model during pre-training (pbrl_jax.methods.rime)
+        self.warm_start = self.learned and self.pretraining and rime.warm_starts(c)
+        self.fb = Feedback(self.rm, fb, c.reward_model, config=c, warm_started=self.warm_start)
+        if self.warm_start:  # NaN outside pre-training
+            self.sparse_metrics = type(self).sparse_metrics + ("warm_start_loss",)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
         self.updates_per_iter = updates_per_iter(c)
-        self.random_iters, self.pretrain_end = pebble_phases(c)  # equal without pre-training
-        self.pretraining = self.pretrain_end > self.random_iters
         # iteration of the critic reset (and its extra updates), or None
         self.reset_at = self.pretrain_end if c.pebble.reset_critic and self.pretraining else None
         self.buffer_rows = c.sac.buffer_capacity // c.num_envs
@@ -101,6 +106,7 @@ class Train(Program):
             buffer=ReplayBuffer.create(self.buffer_rows, c.num_envs, self.obs_dim, self.act_dim),
             prefs=self.fb.create_prefs(self.obs_dim + self.act_dim), fit_state=self.fb.init_hook_states(),
             entropy_stats=exploration.RunningMeanStd.create(),
+            warm_start=rime.WarmStartState.create() if self.warm_start else (),
             labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
     # --- rewards at sample time -------------------------------------------------------------
@@ -179,6 +185,29 @@ class Train(Program):
         shapes = jax.eval_shape(one, ts.agent, ts.entropy_stats)
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
+    def warm_start_reward(self, ts: TrainState, hp: PEBBLEHParams, key: jax.Array):
+        """RIME's warm start in a pre-training iteration: ``rime.warm_start_steps`` ×
+        ``updates_per_iter`` MSE steps of the ensemble onto the normalised k-NN bonus of fresh
+        buffered (obs, action) batches (``rime.warm_start_step``). Returns the state and the mean
+        loss (before each step)."""
+        c, buf = self.config, ts.buffer
+        lr = hp.extra["rime"].warm_start_lr
+
+        def step(carry, k):
+            reward, st = carry
+            key_idx, key_ref = jax.random.split(k)
+            row, env = buf.sample_index(key_idx, c.sac.batch_size)
+            ref_row, ref_env = buf.sample_index(key_ref, c.pebble.knn_samples)
+            obs = buf.obs[row, env]
+            bonus = exploration.knn_distance(obs, buf.obs[ref_row, ref_env], c.pebble.knn_k)
+            reward, st, loss = rime.warm_start_step(self.rm, reward, st, step_features(obs, buf.action[row, env]),
+                                                    bonus, lr)
+            return (reward, st), loss
+
+        n = c.rime.warm_start_steps * self.updates_per_iter
+        (reward, st), losses = jax.lax.scan(step, (ts.reward, ts.warm_start), jax.random.split(key, n))
+        return ts.replace(reward=reward, warm_start=st), losses.mean()
+
     # --- feedback --------------------------------------------------------------------------
     def recent_segments(self, ts: TrainState, key: jax.Array) -> Segments:
         """Two segments per candidate pair, from the newest ``query_window`` buffer rows."""
@@ -227,6 +256,12 @@ class Train(Program):
 
         ts, sac_metrics = jax.lax.cond(exploring, no_updates, self.sac_updates, ts, hp, key_upd, it)
         metrics.update(sac_metrics)
+        if self.warm_start:  # RIME: the reward model follows the bonus while SAC pre-trains on it
+            key, key_warm = jax.random.split(key)
+            warm = (it >= self.random_iters) & (it < self.pretrain_end)
+            skip = lambda ts, *_: (ts, jnp.float32(jnp.nan))
+            ts, metrics["warm_start_loss"] = jax.lax.cond(warm, self.warm_start_reward, skip, ts, hp, key_warm)
+            ts = ts.replace(key=key)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         return ts, metrics
 

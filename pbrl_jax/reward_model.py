@@ -191,6 +191,21 @@ class RewardModel:
                               opt_state=opt_state), metrics
 
 
+    def regression_loss(self, params: Any, x: jax.Array, targets: jax.Array) -> jax.Array:
+        """Sum over members of each member's mean squared error onto per-step ``targets [B]``
+        on normalised features ``x [B, d]`` (RIME's warm start regresses every member so)."""
+        r = jax.vmap(lambda p: self.net.apply(p, x)[..., 0])(params)  # [E, B]
+        return jnp.mean((r - targets) ** 2, axis=-1).sum()
+
+    def regress(self, state: RewardModelState, x: jax.Array, targets: jax.Array):
+        """One Adam step of ``regression_loss`` on raw features ``x [B, d]`` and ``targets [B]``
+        (at the optimiser state's learning rate). Returns (state, loss before the step)."""
+        chex.assert_rank([x, targets], [2, 1])
+        loss, grads = jax.value_and_grad(self.regression_loss)(state.params, self.normalize(state, x), targets)
+        updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
+        return state._replace(params=optax.apply_updates(state.params, updates), opt_state=opt_state), loss
+
+
 def bradley_terry_loss(logits: jax.Array, labels: jax.Array) -> jax.Array:
     """Cross-entropy of P(σ¹ ≻ σ⁰) = sigmoid(logits) against soft labels, elementwise."""
     return -(labels * jax.nn.log_sigmoid(logits) + (1.0 - labels) * jax.nn.log_sigmoid(-logits))

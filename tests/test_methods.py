@@ -15,7 +15,7 @@ import pytest
 from conftest import tiny_config, tiny_pebble_config
 
 import pbrl_jax
-from pbrl_jax import teachers
+from pbrl_jax import exploration, methods, teachers
 from pbrl_jax.buffers import ReplayBuffer
 from pbrl_jax.config import ConfigError, hparams_from_config, traced_fields
 from pbrl_jax.feedback import Feedback, FeedbackState, Segments, fit_hook_names
@@ -23,6 +23,7 @@ from pbrl_jax.methods import crop, qpa, rime, rune, surf
 from pbrl_jax.reward_model import RewardModel
 
 GOLDEN = os.path.join(os.path.dirname(__file__), "data", "golden_tiny_runs.json")
+GOLDEN_RIME = os.path.join(os.path.dirname(__file__), "data", "golden_rime_run.json")
 
 
 # --- temporal crop ------------------------------------------------------------------------------
@@ -147,6 +148,158 @@ def test_rime_prepare_drops_and_flips_pairs_of_a_noisy_buffer():
     np.testing.assert_array_equal(np.asarray(labels), np.where(flipped, 1 - noisy, noisy))
     assert float(st.passes) == 1.0 and float(st.flipped) == pytest.approx(2 / p)
     assert float(st.trusted) == pytest.approx(trusted.mean())
+
+
+# --- RIME's warm start ---------------------------------------------------------------------------
+def _welford(mean, var, count, x):
+    """exploration.RunningMeanStd.update in plain numpy (float64)."""
+    n, bm, bv = x.size, x.mean(), x.var()
+    delta, total = bm - mean, count + n
+    return mean + delta * n / total, (var * count + bv * n + delta**2 * count * n / total) / total, total
+
+
+def test_rime_warm_start_loss_and_targets_match_numpy():
+    """The MSE of every member onto RIME's normalised bonus, (b − μ) / max(μ − b_min, b_max − μ)
+    with running μ, b_min, b_max, on constructed batches against plain numpy."""
+    e, b, d = 3, 16, 4
+    rm = RewardModel(d, ensemble_size=e, hidden=(8,), batch_size=4)
+    state = rm.init(jax.random.PRNGKey(0), jnp.float32(1e-3))
+    state = state._replace(x_mean=jnp.array([0.5, -1.0, 0.0, 2.0]), x_std=jnp.array([2.0, 1.0, 0.5, 1.0]))
+    x = 2.0 * jax.random.normal(jax.random.PRNGKey(1), (b, d))
+    rng = np.random.default_rng(0)
+    bonuses = [rng.uniform(0.5, 2.0, b), np.concatenate([rng.uniform(0.2, 1.0, b - 1), [4.0]])]
+    st, mean, var, count, low, high = rime.WarmStartState.create(), 0.0, 1.0, 1e-4, np.inf, -np.inf
+    for bonus in bonuses:
+        targets, st = rime.warm_start_targets(jnp.asarray(bonus, jnp.float32), st)
+        mean, var, count = _welford(mean, var, count, bonus)
+        low, high = min(low, bonus.min()), max(high, bonus.max())
+        want = (bonus - mean) / max(mean - low, high - mean)
+        np.testing.assert_allclose(np.asarray(targets), want, rtol=1e-5, atol=1e-6)
+        assert np.abs(want).max() == pytest.approx(1.0)  # each batch holds a running extreme here
+    np.testing.assert_allclose([st.stats.mean, st.stats.var, st.low, st.high], [mean, var, low, high], rtol=1e-5)
+    t = jnp.asarray(want, jnp.float32)
+    got = float(rm.regression_loss(state.params, rm.normalize(state, x), t))
+    r = np.asarray(rm.apply(state, x), np.float64)  # [E, B]
+    assert got == pytest.approx(((r - want) ** 2).mean(-1).sum(), rel=1e-5)
+    # one warm-start step: the loss before the step, at the given learning rate, params moved
+    before = rime.WarmStartState.create()
+    new, _, loss = rime.warm_start_step(rm, state, before, x, jnp.asarray(bonuses[0], jnp.float32),
+                                        jnp.float32(5e-3))
+    t0, _ = rime.warm_start_targets(jnp.asarray(bonuses[0], jnp.float32), before)
+    assert float(loss) == pytest.approx(float(rm.regression_loss(state.params, rm.normalize(state, x), t0)))
+    assert float(new.opt_state.hyperparams["learning_rate"]) == pytest.approx(5e-3)
+    assert float(rm.regression_loss(new.params, rm.normalize(new, x), t0)) < float(loss)
+
+
+def _warm_pebble_config():
+    c = tiny_pebble_config()
+    c.rime.enabled = c.rime.warm_start = True
+    return c
+
+
+def test_rime_warm_start_aligns_the_reward_model_with_the_pretraining_bonus():
+    """PEBBLE's warm-start iterations on a buffer of states with uneven density: the ensemble
+    mean r̂ correlates with the k-NN bonus of the buffered states (against all of them) more than
+    at initialisation, and its MSE onto the normalised bonus falls."""
+    c = _warm_pebble_config()
+    program = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    ts = program.init(jax.random.PRNGKey(0), hp)
+    rows, n, o, a = 64, c.num_envs, program.obs_dim, program.act_dim
+    k_obs, k_scale, k_act = jax.random.split(jax.random.PRNGKey(1), 3)
+    obs = jax.random.normal(k_obs, (rows, n, o)) * jnp.exp(0.7 * jax.random.normal(k_scale, (rows, n, 1)))
+    act = jax.random.uniform(k_act, (rows, n, a), minval=-1.0, maxval=1.0)
+    z = jnp.zeros((rows, n))
+    ts = ts.replace(buffer=ts.buffer.add(obs, act, obs, z, z.astype(bool), z.astype(bool)))
+    flat_obs, flat_x = obs.reshape(-1, o), jnp.concatenate([obs, act], -1).reshape(-1, o + a)
+    bonus = np.asarray(exploration.knn_distance(flat_obs, flat_obs, c.pebble.knn_k), np.float64)
+    target = (bonus - bonus.mean()) / max(bonus.mean() - bonus.min(), bonus.max() - bonus.mean())
+
+    def fit_to_bonus(reward):
+        r_hat = np.asarray(program.rm.predict(reward, flat_x)[0], np.float64)
+        return np.corrcoef(r_hat, bonus)[0, 1], np.mean((r_hat - target) ** 2)
+
+    corr0, mse0 = fit_to_bonus(ts.reward)
+    warm = jax.jit(program.warm_start_reward)
+    for i in range(3):  # 3 pre-training iterations: 3 × 5 × 40 MSE steps
+        ts, loss = warm(ts, hp, jax.random.PRNGKey(10 + i))
+        assert np.isfinite(float(loss))
+    corr1, mse1 = fit_to_bonus(ts.reward)
+    assert corr1 > corr0 and corr1 > 0 and mse1 < mse0
+    assert float(ts.warm_start.low) >= 0 and float(ts.warm_start.high) > float(ts.warm_start.low)
+
+
+def test_the_first_session_keeps_a_warm_started_reward_model():
+    """With ``warm_started`` the first session's input standardisation preserves r̂ (a fit at
+    learning rate 0 then leaves it unchanged); without, the same fit changes it."""
+    h, d, s_count = 4, 3, 12
+    cfg = ml_collections.ConfigDict({
+        "feedback": dict(budget=6, queries_per_session=3, candidates_factor=2, query_method="uniform",
+                         segment_length=h, source="scripted"),
+        "reward_model": dict(fit="steps", max_epochs=1, updates_per_session=2, fit_hooks=())})
+    rm = RewardModel(d, ensemble_size=2, hidden=(8,), batch_size=4)
+    x = 3.0 + 2.0 * jax.random.normal(jax.random.PRNGKey(0), (s_count, h, d))
+    segs = Segments(x=x, gt=jnp.zeros((s_count, h)), valid=jnp.ones(s_count, bool), count=jnp.int32(s_count))
+    hp = type("HP", (), {"teacher": teachers.preset("oracle"), "reward_lr": jnp.float32(0.0),
+                         "reward_stop_acc": 0.97, "extra": {}})()
+    probe = x.reshape(-1, d)
+    for warm in (True, False):
+        fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg, warm_started=warm)
+        st = FeedbackState(reward=rm.init(jax.random.PRNGKey(1), jnp.float32(0.0)), prefs=fb.create_prefs(d),
+                           labels_used=jnp.int32(0), hooks=())
+        q = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
+        st = fb.record(st, q, fb.source.label(jax.random.PRNGKey(4), hp, q))
+        new, _ = jax.jit(lambda st, fb=fb: fb.fit(st, segs, hp, jax.random.PRNGKey(5), jnp.int32(0)))(st)
+        before, after = np.asarray(rm.apply(st.reward, probe)), np.asarray(rm.apply(new.reward, probe))
+        if warm:
+            np.testing.assert_allclose(after, before, rtol=1e-4, atol=1e-5)
+        else:
+            assert np.abs(after - before).max() > 1e-2
+
+
+def test_rime_warm_start_is_pebbles_and_needs_its_pretraining():
+    c = tiny_config()
+    c.rime.enabled = c.rime.warm_start = True
+    with pytest.raises(ConfigError, match="rime.warm_start is PEBBLE's"):
+        pbrl_jax.validate(c)
+    ppo = methods.apply(tiny_config(), "rime")  # the preset: the filter only on PrefPPO
+    assert ppo.rime.enabled and not ppo.rime.warm_start
+    pbrl_jax.validate(ppo)
+    assert methods.apply(tiny_pebble_config(), "rime").rime.warm_start  # RIME's setting on PEBBLE
+    c = _warm_pebble_config()
+    c.pebble.pretrain_steps = 0
+    with pytest.raises(ConfigError, match="rime.warm_start needs PEBBLE's unsupervised pre-training"):
+        pbrl_jax.validate(c)
+    gt = _warm_pebble_config()
+    gt.reward_source = "ground_truth"  # no reward model to warm-start: allowed, and nothing happens
+    pbrl_jax.validate(gt)
+    assert not pbrl_jax.make_train(gt).warm_start
+    off = tiny_pebble_config()
+    off.rime.warm_start = True  # RIME itself off
+    pbrl_jax.validate(off)
+    assert not rime.warm_starts(off) and not pbrl_jax.make_train(off).warm_start
+
+
+def _rime_golden_config():
+    """Tiny PEBBLE + RIME, 40 iterations: pre-training in 5 … 24, sessions of 80 at 25 and 35."""
+    c = tiny_pebble_config()
+    c.rime.enabled = True
+    c.total_env_steps, c.eval_every, c.feedback.session_every, c.feedback.budget = 3200, 20, 10, 160
+    return c
+
+
+def test_rime_without_its_warm_start_is_todays_rime_bit_for_bit():
+    """``rime.warm_start = False``: the run equals, bit for bit, that of the code before the warm
+    start existed (``tests/data/golden_rime_run.json``, written by the commit it names)."""
+    golden = json.load(open(GOLDEN_RIME))
+    if golden["jax"] != jax.__version__:
+        pytest.skip(f"golden run is from JAX {golden['jax']}; bitwise equality needs the same version")
+    c = _rime_golden_config()
+    assert not c.rime.warm_start
+    program = pbrl_jax.make_train(c)
+    _, m = jax.jit(program.train)(jax.random.PRNGKey(0), hparams_from_config(c))
+    now, then = _runs(m), golden["pebble_rime"]
+    assert set(now) == set(then) and now == then
 
 
 # --- RUNE ---------------------------------------------------------------------------------------
@@ -322,12 +475,15 @@ def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
 
 
 def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():
-    """PEBBLE + crop + SURF + RIME + RUNE + QPA compose; two values of each method's traced
-    coefficients run as one vmapped program (one trace)."""
+    """PEBBLE + crop + SURF + RIME (with its warm start) + RUNE + QPA compose; two values of each
+    method's traced coefficients run as one vmapped program (one trace). 80 iterations: the warm
+    start in the pre-training iterations 5 … 24 (chunk 0), the five sessions at 25, 35, …, 65."""
     c = tiny_pebble_config()
     for block in ("crop", "surf", "rime", "rune", "qpa"):
         c[block].enabled = True
+    c.rime.warm_start = True
     c.crop.window, c.crop.range, c.surf.ratio, c.qpa.window = 2, 2, 2, 60
+    c.total_env_steps, c.eval_every, c.feedback.session_every = 6400, 40, 10
     pbrl_jax.validate(c)
     program = pbrl_jax.make_train(c)
     traces = []
@@ -338,11 +494,13 @@ def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_reco
 
     hps = [hparams_from_config(c)]
     c2 = ml_collections.ConfigDict(c.to_dict())
-    c2.surf.weight, c2.rime.alpha, c2.rune.beta0 = 0.3, 0.8, 0.2
+    c2.surf.weight, c2.rime.alpha, c2.rune.beta0, c2.rime.warm_start_lr = 0.3, 0.8, 0.2, 1e-3
     hps.append(hparams_from_config(c2))
     hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
     _, m = jax.jit(jax.vmap(train))(jax.random.split(jax.random.PRNGKey(0), 2), hp)
     assert len(traces) == 1
+    warm = np.asarray(m["warm_start_loss"])  # [run, chunk]: only pre-training warm-starts
+    assert np.isfinite(warm[:, 0]).all() and np.isnan(warm[:, 1:]).all() and warm[0, 0] != warm[1, 0]
     assert np.isfinite(np.asarray(m["eval_gt_return"])).all()
     assert int(np.asarray(m["labels_used"])[:, -1].max()) == c.feedback.budget
     trusted = np.asarray(m["rime_trusted"])

@@ -1,11 +1,12 @@
 """RIME (Cheng et al., 2024): PEBBLE + the denoising discriminator (α = 0.5, β 3 → 1 over 600 passes,
-τ = 0.001), with B-Pref's epoch fit (RIME re-selects before every epoch). Not included: RIME's
-warm start of the reward model from the pre-training bonus (README, Methods).
+τ = 0.001), with B-Pref's epoch fit (RIME re-selects before every epoch), and RIME's warm start
+of the reward model from the pre-training bonus (5 MSE steps per pre-training SAC update).
 
     pbrl train --config configs/methods/rime.py
     pbrl sweep --config configs/methods/rime.py --grid teacher=oracle,mistake --seeds 4
 
-PrefPPO with the same switches: ``pbrl_jax.methods.apply(pbrl_jax.default_config("ppo"), "rime")``.
+PrefPPO with the same switches: ``pbrl_jax.methods.apply(pbrl_jax.default_config("ppo"), "rime")``
+(the filter only: PrefPPO has no warm start, ``rime.warm_start`` on is rejected there).
 All methods side by side, one compile each:
 ``pbrl sweep --config configs/arm_reach_pebble.py --grid method=pebble,surf,rune,qpa,rime``.
 """

@@ -31,6 +31,7 @@ def _rune(c):
 
 def _rime(c):
     c.rime.enabled = True
+    c.rime.warm_start = c.learner == "sac"  # RIME's warm start needs PEBBLE's pre-training
     return c
 
 

@@ -13,8 +13,23 @@ Var their running variance:
 - every other labelled pair is left out of this pass.
 
 The statistics then absorb the trusted losses. The state (statistics and pass count) persists
-across sessions. Not implemented: RIME's warm start of the reward model from the pre-training
-intrinsic reward (README, Methods).
+across sessions.
+
+**Warm start** (``rime.warm_start``, PEBBLE only): during PEBBLE's unsupervised pre-training,
+after each iteration's SAC updates on the k-NN state-entropy bonus, the reward ensemble takes
+``warm_start_steps`` Adam steps per SAC update (RIME: 5 per unsupervised step, at learning rate
+``warm_start_lr``) of every member's MSE onto the normalised bonus of a fresh batch of
+``sac.batch_size`` buffered (obs, action) pairs: the bonus b of each obs (its ``pebble.knn_k``-th
+nearest neighbour among ``pebble.knn_samples`` buffered observations, as RIME's
+``compute_state_entropy`` of obs), normalised as RIME does, (b − μ)/σ divided by the largest
+|(b' − μ)/σ| of the smallest and largest bonus seen so far, i.e. (b − μ) / max(μ − b_min,
+b_max − μ) ∈ [−1, 1] — the tanh head's range (μ, σ, b_min, b_max: running statistics of the
+warm start's own batches, ``WarmStartState``; RIME takes them from its SAC's batches, drawn from
+the same buffer). The reward model so starts the first session aligned with the exploration
+reward instead of at random; the first session's input standardisation preserves that function
+(``Feedback(warm_started=True)``), as RIME's unnormalised model carries it into its first fit.
+PrefPPO is rejected with ``warm_start`` on (its B-Pref pre-training does not warm-start the
+reward model here), as is a PEBBLE run without pre-training.
 """
 
 from __future__ import annotations
@@ -24,7 +39,8 @@ import jax.numpy as jnp
 import ml_collections
 from flax import struct
 
-from pbrl_jax.configlib import Component, register_component
+from pbrl_jax import exploration
+from pbrl_jax.configlib import Component, register_component, switched_on
 from pbrl_jax.fit_hooks import FitContext, RewardFitHook, register_fit_hook
 
 _UNCERTAINTY_CAP = 3.0  # RIME's min(β_t · Var, 3)
@@ -38,6 +54,7 @@ class RIMEHParams:
     beta_min: jax.Array
     decay_passes: jax.Array
     tau: jax.Array
+    warm_start_lr: jax.Array  # read only with rime.warm_start
 
 
 @struct.dataclass
@@ -95,6 +112,50 @@ def update_stats(st: RIMEState, values: jax.Array, mask: jax.Array, rate: float)
     return jax.tree.map(lambda a, b: jnp.where(n > 0, a, b), new, st)
 
 
+# --- warm start ----------------------------------------------------------------------------------
+def warm_starts(config) -> bool:
+    """Whether a run warm-starts its reward model (RIME on with ``rime.warm_start``)."""
+    return switched_on(config, "rime") and bool(config.rime.warm_start)
+
+
+@struct.dataclass
+class WarmStartState:
+    """Running statistics of the raw bonus the warm start has regressed onto: mean / std
+    (``exploration.RunningMeanStd``) and the smallest and largest value seen."""
+
+    stats: exploration.RunningMeanStd
+    low: jax.Array
+    high: jax.Array
+
+    @classmethod
+    def create(cls) -> WarmStartState:
+        return cls(stats=exploration.RunningMeanStd.create(), low=jnp.float32(jnp.inf),
+                   high=jnp.float32(-jnp.inf))
+
+
+def warm_start_targets(bonus: jax.Array, st: WarmStartState) -> tuple[jax.Array, WarmStartState]:
+    """RIME's normalised bonus of a batch ``bonus [B]``: the statistics absorb the batch first,
+    then (b − μ)/σ over the largest |(b' − μ)/σ| of the extremes b' = b_min, b_max, which is
+    (b − μ) / max(μ − b_min, b_max − μ) ∈ [−1, 1]. Returns (targets ``[B]``, statistics)."""
+    st = WarmStartState(stats=st.stats.update(bonus), low=jnp.minimum(st.low, bonus.min()),
+                        high=jnp.maximum(st.high, bonus.max()))
+    mu = st.stats.mean
+    scale = jnp.maximum(jnp.maximum(mu - st.low, st.high - mu), _EPS)
+    return (bonus - mu) / scale, st
+
+
+def warm_start_step(rm, reward, st: WarmStartState, x: jax.Array, bonus: jax.Array, lr: jax.Array):
+    """One warm-start step: every member's MSE on raw features ``x [B, d]`` onto the normalised
+    ``bonus [B]`` (``warm_start_targets``), one Adam step at learning rate ``lr``. Returns
+    (reward-model state, statistics, loss before the step)."""
+    from pbrl_jax.networks import with_learning_rate
+
+    targets, st = warm_start_targets(bonus, st)
+    reward = reward._replace(opt_state=with_learning_rate(reward.opt_state, lr))
+    reward, loss = rm.regress(reward, x, targets)
+    return reward, st, loss
+
+
 @register_fit_hook("rime", enabled_by="rime")
 class RIME(RewardFitHook):
     def __init__(self, config):
@@ -129,17 +190,31 @@ def _defaults(learner: str) -> ml_collections.ConfigDict:
     c.decay_passes = 600.0  # traced: passes the decay takes (RIME's k: 600 on Meta-World, 60 on DMC)
     c.tau = 0.001  # traced: flip pairs whose loss exceeds −ln τ (RIME: 0.001)
     c.stats_rate = 0.1  # static: rate of the running mean / max of trusted losses (RIME: 0.1)
+    # warm start (PEBBLE only): regress the ensemble onto the normalised pre-training bonus
+    c.warm_start = False  # static (RIME does it; off keeps the learner as before it existed)
+    c.warm_start_steps = 5  # static: MSE steps per pre-training SAC update (RIME: 5 per step)
+    c.warm_start_lr = 3e-4  # traced: Adam learning rate of those steps (RIME: the reward lr, 3e-4)
     return c
 
 
 def _check(c, v) -> None:
     v.non_negative("rime.alpha", "rime.beta_init", "rime.beta_min")
-    v.positive("rime.decay_passes", "rime.tau")
+    v.positive("rime.decay_passes", "rime.tau", "rime.warm_start_steps", "rime.warm_start_lr")
     v.unit("rime.tau", "rime.stats_rate")
+    if "rime.warm_start" in v.bad or not warm_starts(c) or c.get("reward_source") != "learned":
+        return  # off, or a ground-truth baseline: no reward model to warm-start
+    v.rel(("rime.warm_start",), lambda: c.learner != "sac",
+          lambda: f"rime.warm_start is PEBBLE's (learner 'sac'): it regresses the reward model onto "
+                  f"the k-NN bonus of PEBBLE's pre-training; learner {c.learner!r} has no such warm "
+                  "start (set rime.warm_start = False)")
+    v.rel(("rime.warm_start", "pebble.pretrain_steps"),
+          lambda: c.learner == "sac" and not c.pebble.pretrain_steps,
+          lambda: "rime.warm_start needs PEBBLE's unsupervised pre-training, but pebble.pretrain_steps is 0")
 
+
+_TRACED = ("alpha", "beta_init", "beta_min", "decay_passes", "tau", "warm_start_lr")
 
 register_component(Component(
     name="rime", defaults=_defaults, learners=("ppo", "sac"), order=72,
-    traced=("alpha", "beta_init", "beta_min", "decay_passes", "tau"), check=_check,
-    hparams=lambda c: RIMEHParams(**{f: jnp.float32(c.rime[f]) for f in
-                                     ("alpha", "beta_init", "beta_min", "decay_passes", "tau")})))
+    traced=_TRACED, check=_check,
+    hparams=lambda c: RIMEHParams(**{f: jnp.float32(c.rime[f]) for f in _TRACED})))

@@ -18,7 +18,12 @@ random pairs against the *true* preference (ties left out), and the per-step Pea
 correlation of the ensemble-mean r̂ with the true reward. Mean ± sample std over ``--seeds``.
 
 - ``rime``: teacher = mistake with ε = 0.3, PEBBLE's B-Pref fit (epochs, ≤ 50 per session);
-  plain vs ``rime.enabled``.
+  plain vs ``rime.enabled``; with ``--warm-start`` also ``rime_warm``: RIME with its warm start
+  (``rime.warm_start_step``, the learner's step) on ``--pretrain-steps`` random-policy transitions
+  of the env standing in for PEBBLE's pre-training buffer (PEBBLE's are an exploring SAC's), for
+  ``rime.warm_start_steps`` × the SAC updates of PEBBLE's default pre-training (9,000 env steps,
+  57 iterations × 40 updates = 2,280; RIME: 5 per update = 11,400 MSE steps), then the same
+  sessions.
 - ``surf``: oracle teacher, few labels (``--budgets``); plain vs SURF's preset (``surf`` +
   ``crop``), the default steps fit.
 """
@@ -40,10 +45,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
-from pbrl_jax import rollout  # noqa: E402
+from pbrl_jax import exploration, rollout  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
 from pbrl_jax.feedback import Feedback, FeedbackState, Segments  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
+from pbrl_jax.methods import rime as rime_lib  # noqa: E402
 from pbrl_jax.prefppo import cut_segments  # noqa: E402
 from pbrl_jax.reward_model import RewardModel  # noqa: E402
 
@@ -66,7 +72,12 @@ def variants(args, experiment: str, budget: int) -> dict[str, ml_collections.Con
         plain.reward_model.fit = "epochs"  # PEBBLE's (B-Pref's) schedule, which RIME modifies
         rime = ml_collections.ConfigDict(plain.to_dict())
         rime.rime.enabled = True
-        return {"pebble": plain, "rime": rime}
+        out = {"pebble": plain, "rime": rime}
+        if args.warm_start:
+            warm = ml_collections.ConfigDict(rime.to_dict())
+            warm.rime.warm_start = True
+            out["rime_warm"] = warm
+        return out
     plain = base_config(args, budget, "oracle")
     surf = ml_collections.ConfigDict(plain.to_dict())
     surf.surf.enabled = surf.crop.enabled = True
@@ -87,6 +98,47 @@ def segment_pools(env, key, num_pools: int, num_envs: int, length: int, per_pool
         return Segments(x=x, gt=gt, valid=valid, count=jnp.int32(per_pool))
 
     return [pool(k) for k in jax.random.split(key, num_pools)]
+
+
+def pretrain_updates(c) -> int:
+    """SAC updates of PEBBLE's pre-training phase under config ``c`` (``pebble_phases``)."""
+    from pbrl_jax.pebble import pebble_phases, updates_per_iter
+
+    random_iters, pretrain_end = pebble_phases(c)
+    return (pretrain_end - random_iters) * updates_per_iter(c)
+
+
+def transitions(env, key, num_envs: int, length: int, steps: int) -> tuple[jax.Array, jax.Array]:
+    """(obs ``[N, o]``, step features ``[N, o + a]``) of ``steps`` random-policy transitions."""
+    a = env.action_size
+    policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+    per = -(-steps // num_envs)
+    k_reset, k_roll = jax.random.split(key)
+    carry = rollout.reset(env, k_reset, num_envs, length, stagger=True)
+    _, tr = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, per, length))(carry, k_roll)
+    obs = tr.obs.reshape(-1, tr.obs.shape[-1])[:steps]
+    return obs, jnp.concatenate([tr.obs, tr.action], -1).reshape(-1, obs.shape[-1] + a)[:steps]
+
+
+def warm_start(rm: RewardModel, reward, c, hp, obs, x, key, num_steps: int):
+    """RIME's warm start on a fixed set of transitions, as ``pebble.Train.warm_start_reward`` on
+    its replay buffer: each step a batch of ``sac.batch_size`` of them, the k-NN bonus of its obs
+    among ``pebble.knn_samples`` of the obs, one ``rime.warm_start_step``."""
+    n = obs.shape[0]
+
+    def step(carry, k):
+        reward, st = carry
+        k_idx, k_ref = jax.random.split(k)
+        idx = jax.random.randint(k_idx, (c.sac.batch_size,), 0, n)
+        ref = jax.random.randint(k_ref, (c.pebble.knn_samples,), 0, n)
+        bonus = exploration.knn_distance(obs[idx], obs[ref], c.pebble.knn_k)
+        reward, st, loss = rime_lib.warm_start_step(rm, reward, st, x[idx], bonus, hp.extra["rime"].warm_start_lr)
+        return (reward, st), loss
+
+    run = jax.jit(lambda r, k: jax.lax.scan(step, (r, rime_lib.WarmStartState.create()),
+                                            jax.random.split(k, num_steps)))
+    (reward, _), losses = run(reward, key)
+    return reward, np.asarray(losses)
 
 
 def quality(rm: RewardModel, fb: Feedback, state, held: Segments, key) -> dict[str, float]:
@@ -123,9 +175,19 @@ def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
     for name, c in configs.items():
         d = env.observation_size + env.action_size
         rm = RewardModel.from_config(d, c.reward_model)
-        fb = Feedback(rm, c.feedback, c.reward_model, config=c)
+        warm = rime_lib.warm_starts(c)
+        fb = Feedback(rm, c.feedback, c.reward_model, config=c, warm_started=warm)
         hp = hparams_from_config(c)
-        st = FeedbackState(reward=rm.init(key_init, hp.reward_lr), prefs=fb.create_prefs(d),
+        reward, extra = rm.init(key_init, hp.reward_lr), {}
+        if warm:  # the same pre-training transitions for every seed's variant
+            t0 = time.time()
+            obs, x = transitions(env, jax.random.fold_in(key_data, 1), args.num_envs, args.episode_length,
+                                 args.pretrain_steps)
+            n_steps = args.warm_steps or c.rime.warm_start_steps * pretrain_updates(c)
+            reward, losses = warm_start(rm, reward, c, hp, obs, x, jax.random.fold_in(key_init, 1), n_steps)
+            extra = {"warm_start_steps": n_steps, "warm_start_loss_first": float(losses[:100].mean()),
+                     "warm_start_loss_last": float(losses[-100:].mean()), "warm_start_s": round(time.time() - t0, 1)}
+        st = FeedbackState(reward=reward, prefs=fb.create_prefs(d),
                            labels_used=jnp.int32(0), hooks=fb.init_hook_states())
         if fb.context != window:  # the plain model sees the core steps of the same segments
             cut = lambda s: s._replace(x=s.x[:, window:window + h], gt=s.gt[:, window:window + h])
@@ -139,7 +201,7 @@ def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
         jax.block_until_ready(st)
         out[name] = {**quality(rm, fb, st.reward, run_held, key_eval), "labels": int(st.labels_used),
                      "train_acc_noisy_labels": float(m["reward_acc"]), "wall_s": round(time.time() - t0, 1),
-                     **{k: float(v) for k, v in m.items() if k.startswith(("rime_",))}}
+                     **{k: float(v) for k, v in m.items() if k.startswith(("rime_",))}, **extra}
         print(f"  {experiment} budget={budget} seed={seed} {name}: {out[name]}", flush=True)
     return out
 
@@ -168,6 +230,12 @@ def main():
     p.add_argument("--episode-length", type=int, default=100)
     p.add_argument("--num-envs", type=int, default=32)
     p.add_argument("--pool", type=int, default=400, help="segments per session's pool")
+    p.add_argument("--warm-start", action="store_true", help="rime: add RIME with its warm start")
+    p.add_argument("--pretrain-steps", type=int, default=10_000,
+                   help="random-policy transitions the warm start regresses on (PEBBLE's buffer at the "
+                        "end of its default pre-training: 1,000 random + 9,000 pre-training steps)")
+    p.add_argument("--warm-steps", type=int, default=0,
+                   help="warm-start MSE steps (0: rime.warm_start_steps × PEBBLE's pre-training updates)")
     p.add_argument("--out", default="")
     args = p.parse_args()
     budgets = args.budgets or ([400] if args.experiment == "rime" else [100, 200])

@@ -10,6 +10,7 @@ import pytest
 import pbrl_jax
 from pbrl_jax import compile_cache, prefppo
 from pbrl_jax.config import hparams_from_config
+from pbrl_jax.methods import rime
 
 jax.config.update("jax_platforms", "cpu")
 
@@ -135,6 +136,23 @@ class TinyPebble:
     @functools.cached_property
     def run(self):
         return self.train(jax.random.PRNGKey(0), self.hparams)
+
+    @functools.cached_property
+    def initial_state(self):
+        """``program.init(PRNGKey(0), hparams)``, compiled once (eager, the op-by-op init costs
+        ~20 s on CPU)."""
+        return jax.jit(self.program.init)(jax.random.PRNGKey(0), self.hparams)
+
+    def initial_state_for(self, program, hp):
+        """``program.init(PRNGKey(0), hp)`` for a program of the tiny config with methods switched
+        on (same sizes, same init keys): the shared initial state with the program's own fit-hook
+        and warm-start states, checked against the program's init structure."""
+        warm = rime.WarmStartState.create() if program.warm_start else ()
+        ts = self.initial_state.replace(fit_state=program.fb.init_hook_states(), warm_start=warm)
+        want = jax.eval_shape(program.init, jax.random.PRNGKey(0), hp)
+        assert jax.tree.structure(ts) == jax.tree.structure(want)
+        assert all(a.shape == b.shape for a, b in zip(jax.tree.leaves(ts), jax.tree.leaves(want), strict=True))
+        return ts
 
 
 @pytest.fixture(scope="session")

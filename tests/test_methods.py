@@ -197,14 +197,15 @@ def _warm_pebble_config():
     return c
 
 
-def test_rime_warm_start_aligns_the_reward_model_with_the_pretraining_bonus():
+def test_rime_warm_start_aligns_the_reward_model_with_the_pretraining_bonus(tiny_pebble):
     """PEBBLE's warm-start iterations on a buffer of states with uneven density: the ensemble
     mean r̂ correlates with the k-NN bonus of the buffered states (against all of them) more than
     at initialisation, and its MSE onto the normalised bonus falls."""
     c = _warm_pebble_config()
     program = pbrl_jax.make_train(c)
     hp = hparams_from_config(c)
-    ts = program.init(jax.random.PRNGKey(0), hp)
+    ts = tiny_pebble.initial_state_for(program, hp)
+    assert isinstance(ts.warm_start, rime.WarmStartState)
     rows, n, o, a = 64, c.num_envs, program.obs_dim, program.act_dim
     k_obs, k_scale, k_act = jax.random.split(jax.random.PRNGKey(1), 3)
     obs = jax.random.normal(k_obs, (rows, n, o)) * jnp.exp(0.7 * jax.random.normal(k_scale, (rows, n, 1)))
@@ -221,17 +222,18 @@ def test_rime_warm_start_aligns_the_reward_model_with_the_pretraining_bonus():
 
     corr0, mse0 = fit_to_bonus(ts.reward)
     warm = jax.jit(program.warm_start_reward)
-    for i in range(3):  # 3 pre-training iterations: 3 × 5 × 40 MSE steps
+    for i in range(2):  # 2 pre-training iterations: 2 × 5 × 40 MSE steps
         ts, loss = warm(ts, hp, jax.random.PRNGKey(10 + i))
         assert np.isfinite(float(loss))
     corr1, mse1 = fit_to_bonus(ts.reward)
+    print(f"warm start: corr {corr0:.3f} -> {corr1:.3f}, mse {mse0:.4f} -> {mse1:.4f}")
     assert corr1 > corr0 and corr1 > 0 and mse1 < mse0
     assert float(ts.warm_start.low) >= 0 and float(ts.warm_start.high) > float(ts.warm_start.low)
 
 
 def test_the_first_session_keeps_a_warm_started_reward_model():
     """With ``warm_started`` the first session's input standardisation preserves r̂ (a fit at
-    learning rate 0 then leaves it unchanged); without, the same fit changes it."""
+    learning rate 0 then leaves it unchanged); the cold first session's statistics change it."""
     h, d, s_count = 4, 3, 12
     cfg = ml_collections.ConfigDict({
         "feedback": dict(budget=6, queries_per_session=3, candidates_factor=2, query_method="uniform",
@@ -243,18 +245,17 @@ def test_the_first_session_keeps_a_warm_started_reward_model():
     hp = type("HP", (), {"teacher": teachers.preset("oracle"), "reward_lr": jnp.float32(0.0),
                          "reward_stop_acc": 0.97, "extra": {}})()
     probe = x.reshape(-1, d)
-    for warm in (True, False):
-        fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg, warm_started=warm)
-        st = FeedbackState(reward=rm.init(jax.random.PRNGKey(1), jnp.float32(0.0)), prefs=fb.create_prefs(d),
-                           labels_used=jnp.int32(0), hooks=())
-        q = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
-        st = fb.record(st, q, fb.source.label(jax.random.PRNGKey(4), hp, q))
-        new, _ = jax.jit(lambda st, fb=fb: fb.fit(st, segs, hp, jax.random.PRNGKey(5), jnp.int32(0)))(st)
-        before, after = np.asarray(rm.apply(st.reward, probe)), np.asarray(rm.apply(new.reward, probe))
-        if warm:
-            np.testing.assert_allclose(after, before, rtol=1e-4, atol=1e-5)
-        else:
-            assert np.abs(after - before).max() > 1e-2
+    fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg, warm_started=True)
+    st = FeedbackState(reward=rm.init(jax.random.PRNGKey(1), jnp.float32(0.0)), prefs=fb.create_prefs(d),
+                       labels_used=jnp.int32(0), hooks=())
+    q = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
+    st = fb.record(st, q, fb.source.label(jax.random.PRNGKey(4), hp, q))
+    new, _ = jax.jit(lambda st: fb.fit(st, segs, hp, jax.random.PRNGKey(5), jnp.int32(0)))(st)
+    before = np.asarray(rm.apply(st.reward, probe))
+    np.testing.assert_allclose(np.asarray(rm.apply(new.reward, probe)), before, rtol=1e-4, atol=1e-5)
+    # what a cold first session does instead (the learners' path, covered by the golden runs)
+    cold = rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=False)
+    assert np.abs(np.asarray(rm.apply(cold, probe)) - before).max() > 1e-2
 
 
 def test_rime_warm_start_is_pebbles_and_needs_its_pretraining():
@@ -311,12 +312,12 @@ def test_rune_weight_decays_as_beta0_times_one_minus_rho_to_the_t():
         assert float(rune.weight(hp, jnp.int32(t))) == pytest.approx(want, rel=1e-5)
 
 
-def test_pebble_batches_under_rune_get_the_ensemble_std_times_the_decayed_weight():
+def test_pebble_batches_under_rune_get_the_ensemble_std_times_the_decayed_weight(tiny_pebble):
     c = tiny_pebble_config()
     c.rune.enabled, c.rune.beta0, c.rune.rho = True, 0.5, 1e-4
     program = pbrl_jax.make_train(c)
     hp = hparams_from_config(c)
-    ts = program.init(jax.random.PRNGKey(0), hp)
+    ts = tiny_pebble.initial_state_for(program, hp)
     shapes = [(program.obs_dim,), (program.act_dim,), (program.obs_dim,), ()]
     obs, act, nxt, gt = (jax.random.normal(jax.random.PRNGKey(i), (8, c.num_envs) + shape)
                          for i, shape in enumerate(shapes))
@@ -352,12 +353,12 @@ def test_qpa_hybrid_rows_come_from_the_newest_window():
     assert tags.min() == written - 7 and tags.max() == written - 1  # exactly the 7 newest, all of them
 
 
-def test_pebble_qpa_queries_and_hybrid_batches_use_the_window():
+def test_pebble_qpa_queries_and_hybrid_batches_use_the_window(tiny_pebble):
     c = tiny_pebble_config()
     c.qpa.enabled, c.qpa.window, c.qpa.hybrid_fraction = True, 30, 0.25
     program = pbrl_jax.make_train(c)
     hp = hparams_from_config(c)
-    ts = program.init(jax.random.PRNGKey(0), hp)
+    ts = tiny_pebble.initial_state_for(program, hp)
     n, envs = 120, c.num_envs
     tag = jnp.broadcast_to(jnp.arange(n, dtype=jnp.float32)[:, None, None], (n, envs, program.obs_dim))
     buf = ts.buffer
@@ -481,7 +482,7 @@ def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_reco
     c = tiny_pebble_config()
     for block in ("crop", "surf", "rime", "rune", "qpa"):
         c[block].enabled = True
-    c.rime.warm_start = True
+    c.rime.warm_start, c.rime.warm_start_steps = True, 1  # RIME's 5 steps cost 5 k-NN searches each
     c.crop.window, c.crop.range, c.surf.ratio, c.qpa.window = 2, 2, 2, 60
     c.total_env_steps, c.eval_every, c.feedback.session_every = 6400, 40, 10
     pbrl_jax.validate(c)

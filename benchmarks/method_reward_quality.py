@@ -132,7 +132,8 @@ def warm_start(rm: RewardModel, reward, c, hp, obs, x, key, num_steps: int):
         idx = jax.random.randint(k_idx, (c.sac.batch_size,), 0, n)
         ref = jax.random.randint(k_ref, (c.pebble.knn_samples,), 0, n)
         bonus = exploration.knn_distance(obs[idx], obs[ref], c.pebble.knn_k)
-        reward, st, loss = rime_lib.warm_start_step(rm, reward, st, x[idx], bonus, hp.extra["rime"].warm_start_lr)
+        lr = hp.extra["rime"].warm_start_lr
+        reward, st, loss = rime_lib.warm_start_step(rm, reward, st, x[idx], bonus, lr)
         return (reward, st), loss
 
     run = jax.jit(lambda r, k: jax.lax.scan(step, (r, rime_lib.WarmStartState.create()),
@@ -160,6 +161,8 @@ def quality(rm: RewardModel, fb: Feedback, state, held: Segments, key) -> dict[s
 def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
     configs = variants(args, experiment, budget)
     window = max(c.crop.window for c in configs.values())
+    if args.only:  # the others' numbers are those of an earlier run (same seeds, same data)
+        configs = {k: v for k, v in configs.items() if k in args.only}
     for c in configs.values():
         c.crop.window = window  # the same stored segments (and so the same labels) for every variant
         pbrl_jax.validate(c)
@@ -186,7 +189,8 @@ def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
             n_steps = args.warm_steps or c.rime.warm_start_steps * pretrain_updates(c)
             reward, losses = warm_start(rm, reward, c, hp, obs, x, jax.random.fold_in(key_init, 1), n_steps)
             extra = {"warm_start_steps": n_steps, "warm_start_loss_first": float(losses[:100].mean()),
-                     "warm_start_loss_last": float(losses[-100:].mean()), "warm_start_s": round(time.time() - t0, 1)}
+                     "warm_start_loss_last": float(losses[-100:].mean()),
+                     "warm_start_s": round(time.time() - t0, 1)}
         st = FeedbackState(reward=reward, prefs=fb.create_prefs(d),
                            labels_used=jnp.int32(0), hooks=fb.init_hook_states())
         if fb.context != window:  # the plain model sees the core steps of the same segments
@@ -236,6 +240,7 @@ def main():
                         "end of its default pre-training: 1,000 random + 9,000 pre-training steps)")
     p.add_argument("--warm-steps", type=int, default=0,
                    help="warm-start MSE steps (0: rime.warm_start_steps × PEBBLE's pre-training updates)")
+    p.add_argument("--only", nargs="+", default=None, help="run only these variants (e.g. rime_warm)")
     p.add_argument("--out", default="")
     args = p.parse_args()
     budgets = args.budgets or ([400] if args.experiment == "rime" else [100, 200])
@@ -245,9 +250,9 @@ def main():
         records = [run_seed(args, args.experiment, budget, s) for s in range(args.seeds)]
         result["runs"][str(budget)] = {"seeds": records, "summary": summarise(records)}
         print(json.dumps({budget: result["runs"][str(budget)]["summary"]}, indent=1), flush=True)
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        write_json(args.out, result)
+        if args.out:  # after every budget, so a long run leaves what it has measured
+            os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+            write_json(args.out, result)
 
 
 if __name__ == "__main__":

@@ -129,7 +129,8 @@ class Feedback:
     start, ``pbrl_jax.methods.rime``): the first session's input statistics then preserve its
     function (``set_normalizer(preserve=True)``) instead of starting it afresh."""
 
-    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None, warm_started: bool = False):
+    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None,
+                 warm_started: bool = False):
         self.rm, self.fb = rm, feedback_config
         self.warm_started = bool(warm_started)
         if config is None:

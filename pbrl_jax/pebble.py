@@ -8,7 +8,9 @@ One iteration: unroll ``rollout_length`` steps of ``num_envs`` envs (uniform ran
 during the first ``random_steps``) into the replay buffer → a feedback session if one is due
 (segments drawn from the newest ``query_window`` buffer rows) → at the end of pre-training, a
 critic reset and ``pebble.reset_update`` extra SAC updates → ``round(utd × rollout_length)`` SAC
-updates (none during the random phase).
+updates (none during the random phase) → in pre-training iterations with RIME's warm start
+(``rime.warm_start``), ``rime.warm_start_steps`` reward-model MSE steps per SAC update onto the
+normalised k-NN bonus (``warm_start_reward``, ``pbrl_jax.methods.rime``).
 
 The ground-truth baseline (``reward_source = "ground_truth"``) is plain SAC by default — random
 steps, then SAC on the true reward, with no entropy pre-training, critic reset or extra updates
@@ -200,8 +202,8 @@ class Train(Program):
             ref_row, ref_env = buf.sample_index(key_ref, c.pebble.knn_samples)
             obs = buf.obs[row, env]
             bonus = exploration.knn_distance(obs, buf.obs[ref_row, ref_env], c.pebble.knn_k)
-            reward, st, loss = rime.warm_start_step(self.rm, reward, st, step_features(obs, buf.action[row, env]),
-                                                    bonus, lr)
+            x = step_features(obs, buf.action[row, env])
+            reward, st, loss = rime.warm_start_step(self.rm, reward, st, x, bonus, lr)
             return (reward, st), loss
 
         n = c.rime.warm_start_steps * self.updates_per_iter
@@ -260,7 +262,8 @@ class Train(Program):
             key, key_warm = jax.random.split(key)
             warm = (it >= self.random_iters) & (it < self.pretrain_end)
             skip = lambda ts, *_: (ts, jnp.float32(jnp.nan))
-            ts, metrics["warm_start_loss"] = jax.lax.cond(warm, self.warm_start_reward, skip, ts, hp, key_warm)
+            ts, metrics["warm_start_loss"] = jax.lax.cond(warm, self.warm_start_reward, skip, ts, hp,
+                                                          key_warm)
             ts = ts.replace(key=key)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         return ts, metrics

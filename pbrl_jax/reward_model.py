@@ -201,7 +201,8 @@ class RewardModel:
         """One Adam step of ``regression_loss`` on raw features ``x [B, d]`` and ``targets [B]``
         (at the optimiser state's learning rate). Returns (state, loss before the step)."""
         chex.assert_rank([x, targets], [2, 1])
-        loss, grads = jax.value_and_grad(self.regression_loss)(state.params, self.normalize(state, x), targets)
+        x = self.normalize(state, x)
+        loss, grads = jax.value_and_grad(self.regression_loss)(state.params, x, targets)
         updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
         return state._replace(params=optax.apply_updates(state.params, updates), opt_state=opt_state), loss
 

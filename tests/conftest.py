@@ -151,7 +151,8 @@ class TinyPebble:
         ts = self.initial_state.replace(fit_state=program.fb.init_hook_states(), warm_start=warm)
         want = jax.eval_shape(program.init, jax.random.PRNGKey(0), hp)
         assert jax.tree.structure(ts) == jax.tree.structure(want)
-        assert all(a.shape == b.shape for a, b in zip(jax.tree.leaves(ts), jax.tree.leaves(want), strict=True))
+        pairs = zip(jax.tree.leaves(ts), jax.tree.leaves(want), strict=True)
+        assert all(a.shape == b.shape and a.dtype == b.dtype for a, b in pairs)
         return ts
 
 

@@ -77,7 +77,8 @@ def test_surf_loss_matches_a_numpy_reference():
 
 # --- RIME ---------------------------------------------------------------------------------------
 def _rime_hp(**kw):
-    f = {"alpha": 0.5, "beta_init": 3.0, "beta_min": 1.0, "decay_passes": 30.0, "tau": 0.001, **kw}
+    f = {"alpha": 0.5, "beta_init": 3.0, "beta_min": 1.0, "decay_passes": 30.0, "tau": 0.001,
+         "warm_start_lr": 3e-4, **kw}
     return rime.RIMEHParams(**{k: jnp.float32(v) for k, v in f.items()})
 
 
@@ -169,26 +170,27 @@ def test_rime_warm_start_loss_and_targets_match_numpy():
     rng = np.random.default_rng(0)
     bonuses = [rng.uniform(0.5, 2.0, b), np.concatenate([rng.uniform(0.2, 1.0, b - 1), [4.0]])]
     st, mean, var, count, low, high = rime.WarmStartState.create(), 0.0, 1.0, 1e-4, np.inf, -np.inf
+    targets_of = jax.jit(rime.warm_start_targets)
     for bonus in bonuses:
-        targets, st = rime.warm_start_targets(jnp.asarray(bonus, jnp.float32), st)
+        targets, st = targets_of(jnp.asarray(bonus, jnp.float32), st)
         mean, var, count = _welford(mean, var, count, bonus)
         low, high = min(low, bonus.min()), max(high, bonus.max())
         want = (bonus - mean) / max(mean - low, high - mean)
         np.testing.assert_allclose(np.asarray(targets), want, rtol=1e-5, atol=1e-6)
         assert np.abs(want).max() == pytest.approx(1.0)  # each batch holds a running extreme here
-    np.testing.assert_allclose([st.stats.mean, st.stats.var, st.low, st.high], [mean, var, low, high], rtol=1e-5)
-    t = jnp.asarray(want, jnp.float32)
-    got = float(rm.regression_loss(state.params, rm.normalize(state, x), t))
-    r = np.asarray(rm.apply(state, x), np.float64)  # [E, B]
+    np.testing.assert_allclose([st.stats.mean, st.stats.var, st.low, st.high], [mean, var, low, high],
+                               rtol=1e-5)
+    loss_of = jax.jit(lambda reward, t: rm.regression_loss(reward.params, rm.normalize(reward, x), t))
+    got = float(loss_of(state, jnp.asarray(want, jnp.float32)))
+    r = np.asarray(jax.jit(rm.apply)(state, x), np.float64)  # [E, B]
     assert got == pytest.approx(((r - want) ** 2).mean(-1).sum(), rel=1e-5)
     # one warm-start step: the loss before the step, at the given learning rate, params moved
-    before = rime.WarmStartState.create()
-    new, _, loss = rime.warm_start_step(rm, state, before, x, jnp.asarray(bonuses[0], jnp.float32),
-                                        jnp.float32(5e-3))
-    t0, _ = rime.warm_start_targets(jnp.asarray(bonuses[0], jnp.float32), before)
-    assert float(loss) == pytest.approx(float(rm.regression_loss(state.params, rm.normalize(state, x), t0)))
+    before, b0 = rime.WarmStartState.create(), jnp.asarray(bonuses[0], jnp.float32)
+    new, _, loss = jax.jit(lambda *a: rime.warm_start_step(rm, *a))(state, before, x, b0, jnp.float32(5e-3))
+    t0, _ = targets_of(b0, before)
+    assert float(loss) == pytest.approx(float(loss_of(state, t0)))
     assert float(new.opt_state.hyperparams["learning_rate"]) == pytest.approx(5e-3)
-    assert float(rm.regression_loss(new.params, rm.normalize(new, x), t0)) < float(loss)
+    assert float(loss_of(new, t0)) < float(loss)
 
 
 def _warm_pebble_config():
@@ -248,9 +250,14 @@ def test_the_first_session_keeps_a_warm_started_reward_model():
     fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg, warm_started=True)
     st = FeedbackState(reward=rm.init(jax.random.PRNGKey(1), jnp.float32(0.0)), prefs=fb.create_prefs(d),
                        labels_used=jnp.int32(0), hooks=())
-    q = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
-    st = fb.record(st, q, fb.source.label(jax.random.PRNGKey(4), hp, q))
-    new, _ = jax.jit(lambda st: fb.fit(st, segs, hp, jax.random.PRNGKey(5), jnp.int32(0)))(st)
+    @jax.jit
+    def first_session(st):  # fb.session with its pieces: the labelled state and the fitted one
+        q = fb.select(st, segs, (jax.random.PRNGKey(2), jax.random.PRNGKey(3)), jnp.int32(0))
+        st = fb.record(st, q, fb.source.label(jax.random.PRNGKey(4), hp, q))
+        return st, fb.fit(st, segs, hp, jax.random.PRNGKey(5), jnp.int32(0))[0]
+
+    st, new = first_session(st)
+    assert int(st.prefs.mask.sum()) == 3  # labels to fit
     before = np.asarray(rm.apply(st.reward, probe))
     np.testing.assert_allclose(np.asarray(rm.apply(new.reward, probe)), before, rtol=1e-4, atol=1e-5)
     # what a cold first session does instead (the learners' path, covered by the golden runs)

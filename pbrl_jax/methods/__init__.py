@@ -5,7 +5,8 @@ block with a static ``enabled`` and traced coefficients, declared in the method'
 
 - ``crop``: temporal crop augmentation (SURF's TDA, used by SURF's and QPA's presets).
 - ``surf``: pseudo-labels for confident unlabelled pairs (SURF).
-- ``rime``: denoising discriminator in the reward fit (RIME).
+- ``rime``: denoising discriminator in the reward fit, and (PEBBLE) the warm start of the reward
+  model from the pre-training bonus (RIME).
 - ``rune``: reward-uncertainty exploration bonus (RUNE).
 - ``qpa``: policy-aligned queries and hybrid replay (QPA).
 

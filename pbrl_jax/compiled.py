@@ -16,7 +16,9 @@ at a barrier after compiling (``sync_processes``), before their first collective
 **Cache.** Compiled programs are kept (in this process, the last ``CACHE_SIZE``) per static
 config: the config minus its traced fields, seed, seed count and host fields, plus the env,
 padded run count and devices. A later sweep or ``train`` of the same static config — other grid
-values, other teachers — runs without compiling; ``clear_cache()`` forgets.
+values, other teachers — runs without compiling; ``clear_cache()`` forgets. Across processes,
+``compile_cache`` keeps them on disk (serialized executables, keyed by the static config, the
+inputs, the devices and the source): a later process loads them without tracing anything.
 
 **Memory guard.** Before compiling, the vmapped train state (``jax.eval_shape``, no FLOPs) must
 fit one device's ``memory_stats()["bytes_limit"]``; after compiling (ahead of time, so nothing is
@@ -42,7 +44,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from pbrl_jax import learners
+from pbrl_jax import compile_cache, learners
 from pbrl_jax.config import HOST_FIELDS, ConfigError, _get, flat_keys, traced_fields
 from pbrl_jax.nan_guard import guarded_chunk
 
@@ -151,13 +153,21 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         _CACHE.move_to_end(key)
         return _CACHE[key][0]
     program = learners.build(config, env)  # validated by the entry point
-    lowered = lowered_programs(program, hp, keys, num_padded)
-    _, state_bytes = lowered.pop("state")
-    lowered = {k: low() for k, low in lowered.items()}
-    # XLA compiles release the GIL: compile the programs side by side (biggest first).
-    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-        futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
-        compiled = {k: f.result() for k, f in futures.items()}
+    # Whole compiled programs from disk (compile_cache: no trace, lowering or compile), else built.
+    disk_key = compile_cache.program_key(key[0], env, (hp, keys), num_padded)
+    loaded = compile_cache.load_programs(disk_key)
+    if loaded is not None:
+        compiled, extra = loaded
+        state_bytes = extra["state_bytes"]
+    else:
+        lowered = lowered_programs(program, hp, keys, num_padded)
+        _, state_bytes = lowered.pop("state")
+        lowered = {k: low() for k, low in lowered.items()}
+        # XLA compiles release the GIL: compile the programs side by side (biggest first).
+        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+            futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
+            compiled = {k: f.result() for k, f in futures.items()}
+        compile_cache.store_programs(disk_key, compiled, {"state_bytes": int(state_bytes)})
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
     out = Compiled(program=program, state_bytes=int(state_bytes), program_bytes=estimates, **compiled)
     _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused

@@ -99,7 +99,7 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
     active = put(np.ones(num_seeds, bool))
     # A realistic state: the first chunk behind it (full pool, sessions 0 and 1 done).
     state = cp.init(key_init, hp)
-    state, _, _ = jax.block_until_ready(cp.chunk(state, hp, active, np.int32(0)))
+    state, _, _, _ = jax.block_until_ready(cp.chunk(state, hp, active, np.int32(0)))
     it_first = config.eval_every  # the state's next iteration
     sessions = [fb.first_session + k * fb.session_every for k in range(program.num_sessions)]
     # Chunks of eval_every iterations holding exactly one session, and none.

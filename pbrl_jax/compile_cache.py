@@ -279,7 +279,8 @@ def program_key(static: str, env: Any, inputs: Any, num_padded: int) -> ProgramK
         "format": FORMAT, "static": static, "inputs": _avals(inputs), "num_padded": num_padded,
         "source": source, "versions": _versions(), "tracing_flags": _tracing_flags(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "platform": backend.platform,
-        "platform_version": backend.platform_version, "device_kinds": sorted({d.device_kind for d in devices}),
+        "platform_version": backend.platform_version,
+        "device_kinds": sorted({d.device_kind for d in devices}),
         "device_ids": [d.id for d in devices], "process": [jax.process_index(), jax.process_count()]})
 
 

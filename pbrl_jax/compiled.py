@@ -118,7 +118,8 @@ class Compiled:
     evaluate: Any  # (state [R], key [R], use_random scalar bool) -> eval metrics [R] of the policy
     #               (False) or of the uniform-random baseline (True): ``Program.evaluate_either``
     chunk: Any  # (state [R] (donated), hp [R], active [R], it0 scalar int32)
-    #            -> (state [R], metrics [R], finite flags [R]); see ``guarded_chunk``
+    #            -> (state [R], metrics [R] but eval_*, finite flags [R], evaluation key [R]);
+    #            see ``guarded_chunk`` (the host loop then runs ``evaluate`` with that key)
     state_bytes: int  # per device, of the train state (eval_shape)
     program_bytes: dict[str, int]  # per device, XLA's memory_analysis of each program
 

@@ -1,6 +1,7 @@
 """The host loop every entry point runs: ``prepare`` turns a (config, seeds, grid) or a
 checkpoint into a validated ``Plan`` of runs, and ``run_batch`` trains them in chunks of
-``eval_every`` iterations — one jitted call and one host sync per chunk — with checkpoints, the
+``eval_every`` iterations — two compiled calls (the chunk, then its evaluation) and one host sync
+per chunk — with checkpoints, the
 NaN guard and a progress bar. ``pbrl_jax.train`` (``api.py``) is a plan with an empty grid,
 ``pbrl_jax.sweep`` (``sweep.py``) one with a grid; both resume through ``prepare``. Host code;
 not jittable.
@@ -225,9 +226,15 @@ def _run_chunk(plan: Plan, cp, loop: _Loop, i: int, sharding) -> dict[str, np.nd
     and append its rows. Returns the chunk's host metrics ``[padded runs]``."""
     num_runs, num_padded, eval_every = len(plan.keys), len(loop.active), plan.config.eval_every
     it0 = i * eval_every
-    loop.state, m, flags = cp.chunk(loop.state, loop.hp, compiled.to_global(loop.active, sharding),
-                                    np.int32(it0))
-    m, flags = compiled.fetch((m, flags))
+    loop.state, m, flags, key_eval = cp.chunk(loop.state, loop.hp, compiled.to_global(loop.active, sharding),
+                                              np.int32(it0))
+    evaluation = cp.evaluate(loop.state, key_eval, np.bool_(False))  # the chunk's, as Program.chunk
+    m, flags, evaluation = compiled.fetch((m, flags, evaluation))
+    guard_failed = ~np.all([np.asarray(flags[f]) for f in nan_guard.FINITE_FLAGS], axis=0)
+    flags = nan_guard.eval_finite(flags, evaluation)
+    # A run that failed the guard kept its state from before the chunk: no evaluation of it.
+    m = dict(sorted({**m, **{f"{rows.EVAL_PREFIX}{k}": np.where(guard_failed, np.nan, v)
+                             for k, v in evaluation.items()}}.items()))  # in Program.chunk's order
     chunk_rows = rows.chunk_rows(m, num_runs, i + 1, it0 + eval_every, time.time() - loop.t_start)
     for d in nan_guard.new_divergences(flags, m, loop.active, num_runs, cp.program.nan_metrics,
                                        plan.runs, i + 1, it0, it0 + eval_every):

@@ -26,7 +26,8 @@ def _all_finite(tree) -> jax.Array:
 
 
 def guarded_chunk(program, ts, hp, active: jax.Array, it0: jax.Array):
-    """``program.chunk`` of one run plus finite checks, all inside the compiled chunk.
+    """``program.train_chunk`` of one run plus finite checks, all inside the compiled chunk (the
+    chunk's evaluation runs after it, in its own program: ``eval_finite`` checks it on the host).
 
     Checks (cheap reductions, one bool each): every float leaf of the agent state (parameters,
     optimiser state, normalisers) and of the reward model; every chunk metric — the plain ones
@@ -34,9 +35,9 @@ def guarded_chunk(program, ts, hp, active: jax.Array, it0: jax.Array):
     must not be ±inf. A run that fails, or is no longer ``active`` (it failed earlier), keeps its
     state from before the chunk: ``jnp.where(ok, new, old)`` over the whole state, so a diverged
     run stays frozen at its last finite state (and so does every later checkpoint of it).
-    Returns (state, metrics, ``{flag: bool}`` for ``FINITE_FLAGS``).
+    Returns (state, metrics, ``{flag: bool}`` for ``FINITE_FLAGS``, the evaluation's key).
     """
-    new, m = program.chunk(ts, hp, it0)
+    new, m, key_eval = program.train_chunk(ts, hp, it0)
     sparse = set(program.nan_metrics)
     metric_ok = [jnp.isfinite(v) if k not in sparse else ~jnp.isinf(v) for k, v in m.items()
                  if jnp.issubdtype(jnp.asarray(v).dtype, jnp.inexact)]
@@ -44,7 +45,15 @@ def guarded_chunk(program, ts, hp, active: jax.Array, it0: jax.Array):
              "metrics": jnp.all(jnp.stack(metric_ok))}
     ok = active & flags["agent"] & flags["reward"] & flags["metrics"]
     state = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, ts)
-    return state, m, flags
+    return state, m, flags, key_eval
+
+
+def eval_finite(flags: dict[str, np.ndarray], evaluation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The chunk's host ``flags`` with its evaluation's (host metrics ``[padded runs]``) finite
+    check folded into ``"metrics"``. A run whose evaluation alone is non-finite has already kept
+    the chunk's (finite) state; it is frozen from the next chunk on."""
+    ok = np.all([np.isfinite(np.asarray(v)) for v in evaluation.values()], axis=0)
+    return {**flags, "metrics": np.asarray(flags["metrics"]) & ok}
 
 
 def new_divergences(flags: dict[str, np.ndarray], metrics: dict[str, np.ndarray],

@@ -11,8 +11,9 @@ A learner is a ``Program`` subclass registered under its ``config.learner`` name
 ``learners.make_train(config, env)`` finds the class by name (``learner_class``), so a new
 learner registers itself in its own module and no dispatcher is edited. Every program then has
 the same interface: ``init(key, hp)``, ``chunk(state, hp, it0)`` (``eval_every`` iterations,
-then an evaluation; ``it0`` unbatched), ``evaluate``, ``evaluate_random``, ``train(key, hp)``,
-``num_chunks``; its traced hparams come from ``config.hparams_from_config(config)``.
+then an evaluation; ``it0`` unbatched; ``train_chunk`` is it without the evaluation),
+``evaluate``, ``evaluate_random``, ``evaluate_either``, ``train(key, hp)``, ``num_chunks``; its
+traced hparams come from ``config.hparams_from_config(config)``.
 """
 
 from __future__ import annotations
@@ -124,17 +125,26 @@ class Program:
         Returns the state and a flat dict of scalars: the chunk's mean training metrics —
         NaN-aware for ``sparse_metrics``, which are NaN in iterations without a feedback session
         (or, for PEBBLE, without updates), and plain for the rest, so a diverged loss still
-        shows — labels used, env steps, the effort (``effort``) and the evaluation.
+        shows — labels used, env steps, the effort (``effort``) and the evaluation
+        (``eval_*``). ``train_chunk`` then ``evaluate``, as the host loop runs them.
         """
+        ts, out, key_eval = self.train_chunk(ts, hp, it0)
+        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
+        return ts, out
+
+    def train_chunk(self, ts, hp, it0: jax.Array):
+        """``chunk`` without its evaluation: (state, the chunk's metrics but ``eval_*``, the key
+        the evaluation uses ``[2]``, split off the state's key). The host loop compiles this and
+        evaluates with the ``evaluate_either`` program, so the env's step and reset are compiled
+        into one program fewer."""
         its = it0 + jnp.arange(self.config.eval_every, dtype=jnp.int32)
         ts, m = jax.lax.scan(lambda s, it: self.iteration(s, hp, it), ts, its)
         sparse = set(self.nan_metrics)
         out = {k: jnp.nanmean(v) if k in sparse else v.mean() for k, v in m.items()}
         key, key_eval = jax.random.split(ts.key)
         ts = ts.replace(key=key)
-        out.update({f"eval_{k}": v for k, v in self.evaluate(ts, key_eval).items()})
         out["labels_used"], out["env_steps"], out["effort"] = ts.labels_used, ts.env_steps, self.effort(ts)
-        return ts, out
+        return ts, out, key_eval
 
     def train(self, key: jax.Array, hp):
         """The whole run, pure: the final state and per-chunk metrics ``[num_chunks]``."""

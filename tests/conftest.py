@@ -20,9 +20,15 @@ def suite_compile_cache(tmp_path_factory):
     that tests start (CLI runs, killed-and-resumed runs), so a program the suite has compiled
     once is loaded, not compiled again. ``PBRL_JAX_CACHE_DIR`` set outside points it at a
     directory that outlives the session (or ``off``). What each test proves does not depend on
-    it: reuse is checked by trace counts and cache events, not by compile times."""
+    it: reuse is checked by trace counts and cache events, not by compile times.
+
+    Whole compiled programs (``compile_cache.load_programs``) are loaded only in the subprocesses:
+    in this process tests count traces of programs they expect to be built, and some swap a
+    program's pieces at run time, which no source digest sees; test_compile_cache.py turns them
+    on where it tests them."""
     if compile_cache.ENV_VAR not in os.environ:
         os.environ[compile_cache.ENV_VAR] = str(tmp_path_factory.mktemp("xla_cache"))
+    compile_cache.executables_enabled = False
     return compile_cache.enable()
 
 
@@ -143,14 +149,15 @@ def tiny_pebble():
 
 
 class ChunkTraces:
-    """Counts traces of PrefPPO's ``chunk`` (one per compile of a chunk program) while the
-    ``pytest.MonkeyPatch`` ``mp`` is active: 0 proves the compiled programs were reused."""
+    """Counts traces of PrefPPO's ``train_chunk`` (one per compile of the host loop's chunk
+    program) while the ``pytest.MonkeyPatch`` ``mp`` is active: 0 proves the compiled programs
+    were reused."""
 
     def __init__(self, mp):
-        self.count, original = 0, prefppo.Train.chunk
+        self.count, original = 0, prefppo.Train.train_chunk
 
         def counted(program, *args):
             self.count += 1
             return original(program, *args)
 
-        mp.setattr(prefppo.Train, "chunk", counted)
+        mp.setattr(prefppo.Train, "train_chunk", counted)

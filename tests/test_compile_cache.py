@@ -1,12 +1,20 @@
 """The persistent compilation cache: a second run of an unchanged program loads it from disk
-(JAX's cache-hit events, no compile), and a changed static config never loads a stale one."""
+(JAX's cache-hit events, no compile), and a changed static config never loads a stale one; the
+whole compiled programs of the host loop load without tracing, bit for bit, under a key that a
+changed static field, input shape or source file changes."""
+
+import importlib.util
+import os
+import sys
 
 import jax
+import numpy as np
+import pandas as pd
 import pytest
 from conftest import tiny_config
 
 import pbrl_jax
-from pbrl_jax import compile_cache
+from pbrl_jax import compile_cache, compiled, grid, prefppo
 from pbrl_jax.compile_cache import CacheEvents
 
 
@@ -60,3 +68,114 @@ def test_switches(monkeypatch, tmp_path):
         assert compile_cache.resolve_dir() == "/somewhere/the/user/chose"  # JAX's own setting is kept
     finally:
         jax.config.update("jax_compilation_cache_dir", user)
+
+
+# --- whole compiled programs (serialized executables) -------------------------------------------
+class PieceTraces:
+    """Counts traces of the learner's three compiled pieces (``init``, ``evaluate_either``,
+    ``train_chunk``) while the monkeypatch ``mp`` is active: a Python-side counter in the traced code."""
+
+    def __init__(self, mp):
+        self.count = 0
+        for name in ("init", "evaluate_either", "train_chunk"):
+            original = getattr(prefppo.Train, name)
+
+            def counted(program, *args, _original=original):
+                self.count += 1
+                return _original(program, *args)
+
+            mp.setattr(prefppo.Train, name, counted)
+
+
+@pytest.fixture
+def executables(cache_dir, monkeypatch):
+    """The cache of whole compiled programs, on (the suite runs with it off in-process)."""
+    monkeypatch.setattr(compile_cache, "executables_enabled", True)
+    return compile_cache.executables_dir()
+
+
+def _train(config):
+    """``pbrl_jax.train`` with the in-process program cache forgotten first: (result, piece
+    traces, compile events)."""
+    compiled.clear_cache()
+    with pytest.MonkeyPatch.context() as mp, CacheEvents() as events:
+        traces = PieceTraces(mp)
+        result = pbrl_jax.train(config, progress=False, out_dir=None)
+    return result, traces.count, events
+
+
+def test_second_run_loads_whole_programs_bit_for_bit(executables, tmp_path):
+    config = tiny_config()
+    config.out = str(tmp_path / "first")
+    first, first_traces, first_events = _train(config)
+    assert first_traces == 3 and first_events.lowerings >= 3  # init, evaluate, chunk built
+    assert len(os.listdir(executables)) == 1  # their one file
+    config.out = str(tmp_path / "second")
+    second, second_traces, second_events = _train(config)
+    # Nothing of the three was traced, lowered or compiled (nor loaded from JAX's XLA cache).
+    assert second_traces == 0
+    assert (second_events.compiles, second_events.hits, second_events.misses) == (0, 0, 0)
+    assert second.summary["compile_s"] < first.summary["compile_s"]
+    drop = ["wall_s"]
+    pd.testing.assert_frame_equal(first.metrics.drop(columns=drop), second.metrics.drop(columns=drop),
+                                  check_exact=True)
+    same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True),
+                        first.state, second.state)
+    assert all(jax.tree.leaves(same))
+
+
+def _key(config, env=None, num_padded=2):
+    hp = grid.stack_hparams([pbrl_jax.hparams_from_config(config)] * num_padded)
+    keys = np.asarray(grid.seed_keys(config, num_padded))
+    return compile_cache.program_key(compiled._static_key(config, env, num_padded)[0], env,
+                                     (hp, keys), num_padded)
+
+
+USER_ENV = '''
+from envs.point_mass import PointMass
+
+
+class UserPointMass(PointMass):
+    """A user's env class in a module of its own."""
+'''
+
+
+def test_the_key_changes_with_static_config_inputs_and_source(executables, tmp_path, monkeypatch):
+    config = tiny_config()
+    base = _key(config)
+    assert _key(config).digest == base.digest  # deterministic
+    traced = tiny_config()
+    traced.ppo.learning_rate = 1e-2  # a traced field: an input value, the same program
+    assert _key(traced).digest == base.digest
+    changed = tiny_config()
+    changed.num_eval_envs = 6  # a static field: another program
+    assert _key(changed).digest != base.digest
+    assert _key(config, num_padded=4).digest != base.digest  # other input shapes
+    # The source: every file of pbrl_jax and envs (XML assets included) is in the digest.
+    files = compile_cache._package_files()
+    for f in ("pbrl_jax/prefppo.py", "pbrl_jax/compiled.py", "envs/point_mass.py", "envs/arm_reach.py"):
+        assert any(p.endswith(f) for p in files), f
+    assert any(p.endswith(".xml") for p in files)
+    # A user-supplied env instance: its class's module file is in the digest.
+    path = tmp_path / "user_env_module.py"
+    path.write_text(USER_ENV)
+    spec = importlib.util.spec_from_file_location("user_env_module", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setitem(sys.modules, "user_env_module", module)
+    env = module.UserPointMass()
+    user = _key(config, env)
+    assert user.digest not in (base.digest, _key(config).digest)
+    path.write_text(USER_ENV + "\n# edited\n")
+    assert _key(config, env).digest != user.digest
+    # What is stored under one key is never loaded under another.
+    assert compile_cache.load_programs(_key(changed)) is None
+
+
+def test_an_unreadable_file_falls_back_to_tracing(executables, capsys):
+    key = _key(tiny_config())
+    os.makedirs(executables, exist_ok=True)
+    with open(compile_cache._path(key), "wb") as f:
+        f.write(b"not a pickle")
+    assert compile_cache.load_programs(key) is None
+    assert "could not load the compiled programs" in capsys.readouterr().err

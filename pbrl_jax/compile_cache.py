@@ -303,6 +303,7 @@ def load_programs(key: ProgramKey | None) -> tuple[dict[str, Any], dict[str, Any
             stored = pickle.load(f)
         if stored["parts"] != key.parts:
             raise ValueError("the stored key differs from this program's")
+        _initialize_kernels(key.parts["platform"])
         programs = {name: serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
                     for name, (blob, in_tree, out_tree) in stored["programs"].items()}
         return programs, stored["extra"]
@@ -310,6 +311,22 @@ def load_programs(key: ProgramKey | None) -> tuple[dict[str, Any], dict[str, Any
         print(f"pbrl: could not load the compiled programs from {path} ({type(e).__name__}: {e}); "
               "tracing and compiling them instead", file=sys.stderr, flush=True)
         return None
+
+
+def _initialize_kernels(platform: str) -> None:
+    """What lowering would have done first: point jaxlib's LAPACK kernels (CPU linear algebra:
+    Cholesky, solves, … — MJX uses them) at their implementations, and on GPU its hybrid
+    kernels. They are set up lazily, when a program that calls them is lowered; a loaded
+    executable is not lowered, and would call a null function (``jax.export`` does the same)."""
+    from jax._src.lax import linalg
+
+    if platform == "cpu":
+        linalg.initialize_lapack()
+    elif platform in ("cuda", "rocm", "gpu"):
+        try:
+            linalg.gpu_solver.initialize_hybrid_kernels()
+        except (AttributeError, ImportError):  # no hybrid kernels on this build
+            pass
 
 
 def store_programs(key: ProgramKey | None, programs: dict[str, Any], extra: dict[str, Any]) -> None:

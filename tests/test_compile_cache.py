@@ -5,6 +5,7 @@ changed static field, input shape or source file changes."""
 
 import importlib.util
 import os
+import subprocess
 import sys
 
 import jax
@@ -16,6 +17,8 @@ from conftest import tiny_config
 import pbrl_jax
 from pbrl_jax import compile_cache, compiled, grid, prefppo
 from pbrl_jax.compile_cache import CacheEvents
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture
@@ -179,3 +182,36 @@ def test_an_unreadable_file_falls_back_to_tracing(executables, capsys):
         f.write(b"not a pickle")
     assert compile_cache.load_programs(key) is None
     assert "could not load the compiled programs" in capsys.readouterr().err
+
+
+LAPACK_PROGRAM = '''
+import sys
+import jax, jax.numpy as jnp, numpy as np
+from pbrl_jax import compile_cache
+jax.config.update("jax_platforms", "cpu")
+compile_cache.enable()
+key = compile_cache.ProgramKey({"format": compile_cache.FORMAT, "test": "cholesky",
+                                "platform": jax.devices()[0].client.platform})
+x = jnp.asarray(np.diag([4.0, 9.0, 16.0]), jnp.float32)
+if sys.argv[1] == "store":
+    exe = jax.jit(lambda a: jnp.linalg.cholesky(a).sum()).lower(x).compile()
+    compile_cache.store_programs(key, {"f": exe}, {})
+else:
+    programs, _ = compile_cache.load_programs(key)
+    print("sum", float(programs["f"](x)))
+'''
+
+
+def test_a_loaded_program_calls_lapack_in_a_fresh_process(cache_dir, tmp_path):
+    """A program that calls LAPACK (CPU linear algebra, as MJX does), loaded in a process that
+    lowered nothing: jaxlib sets its LAPACK kernels up only when lowering, and without
+    ``_initialize_kernels`` the loaded program would call a null function (a segfault)."""
+    script = tmp_path / "lapack_program.py"
+    script.write_text(LAPACK_PROGRAM)
+    env = {**os.environ, compile_cache.ENV_VAR: cache_dir,
+           "PYTHONPATH": os.pathsep.join([REPO, os.environ.get("PYTHONPATH", "")])}
+    for step in ("store", "load"):
+        proc = subprocess.run([sys.executable, str(script), step], env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "sum 9.0" in proc.stdout  # cholesky(diag(4, 9, 16)) = diag(2, 3, 4)

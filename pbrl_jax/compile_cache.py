@@ -35,6 +35,7 @@ loaded is reported on stderr and the programs are traced and compiled as without
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import importlib.metadata
@@ -327,6 +328,24 @@ def _initialize_kernels(platform: str) -> None:
             linalg.gpu_solver.initialize_hybrid_kernels()
         except (AttributeError, ImportError):  # no hybrid kernels on this build
             pass
+
+
+@contextlib.contextmanager
+def fresh_compiles():
+    """JAX's persistent cache off (no read, no write) for the compiles inside: programs that
+    ``store_programs`` will write must be compiled, not loaded from that cache, because on CPU
+    an executable serialized a second time (loaded from disk, then serialized again) lacks some
+    of its functions and fails when it runs (``Function … not found``)."""
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    was = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    cc.reset_cache()
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was)
+        cc.reset_cache()
 
 
 def store_programs(key: ProgramKey | None, programs: dict[str, Any], extra: dict[str, Any]) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
 import dataclasses
 import itertools
 import json
@@ -164,8 +165,10 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         lowered = lowered_programs(program, hp, keys, num_padded)
         _, state_bytes = lowered.pop("state")
         lowered = {k: low() for k, low in lowered.items()}
-        # XLA compiles release the GIL: compile the programs side by side (biggest first).
-        with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+        # XLA compiles release the GIL: compile the programs side by side (biggest first). Ones
+        # that will be stored whole are compiled afresh (compile_cache.fresh_compiles says why).
+        fresh = compile_cache.fresh_compiles() if disk_key is not None else contextlib.nullcontext()
+        with fresh, concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
             futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
             compiled = {k: f.result() for k, f in futures.items()}
         compile_cache.store_programs(disk_key, compiled, {"state_bytes": int(state_bytes)})

@@ -107,11 +107,18 @@ def _train(config):
     return result, traces.count, events
 
 
-def test_second_run_loads_whole_programs_bit_for_bit(executables, tmp_path):
+def test_second_run_loads_whole_programs_bit_for_bit(executables, tmp_path, monkeypatch):
     config = tiny_config()
+    # A reference run without whole programs: traced, compiled, written to JAX's XLA cache.
+    monkeypatch.setattr(compile_cache, "executables_enabled", False)
+    config.out = str(tmp_path / "reference")
+    reference, _, _ = _train(config)
+    monkeypatch.setattr(compile_cache, "executables_enabled", True)
     config.out = str(tmp_path / "first")
     first, first_traces, first_events = _train(config)
     assert first_traces == 3 and first_events.lowerings >= 3  # init, evaluate, chunk built
+    # ... and compiled afresh, not loaded from JAX's cache (a re-serialized CPU executable breaks)
+    assert first_events.compiles >= 3 and first_events.hits == 0
     assert len(os.listdir(executables)) == 1  # their one file
     config.out = str(tmp_path / "second")
     second, second_traces, second_events = _train(config)
@@ -120,11 +127,12 @@ def test_second_run_loads_whole_programs_bit_for_bit(executables, tmp_path):
     assert (second_events.compiles, second_events.hits, second_events.misses) == (0, 0, 0)
     assert second.summary["compile_s"] < first.summary["compile_s"]
     drop = ["wall_s"]
-    pd.testing.assert_frame_equal(first.metrics.drop(columns=drop), second.metrics.drop(columns=drop),
-                                  check_exact=True)
-    same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True),
-                        first.state, second.state)
-    assert all(jax.tree.leaves(same))
+    for other in (first, second):
+        pd.testing.assert_frame_equal(reference.metrics.drop(columns=drop), other.metrics.drop(columns=drop),
+                                      check_exact=True)
+        same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True),
+                            reference.state, other.state)
+        assert all(jax.tree.leaves(same))
 
 
 def _key(config, env=None, num_padded=2):

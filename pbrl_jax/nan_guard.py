@@ -5,7 +5,10 @@ Each compiled chunk checks, per run, that the agent and reward-model states and 
 metrics are finite; a run that fails is frozen at its last finite state (also in every later
 checkpoint), reported on stderr with its run id, seed, grid values, chunk and the non-finite
 quantities, and flagged ``diverged`` in the metrics (``config.on_nan``: ``"stop_run"`` goes on
-with the other runs, ``"stop_sweep"`` stops after that chunk).
+with the other runs, ``"stop_sweep"`` stops after that chunk). The chunk's evaluation runs after
+it, in the evaluate program, and the host checks it (``eval_finite``): a run whose evaluation
+alone is non-finite keeps that chunk's state (its parameters passed) and is frozen from the next
+chunk on; a run that failed the compiled checks reports no evaluation for that chunk (NaN).
 """
 
 from __future__ import annotations

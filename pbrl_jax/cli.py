@@ -6,6 +6,7 @@
     pbrl render --run DIR [--seed 0] [--out video.gif]
     pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
     pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
+    pbrl compare CONFIG [--out DIR] [--tasks T ...] [--set key=value ...]   # RLIF vs RLHF (compare.py)
 
 ``sweep`` trains ``product(grid) × seeds`` runs in one compiled program and writes the results
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md``, ``curves.png``, ``config.json``,
@@ -159,7 +160,23 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument("--out", help="run directory (default runs/<env>-expert-<time>)")
     x.add_argument("--from-run", metavar="DIR", help="export the experts of an existing ground-truth "
                                                      "SAC run directory instead of training")
+    cmp = sub.add_parser("compare", help="RLIF vs RLHF: graded experts, intervention and preference "
+                                         "feedback and GT-SAC per task, one table, plot and answer")
+    cmp.add_argument("config", help="comparison spec file with get_config() (configs/rlif_vs_rlhf.py, "
+                                    "configs/rlif_vs_rlhf_gpu.py)")
+    cmp.add_argument("--out", help="output directory (default runs/compare-<time>); arms already "
+                                   "there with the same config are reused")
+    cmp.add_argument("--tasks", nargs="*", help="run only these of the spec's tasks (the others join "
+                                                "the table if their results are in --out)")
+    cmp.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override spec fields, e.g. --set "
+                                                                   "seeds=4 rlif.total_env_steps=40000")
+    cmp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cmp.add_argument("--print-config", action="store_true", help="print the resolved spec and exit")
+    cmp.add_argument("--no-compile-cache", action="store_true", help="do not use the persistent "
+                                                                     "compilation cache")
     args = parser.parse_args(argv)
+    if args.command == "compare":
+        return _compare(args)
     if args.command == "render":
         return _render(args)
     if args.command == "label":
@@ -267,6 +284,26 @@ def _expert(args) -> int:
     print(f"expert: success {final['success']:.2f} (any step; {final['success_at_end']:.2f} at the last "
           f"step), return {final['gt_return']:.1f} over {args.eval_episodes} episodes after "
           f"{final['env_steps']} env steps; {len(experts) - 1} intermediate experts → {final['path']}")
+    return 0
+
+
+def _compare(args) -> int:
+    from pbrl_jax import compare
+
+    try:
+        spec = compare.load_spec(args.config, args.set)
+        if args.print_config:
+            print(spec)
+            return 0
+        out = args.out or os.path.join("runs", f"compare-{time.strftime('%Y%m%d-%H%M%S')}")
+        result = compare.compare(spec, out, tasks=args.tasks, progress=not args.no_progress,
+                                 compile_cache=not args.no_compile_cache, command=compare.command_line())
+    except ConfigError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    print(compare.comparison_markdown(result.results, result.experts, result.answer, spec))
+    print(compare.summary_line(result))
+    print(f"→ {out}")
     return 0
 
 

@@ -79,9 +79,10 @@ class Results:
 
     @property
     def final(self) -> pd.DataFrame:
-        """The last evaluation of every run, with the run's last reward-model accuracy."""
+        """The last evaluation of every run (runs of a joined table may differ in length), with
+        the run's last reward-model accuracy."""
         df = self.metrics
-        final = df[df["chunk"] == df["chunk"].max()].set_index("run")
+        final = df[df["chunk"] == df.groupby("run")["chunk"].transform("max")].set_index("run")
         if "reward_acc" in df:
             last_acc = df.dropna(subset=["reward_acc"]).groupby("run")["reward_acc"].last()
             final = final.assign(reward_acc=last_acc.reindex(final.index))

@@ -108,29 +108,44 @@ def _method_sweep(config, seeds, grid, env, out_dir, progress, resume, compile_c
         configs = {n: methods.apply(config, n) for n in names}
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    parts, infos, offset = [], {}, 0
+    parts, infos = [], {}
     for name, c in configs.items():
         sub = sweep(c, seeds=seeds, grid=rest, env=env, progress=progress, compile_cache=compile_cache,
                     out_dir=os.path.join(out_dir, f"method-{name}") if out_dir else None)
-        m, r = sub.metrics.copy(), sub.runs.copy()
-        for df in (m, r):
-            df["run"] += offset
-            df.insert(1, METHOD_AXIS, name)
-        offset += len(r)
-        parts.append((m, r))
+        parts.append(({METHOD_AXIS: name}, sub))
         infos[name] = sub.info
-    results = Results(metrics=pd.concat([p[0] for p in parts], ignore_index=True),
-                      runs=pd.concat([p[1] for p in parts], ignore_index=True),
-                      grid={METHOD_AXIS: names, **sub.grid}, config=config.to_dict(),
-                      info=_joined_info(infos))
+    results = join_results(parts, {METHOD_AXIS: names, **sub.grid}, config.to_dict(),
+                           _joined_info(infos))
     if out_dir and jax.process_index() == 0:
         results.save(out_dir)
         results.plot(os.path.join(out_dir, "curves.png"))
     return results
 
 
-def _joined_info(infos: dict[str, dict]) -> dict:
-    """The per-method sweeps' info, with the totals the CLI prints (runs, time, throughput)."""
+def join_results(parts: list[tuple[dict[str, Any], Results]], grid: dict[str, list], config: dict,
+                 info: dict) -> Results:
+    """Several sweeps' ``Results`` as one: each part's labels (``{column: value}``, the same
+    columns for every part) become columns after ``run`` in its metrics and runs, run ids are
+    renumbered consecutively, columns one part lacks (another learner's metrics) are NaN. The
+    method axis (``grid={"method": [...]}``) and ``pbrl compare`` (``compare.py``) join this way.
+    ``grid`` is the joined table's (the label columns first); ``info`` its info."""
+    metrics, runs, offset = [], [], 0
+    for labels, sub in parts:
+        m, r = sub.metrics.copy(), sub.runs.copy()
+        for df in (m, r):
+            df["run"] += offset
+            for i, (column, value) in enumerate(labels.items()):
+                df.insert(1 + i, column, value)
+        offset += len(r)
+        metrics.append(m)
+        runs.append(r)
+    return Results(metrics=pd.concat(metrics, ignore_index=True), runs=pd.concat(runs, ignore_index=True),
+                   grid=grid, config=config, info=info)
+
+
+def _joined_info(infos: dict[str, dict], key: str = "methods") -> dict:
+    """The joined sweeps' info (each part's under ``key``), with the totals the CLI prints (runs,
+    time, throughput)."""
     first = next(iter(infos.values()))
     wall = sum(i["wall_s"] for i in infos.values())
     steps = sum(i["env_steps_per_s"] * i["wall_s"] for i in infos.values())
@@ -138,4 +153,4 @@ def _joined_info(infos: dict[str, dict]) -> dict:
             "num_runs": sum(i["num_runs"] for i in infos.values()), "wall_s": wall,
             "compile_s": sum(i["compile_s"] for i in infos.values()),
             "env_steps_per_s": steps / wall if wall else 0.0,
-            "diverged": [d for i in infos.values() for d in i.get("diverged", [])], "methods": infos}
+            "diverged": [d for i in infos.values() for d in i.get("diverged", [])], key: infos}

@@ -1,0 +1,209 @@
+"""``pbrl compare`` (``pbrl_jax/compare.py``) on constructed tables, nothing compiled: the join of
+the arms' results (labels, run ids, runs of different lengths), the effort at which each arm's
+mean curve first reaches ``target_fraction`` × the expert's success, the seeds reaching it, the
+verdict per expert quality with the label cost, the files written, graded experts read from an
+``experts.json`` with relative paths, and the spec checks."""
+
+import json
+import math
+
+import pandas as pd
+import pytest
+
+from pbrl_jax import compare
+from pbrl_jax.config import ConfigError
+from pbrl_jax.results import Results
+from pbrl_jax.sweep import join_results
+
+
+def _arm_results(success, effort, success_at_end=None, diverged=None) -> Results:
+    """One arm's sweep results: ``success[seed][chunk]``, ``effort[seed][chunk]`` (4,000 env
+    steps per chunk); ``diverged[seed]`` flags a seed's every row."""
+    rows = []
+    for s, (ys, es) in enumerate(zip(success, effort, strict=True)):
+        for c, (y, e) in enumerate(zip(ys, es, strict=True)):
+            rows.append({"run": s, "seed": s, "chunk": c, "iteration": 10 * c, "env_steps": 4000 * c,
+                         "labels_used": 0.0, "effort": float(e), "eval_gt_return": 100.0 * y,
+                         "eval_success": float(y),
+                         "eval_success_at_end": float(success_at_end[s][c]) if success_at_end else y / 2,
+                         "wall_s": 1.0, "diverged": bool(diverged and diverged[s])})
+    runs = pd.DataFrame({"run": range(len(success)), "seed": range(len(success)), "random_gt_return": 5.0,
+                         "random_success": 0.1})
+    info = {"device": "cpu", "num_devices": 1, "num_runs": len(success), "wall_s": 2.0, "compile_s": 1.0,
+            "env_steps_per_s": 100.0, "diverged": []}
+    return Results(metrics=pd.DataFrame(rows), runs=runs, grid={}, config={}, info=info)
+
+
+ARMS = compare.default_arms()
+EXPERTS = {"arm_reach": [  # measured successes of two graded bundles
+    {"quality": 0.5, "label": "0.5", "path": "/x/experts/chunk_0003", "chunk": 3, "env_steps": 12000,
+     "success": 0.5, "success_at_end": 0.25, "gt_return": 50.0, "fraction_of_final": 0.5},
+    {"quality": 1.0, "label": "1", "path": "/x/expert", "chunk": 9, "env_steps": 36000,
+     "success": 1.0, "success_at_end": 0.9, "gt_return": 95.0, "fraction_of_final": 1.0}]}
+
+
+def _labels(arm, quality):
+    a = ARMS[arm]
+    return {"task": "arm_reach", "expert_quality": quality, "learner": a.learner, "teacher": a.teacher,
+            "arm": arm, "feedback": a.feedback, "effort_unit": compare.EFFORT_UNITS[a.feedback]}
+
+
+def _table() -> Results:
+    parts = [
+        # q 0.5 (target 0.4): rlif mean [0.1, 0.45, 0.5] → chunk 1 at mean effort (40 + 60) / 2 = 50
+        (_labels("rlif_value", "0.5"), _arm_results([[0.1, 0.4, 0.5], [0.1, 0.5, 0.5]], [[0, 40, 70], [0, 60, 90]])),
+        # hgdagger q 0.5: mean [0, 0.4, 0.6] → chunk 1 at effort 30
+        (_labels("hgdagger", "0.5"), _arm_results([[0, 0.3, 0.6], [0, 0.5, 0.6]], [[0, 20, 20], [0, 40, 40]])),
+        # q 1 (target 0.8): rlif mean [0, 0.7, 0.9] → chunk 2 at effort (150 + 170) / 2 = 160; both seeds
+        # reach 0.8 on their own curve (seed 1 at chunk 1 already)
+        (_labels("rlif_value", "1"), _arm_results([[0, 0.6, 0.9], [0, 0.8, 0.9]], [[0, 100, 150], [0, 120, 170]])),
+        # hgdagger q 1: mean [0, 0.5, 0.75] never reaches 0.8; seed 1 does (0.8 at chunk 2)
+        (_labels("hgdagger", "1"), _arm_results([[0, 0.5, 0.7], [0, 0.5, 0.8]], [[0, 10, 10], [0, 10, 12]])),
+        # PEBBLE (no expert): mean of the finite seeds [0, 0.6, 0.825] → 0.4 at chunk 1 (40 labels),
+        # 0.8 at chunk 2 (80 labels); the diverged seed 2 (all zeros) takes no part
+        (_labels("pebble_oracle", "-"), _arm_results([[0, 0.5, 0.85], [0, 0.7, 0.8], [0, 0, 0]],
+                                                     [[0, 40, 80], [0, 40, 80], [0, 0, 0]],
+                                                     diverged=[False, False, True])),
+        # GT-SAC: a shorter run (2 evaluations), effort 0
+        (_labels("gt_sac", "-"), _arm_results([[0.2, 0.95], [0.4, 0.85]], [[0, 0], [0, 0]])),
+    ]
+    grid = {c: list(dict.fromkeys(p[0][c] for p in parts)) for c in compare.GRID}
+    return join_results(parts, grid, {}, {"device": "cpu", "num_devices": 1})
+
+
+def _spec(label_cost=1.0):
+    s = compare.default_spec(("arm_reach",))
+    s.experts.arm_reach = ""
+    s.label_cost = label_cost
+    return s
+
+
+def test_join_labels_renumbers_and_keeps_runs_of_different_lengths():
+    r = _table()
+    assert list(r.metrics.columns[:8]) == ["run", *compare.LABELS]
+    assert r.runs["run"].tolist() == list(range(2 + 2 + 2 + 2 + 3 + 2))
+    assert r.runs.groupby("arm", sort=False)["run"].min().to_dict() == {
+        "rlif_value": 0, "hgdagger": 2, "pebble_oracle": 8, "gt_sac": 11}
+    s = compare.comparison_frame(r).set_index(["expert_quality", "arm"])  # the summary with arm labels
+    # each run's own last evaluation: GT-SAC's is chunk 1 (the others' chunk 2)
+    assert s.loc[("-", "gt_sac"), "success_mean"] == pytest.approx(0.9)
+    assert s.loc[("1", "rlif_value"), "success_mean"] == pytest.approx(0.9)
+    assert s.loc[("1", "rlif_value"), "effort"] == pytest.approx(160.0)
+    # PEBBLE: the finite seeds only (the diverged one counted apart)
+    assert s.loc[("-", "pebble_oracle"), "seeds"] == 2 and s.loc[("-", "pebble_oracle"), "diverged"] == 1
+    assert s.loc[("-", "pebble_oracle"), "success_mean"] == pytest.approx(0.825)
+
+
+def test_first_reach_and_seeds_reaching_against_hand_computed_values():
+    r = _table()
+    curves = compare.mean_curves(r.metrics, "success")
+    c = curves[(curves["arm"] == "rlif_value") & (curves["expert_quality"] == "1")]
+    assert c["value"].tolist() == pytest.approx([0.0, 0.7, 0.9])
+    assert compare.first_reach(c, 0.8) == {"chunk": 2, "env_steps": 8000.0, "effort": 160.0, "value": 0.9}
+    assert compare.first_reach(c, 0.95) is None
+    assert compare.first_reach(c, 0.0)["chunk"] == 0  # ≥, not >
+    m = r.metrics
+    rows = (m["arm"] == "hgdagger") & (m["expert_quality"] == "1")
+    assert compare.seeds_reaching(m, rows, "success", 0.8) == 1
+    rows = (m["arm"] == "pebble_oracle")
+    assert compare.seeds_reaching(m, rows, "success", 0.8) == 2  # the diverged seed is not counted
+
+
+@pytest.mark.parametrize("label_cost, verdict_q1", [(1.0, "preference"), (4.0, "intervention")])
+def test_answer_per_quality_with_the_label_cost(label_cost, verdict_q1):
+    r, spec = _table(), _spec(label_cost)
+    ans = compare.answer_question(r, EXPERTS, spec)
+    q05, q1 = ans["tasks"]["arm_reach"]["success"]["0.5"], ans["tasks"]["arm_reach"]["success"]["1"]
+    assert q05["target"] == pytest.approx(0.4) and q1["target"] == pytest.approx(0.8)
+    assert set(q05["arms"]) == {"rlif_value", "hgdagger", "pebble_oracle", "gt_sac"}  # no q 1 arm at q 0.5
+    assert q05["arms"]["rlif_value"]["effort_to_target"] == pytest.approx(50.0)
+    assert q05["arms"]["hgdagger"]["effort_to_target"] == pytest.approx(30.0)
+    assert q05["arms"]["pebble_oracle"]["effort_to_target"] == pytest.approx(40.0)
+    assert q05["arms"]["pebble_oracle"]["cost_to_target"] == pytest.approx(40.0 * label_cost)
+    # q 0.5: HG-DAgger's 30 expert steps beat 40 labels at either label cost
+    assert q05["best"] == {"intervention": "hgdagger", "preference": "pebble_oracle"}
+    assert q05["less_effort"] == "intervention"
+    # q 1: RLIF 160 expert steps (HG-DAgger's mean never reaches 0.8) vs PEBBLE 80 labels
+    assert not q1["arms"]["hgdagger"]["reached"] and q1["arms"]["hgdagger"]["seeds_reaching"] == 1
+    assert q1["arms"]["hgdagger"]["best_value"] == pytest.approx(0.75)
+    assert q1["best"] == {"intervention": "rlif_value", "preference": "pebble_oracle"}
+    assert q1["less_effort"] == verdict_q1
+    # GT-SAC is the reference: reached at effort 0, never the verdict
+    assert q1["arms"]["gt_sac"]["reached"] and q1["arms"]["gt_sac"]["env_steps_to_target"] == 4000.0
+    # success at the end: the targets are 0.8 × the experts' own success at the end
+    end = ans["tasks"]["arm_reach"]["success_at_end"]
+    assert end["0.5"]["target"] == pytest.approx(0.2) and end["1"]["target"] == pytest.approx(0.72)
+    # rlif q 1 at the end: mean of y / 2 = [0, 0.35, 0.45] never reaches 0.72; neither does PEBBLE
+    assert end["1"]["less_effort"] == "neither"
+
+
+def test_verdict_ties_and_one_sided_answers():
+    def arm(feedback, cost):
+        return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}
+
+    assert compare._verdict({"a": arm("intervention", 5.0), "b": arm("preference", 5.0)})["less_effort"] == "tie"
+    v = compare._verdict({"a": arm("intervention", None), "b": arm("preference", 9.0), "c": arm("none", 0.0)})
+    assert v == {"best": {"intervention": None, "preference": "b"}, "less_effort": "preference"}
+    v = compare._verdict({"a": arm("intervention", 7.0), "b": arm("intervention", 3.0), "p": arm("preference", None)})
+    assert v == {"best": {"intervention": "b", "preference": None}, "less_effort": "intervention"}
+
+
+def test_outputs_written(tmp_path):
+    r, spec = _table(), _spec()
+    ans = compare.answer_question(r, EXPERTS, spec)
+    compare.write_outputs(r, EXPERTS, ans, spec, str(tmp_path))
+    for name in ("summary.csv", "summary.md", "comparison.csv", "comparison.md", "success_vs_effort.png",
+                 "answer.json", "curves.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    table = pd.read_csv(tmp_path / "comparison.csv")
+    assert len(table) == 6 and set(table["effort_unit"]) == {"intervention_steps", "labels", "none"}
+    md = (tmp_path / "comparison.md").read_text()
+    lines = [" ".join(line.split()) for line in md.splitlines()]
+    # the success table's q 1 row: effort to 0.8 (finite seeds reaching it), best mean where not reached
+    assert "| arm_reach | 1 | 1.00 | 0.80 | 160 (2/2) | – (0.75; 1/2) | 80 (2/2) | 0 (2/2) | preference |" in lines
+    assert json.loads((tmp_path / "answer.json").read_text())["tasks"]["arm_reach"]["success"]["1"][
+        "less_effort"] == "preference"
+    loaded = Results.load(str(tmp_path))
+    assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)
+
+
+def test_graded_experts_resolve_bundles_from_their_entries(tmp_path):
+    entries = [{"chunk": c, "env_steps": 4000 * c, "seed": 0, "success": y, "success_at_end": y / 2,
+                "gt_return": 90 * y, "final": c == 9, "path": f"elsewhere/chunk_{c:04d}"}
+               for c, y in ((3, 0.2), (6, 0.7), (9, 0.8))]
+    (tmp_path / "experts.json").write_text(json.dumps(entries))
+    g = compare.graded_experts(str(tmp_path), (0.25, 0.9, 1.0))
+    # the earliest bundle with success ≥ q × 0.8: 0.2 ≥ 0.2; 0.7 < 0.72 → the final; the final
+    assert [e["chunk"] for e in g] == [3, 9, 9]
+    assert g[0]["path"] == str(tmp_path / "experts" / "chunk_0003") and g[1]["path"] == str(tmp_path / "expert")
+    assert g[0]["fraction_of_final"] == pytest.approx(0.25) and [e["label"] for e in g] == ["0.25", "0.9", "1"]
+    with pytest.raises(ConfigError, match="reaches"):
+        compare.graded_experts(str(tmp_path), (1.5,))
+
+
+def test_bad_specs_are_refused_with_every_problem(tmp_path):
+    s = _spec()
+    s.experts.arm_reach = str(tmp_path)  # no experts.json there
+    s.qualities = (0.5, 0.5)
+    s.label_cost = 0.0
+    s.metrics = ("return",)
+    s.arms.hgdagger.teacher = "value"
+    s.arms.hgdagger.learner = "rlif"  # the same labels as rlif_value
+    with pytest.raises(ConfigError) as e:
+        compare.check_spec(s)
+    msg = str(e.value)
+    for part in ("experts.arm_reach", "qualities", "label_cost", "metrics", "share learner/teacher"):
+        assert part in msg, part
+    with pytest.raises(ConfigError, match="not in the spec"):
+        compare.compare(_spec(), str(tmp_path), tasks=["arm_push"])
+
+
+def test_arm_configs_of_the_default_arms():
+    s = _spec()
+    c = compare.arm_config(s, s.arms.rlif_random, "arm_push", "/e/expert")
+    assert (c.env, c.learner, c.intervention.expert) == ("arm_push", "rlif", "/e/expert")
+    assert (c.intervention.threshold, c.intervention.random_prob) == (1e9, 0.2)
+    assert compare.arm_config(s, s.arms.hgdagger, "arm_push", "/e").learner == "hgdagger"
+    m = compare.arm_config(s, s.arms.pebble_mistake, "arm_push", None)
+    assert m.learner == "sac" and m.teacher.eps_mistake > 0 and m.reward_source == "learned"
+    assert compare.arm_config(s, s.arms.gt_sac, "arm_push", None).reward_source == "ground_truth"

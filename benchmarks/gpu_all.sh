@@ -5,6 +5,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 5 (each ≤ 10 min)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 5 (the methods table)
+#   bash benchmarks/gpu_all.sh OUT --full 6        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
 #
@@ -25,8 +26,14 @@
 #           B-Pref six-teacher × 8-seed table.
 # --full 4, --full 5: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (4) and
 #           QPA, RIME (5) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
+# --full 6: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
+#           then arm_button_press — a GT-SAC expert per task graded at 0.5 and 1.0 of its success,
+#           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
+#           table, success-vs-effort plot and answer.json in OUT/rlif_vs_rlhf after each step. Its
+#           work directory ($PBRL_COMPARE_WORK, default /tmp/pbrl_gpu_all_compare) outlives the run:
+#           rerunning --full 6 after a cut reuses the experts and every finished arm.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1|2|3|4|5 | --toy] [--tar FILE]}
+out=${1:?usage: gpu_all.sh OUT [--full 1|2|3|4|5|6 | --toy] [--tar FILE]}
 shift
 part=default
 tar_to=""
@@ -76,8 +83,21 @@ run_copy() {
 }
 train_copy() { run_copy train "$@"; }
 sweep_copy() { run_copy sweep "$@"; }
-export -f run_copy train_copy sweep_copy
-export out scratch py
+# compare_copy CONFIG ARGS...: `pbrl compare` into a work directory that outlives the run (a rerun
+# reuses its experts and finished arms), then copy the joined results' small files into
+# OUT/rlif_vs_rlhf.
+cmp_work=${PBRL_COMPARE_WORK:-${TMPDIR:-/tmp}/pbrl_gpu_all_compare}
+compare_copy() {
+  local config=$1
+  shift
+  $py -m pbrl_jax.cli compare "$config" --no-progress --out "$cmp_work" "$@"
+  local rc=$?
+  mkdir -p "$out/rlif_vs_rlhf"
+  cp "$cmp_work"/*.{json,csv,md,png} "$out/rlif_vs_rlhf/" 2>/dev/null
+  return $rc
+}
+export -f run_copy train_copy sweep_copy compare_copy
+export out scratch py cmp_work
 
 $py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax.__version__)" \
   | tee "$out/device.txt"
@@ -96,6 +116,8 @@ case "$part" in
       reward_model.updates_per_session=5 feedback.budget=12 feedback.queries_per_session=5 \
       feedback.session_every=2 feedback.segment_length=10 feedback.segments_per_iter=8 \
       feedback.pool_capacity=32 feedback.candidates_factor=4 prefppo.pretrain_steps=160 prefppo.knn_samples=32"
+    # the comparison's plumbing without training (its spec resolved and printed)
+    step compare_spec 120 bash -c "compare_copy configs/rlif_vs_rlhf.py --print-config"
     ;;
   default)
     step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
@@ -138,6 +160,11 @@ case "$part" in
     for m in $methods; do
       step "methods_$m" 180 bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
         --grid method=$m teacher=oracle,mistake --seeds 4"
+    done
+    ;;
+  full6)
+    for task in arm_push arm_button_press; do
+      step "rlif_vs_rlhf_$task" 290 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task"
     done
     ;;
 esac

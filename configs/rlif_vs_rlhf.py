@@ -14,8 +14,8 @@ import os
 
 from pbrl_jax.compare import default_spec
 
-EXPERT_RUN = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir, "benchmarks",
-                                           "results", "cpu_expert_arm_reach"))
+HERE = os.path.dirname(os.path.abspath(__file__))
+EXPERT_RUN = os.path.normpath(os.path.join(HERE, os.pardir, "benchmarks", "results", "cpu_expert_arm_reach"))
 ENV_STEPS = 60_000  # per run, every arm (15 evaluations of 4,000 steps)
 
 

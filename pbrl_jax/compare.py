@@ -126,14 +126,16 @@ def check_spec(s: ml_collections.ConfigDict) -> None:
                      "writes one; '' trains an expert)")
     if not (isinstance(s.seeds, int) and s.seeds >= 1):
         p.append(f"seeds must be an integer ≥ 1, got {s.seeds!r}")
-    if not s.qualities or any(not (0 < q <= 1) for q in s.qualities) or len(set(s.qualities)) != len(s.qualities):
+    qs = tuple(s.qualities)
+    if not qs or any(not (0 < q <= 1) for q in qs) or len(set(qs)) != len(qs):
         p.append(f"qualities must be distinct fractions in (0, 1], got {s.qualities!r}")
     if not 0 < s.target_fraction <= 1:
         p.append(f"target_fraction must be in (0, 1], got {s.target_fraction!r}")
     if not s.label_cost > 0:
         p.append(f"label_cost must be > 0, got {s.label_cost!r}")
     if not s.metrics or any(m not in ("success", "success_at_end") for m in s.metrics):
-        p.append(f"metrics are expert-measured success metrics ('success', 'success_at_end'), got {s.metrics!r}")
+        p.append("metrics are success metrics the experts are measured on ('success', 'success_at_end'), "
+                 f"got {s.metrics!r}")
     seen = {}
     for name, a in s.arms.items():
         if a.base not in BASES:
@@ -377,7 +379,8 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
     (``first_reach`` of its mean curve; arms without an expert are measured against every
     quality's target), its final mean, the cheapest arm of each feedback type in ``label_cost``
     units and the type that needs less effort: ``"intervention"``, ``"preference"``, ``"tie"``,
-    or ``"neither"`` (no arm of either type reached the target)."""
+    ``"neither"`` (no arm of either type reached the target), or ``"undefined"`` (the expert's
+    ``metric`` is 0, so is the target)."""
     m = results.metrics
     arms = _arm_table(m)
     costs = {"labels": float(spec.label_cost), "intervention_steps": 1.0, "none": 0.0}
@@ -401,7 +404,8 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                         curves["arm"] == a["arm"])
                     curve = curves[sel]
                     hit = first_reach(curve, target)
-                    rows = (m["task"] == task) & (m["expert_quality"] == a["expert_quality"]) & (m["arm"] == a["arm"])
+                    rows = (m["task"] == task) & (m["expert_quality"] == a["expert_quality"]) & (
+                        m["arm"] == a["arm"])
                     last = curve.iloc[-1]
                     entry["arms"][a["arm"]] = {
                         "learner": a["learner"], "teacher": a["teacher"], "feedback": a["feedback"],
@@ -412,8 +416,11 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                         "seeds_reaching": seeds_reaching(m, rows, metric, target),
                         "seeds": finite_runs(m, rows),
                         "final_value": float(last["value"]), "final_effort": float(last["effort"]),
-                        "final_env_steps": float(last["env_steps"]), "best_value": float(curve["value"].max())}
+                        "final_env_steps": float(last["env_steps"]),
+                        "best_value": float(curve["value"].max())}
                 entry.update(_verdict(entry["arms"]))
+                if g[metric] <= 0:  # every curve "reaches" a target of 0: there is no question to answer
+                    entry.update(less_effort="undefined", note=f"the expert's {metric} is 0: no target")
                 t.setdefault(metric, {})[g["label"]] = entry
     return out
 
@@ -464,13 +471,14 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
     f = comparison_frame(results)
     table = f[["task", "expert_quality", "arm", "feedback"]].astype(str)
     for name in ("success", "success_at_end", "gt_return"):
-        table[name.replace("_", " ")] = [f"{a:.2f} ± {b:.2f}" for a, b in zip(f[f"{name}_mean"], f[f"{name}_std"],
-                                                                               strict=True)]
+        pairs = zip(f[f"{name}_mean"], f[f"{name}_std"], strict=True)
+        table[name.replace("_", " ")] = [f"{a:.2f} ± {b:.2f}" for a, b in pairs]
     table["effort"] = [f"{e:.0f} {u}" for e, u in zip(f["effort"], f["effort_unit"], strict=True)]
     table["env steps"] = f["env_steps"].astype(str)
     lines += [plog.markdown_table(table), ""]
     for metric in spec.metrics:
-        lines += [f"## Effort to reach {spec.target_fraction:g} × the expert's {metric.replace('_', ' ')}", "",
+        name = metric.replace("_", " ")
+        lines += [f"## Effort to reach {spec.target_fraction:g} × the expert's {name}", "",
                   "Effort at the first evaluation where the mean over seeds reaches the target (seeds "
                   "reaching it on their own curve); `–`: not reached (best mean in brackets). "
                   f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict.", ""]
@@ -480,8 +488,9 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                 row = {"task": task, "quality": q, "expert": f"{e['expert'][metric]:.2f}",
                        "target": f"{e['target']:.2f}"}
                 for name, a in e["arms"].items():
-                    row[name] = (f"{a['effort_to_target']:.0f} ({a['seeds_reaching']}/{a['seeds']})"
-                                 if a["reached"] else f"– ({a['best_value']:.2f}; {a['seeds_reaching']}/{a['seeds']})")
+                    n = f"{a['seeds_reaching']}/{a['seeds']}"
+                    row[name] = (f"{a['effort_to_target']:.0f} ({n})" if a["reached"]
+                                 else f"– ({a['best_value']:.2f}; {n})")
                 row["less effort"] = e["less_effort"]
                 rows.append(row)
         lines += [plog.markdown_table(pd.DataFrame(rows).fillna("")), ""]
@@ -509,15 +518,18 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
         for j, g in enumerate(experts[task]):
             ax = axes[i, j]
             target = float(spec.target_fraction) * g[metric]
-            for _, a in arms[(arms["task"] == task) & arms["expert_quality"].isin([g["label"], NO_EXPERT])].iterrows():
+            shown = arms[(arms["task"] == task) & arms["expert_quality"].isin([g["label"], NO_EXPERT])]
+            for _, a in shown.iterrows():
                 c = curves[(curves["task"] == task) & (curves["expert_quality"] == a["expert_quality"])
                            & (curves["arm"] == a["arm"])]
                 label = f"{a['arm']} ({a['effort_unit'].replace('intervention_steps', 'expert steps')})"
                 if a["feedback"] == "none":
-                    ax.axhline(c["value"].iloc[-1], color=colors[a["arm"]], ls=":", label=f"{a['arm']} (final)")
+                    ax.axhline(c["value"].iloc[-1], color=colors[a["arm"]], ls=":",
+                               label=f"{a['arm']} (final)")
                 else:
                     ax.plot(c["effort"], c["value"], marker=".", color=colors[a["arm"]], label=label)
-            ax.axhline(target, color="gray", ls="--", label=f"{spec.target_fraction:g} × expert ({g[metric]:.2f})")
+            ax.axhline(target, color="gray", ls="--",
+                       label=f"{spec.target_fraction:g} × expert ({g[metric]:.2f})")
             ax.set_xscale("symlog", linthresh=10)
             ax.set_xlabel("effort (labels / expert steps), mean over seeds")
             ax.set_ylabel(metric.replace("_", " "))
@@ -569,7 +581,7 @@ def summary_line(cmp: Comparison) -> str:
                     b = e["best"][ftype]
                     parts.append(f"{ftype}: " + (f"{b} at {e['arms'][b]['effort_to_target']:.0f} "
                                                  f"{e['arms'][b]['effort_unit']}" if b else "not reached"))
-                out.append(f"{task} {metric} q={q} (target {e['target']:.2f}): less effort → {e['less_effort']} "
-                           f"({'; '.join(parts)})")
+                out.append(f"{task} {metric} q={q} (target {e['target']:.2f}): less effort → "
+                           f"{e['less_effort']} ({'; '.join(parts)})")
     return "\n".join(out)
 

@@ -51,14 +51,18 @@ def _labels(arm, quality):
 def _table() -> Results:
     parts = [
         # q 0.5 (target 0.4): rlif mean [0.1, 0.45, 0.5] → chunk 1 at mean effort (40 + 60) / 2 = 50
-        (_labels("rlif_value", "0.5"), _arm_results([[0.1, 0.4, 0.5], [0.1, 0.5, 0.5]], [[0, 40, 70], [0, 60, 90]])),
+        (_labels("rlif_value", "0.5"),
+         _arm_results([[0.1, 0.4, 0.5], [0.1, 0.5, 0.5]], [[0, 40, 70], [0, 60, 90]])),
         # hgdagger q 0.5: mean [0, 0.4, 0.6] → chunk 1 at effort 30
-        (_labels("hgdagger", "0.5"), _arm_results([[0, 0.3, 0.6], [0, 0.5, 0.6]], [[0, 20, 20], [0, 40, 40]])),
+        (_labels("hgdagger", "0.5"),
+         _arm_results([[0, 0.3, 0.6], [0, 0.5, 0.6]], [[0, 20, 20], [0, 40, 40]])),
         # q 1 (target 0.8): rlif mean [0, 0.7, 0.9] → chunk 2 at effort (150 + 170) / 2 = 160; both seeds
         # reach 0.8 on their own curve (seed 1 at chunk 1 already)
-        (_labels("rlif_value", "1"), _arm_results([[0, 0.6, 0.9], [0, 0.8, 0.9]], [[0, 100, 150], [0, 120, 170]])),
+        (_labels("rlif_value", "1"),
+         _arm_results([[0, 0.6, 0.9], [0, 0.8, 0.9]], [[0, 100, 150], [0, 120, 170]])),
         # hgdagger q 1: mean [0, 0.5, 0.75] never reaches 0.8; seed 1 does (0.8 at chunk 2)
-        (_labels("hgdagger", "1"), _arm_results([[0, 0.5, 0.7], [0, 0.5, 0.8]], [[0, 10, 10], [0, 10, 12]])),
+        (_labels("hgdagger", "1"),
+         _arm_results([[0, 0.5, 0.7], [0, 0.5, 0.8]], [[0, 10, 10], [0, 10, 12]])),
         # PEBBLE (no expert): mean of the finite seeds [0, 0.6, 0.825] → 0.4 at chunk 1 (40 labels),
         # 0.8 at chunk 2 (80 labels); the diverged seed 2 (all zeros) takes no part
         (_labels("pebble_oracle", "-"), _arm_results([[0, 0.5, 0.85], [0, 0.7, 0.8], [0, 0, 0]],
@@ -141,10 +145,13 @@ def test_verdict_ties_and_one_sided_answers():
     def arm(feedback, cost):
         return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}
 
-    assert compare._verdict({"a": arm("intervention", 5.0), "b": arm("preference", 5.0)})["less_effort"] == "tie"
-    v = compare._verdict({"a": arm("intervention", None), "b": arm("preference", 9.0), "c": arm("none", 0.0)})
+    v = compare._verdict({"a": arm("intervention", 5.0), "b": arm("preference", 5.0)})
+    assert v["less_effort"] == "tie"
+    v = compare._verdict({"a": arm("intervention", None), "b": arm("preference", 9.0),
+                          "c": arm("none", 0.0)})
     assert v == {"best": {"intervention": None, "preference": "b"}, "less_effort": "preference"}
-    v = compare._verdict({"a": arm("intervention", 7.0), "b": arm("intervention", 3.0), "p": arm("preference", None)})
+    v = compare._verdict({"a": arm("intervention", 7.0), "b": arm("intervention", 3.0),
+                          "p": arm("preference", None)})
     assert v == {"best": {"intervention": "b", "preference": None}, "less_effort": "intervention"}
 
 
@@ -160,7 +167,8 @@ def test_outputs_written(tmp_path):
     md = (tmp_path / "comparison.md").read_text()
     lines = [" ".join(line.split()) for line in md.splitlines()]
     # the success table's q 1 row: effort to 0.8 (finite seeds reaching it), best mean where not reached
-    assert "| arm_reach | 1 | 1.00 | 0.80 | 160 (2/2) | – (0.75; 1/2) | 80 (2/2) | 0 (2/2) | preference |" in lines
+    row = "| arm_reach | 1 | 1.00 | 0.80 | 160 (2/2) | – (0.75; 1/2) | 80 (2/2) | 0 (2/2) | preference |"
+    assert row in lines
     assert json.loads((tmp_path / "answer.json").read_text())["tasks"]["arm_reach"]["success"]["1"][
         "less_effort"] == "preference"
     loaded = Results.load(str(tmp_path))
@@ -175,8 +183,10 @@ def test_graded_experts_resolve_bundles_from_their_entries(tmp_path):
     g = compare.graded_experts(str(tmp_path), (0.25, 0.9, 1.0))
     # the earliest bundle with success ≥ q × 0.8: 0.2 ≥ 0.2; 0.7 < 0.72 → the final; the final
     assert [e["chunk"] for e in g] == [3, 9, 9]
-    assert g[0]["path"] == str(tmp_path / "experts" / "chunk_0003") and g[1]["path"] == str(tmp_path / "expert")
-    assert g[0]["fraction_of_final"] == pytest.approx(0.25) and [e["label"] for e in g] == ["0.25", "0.9", "1"]
+    assert g[0]["path"] == str(tmp_path / "experts" / "chunk_0003")
+    assert g[1]["path"] == str(tmp_path / "expert")
+    assert g[0]["fraction_of_final"] == pytest.approx(0.25)
+    assert [e["label"] for e in g] == ["0.25", "0.9", "1"]
     with pytest.raises(ConfigError, match="reaches"):
         compare.graded_experts(str(tmp_path), (1.5,))
 

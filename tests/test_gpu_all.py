@@ -20,7 +20,9 @@ def test_gpu_all_toy_run(tmp_path):
                           env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     steps = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
-    assert [(s["step"], s["rc"]) for s in steps] == [("env_steps", 0), ("over_limit", 124), ("train_tiny", 0)]
+    assert [(s["step"], s["rc"]) for s in steps] == [("env_steps", 0), ("over_limit", 124), ("train_tiny", 0),
+                                                     ("compare_spec", 0)]
+    assert "rlif_value" in (out / "log.txt").read_text()  # pbrl compare's spec, printed by its step
     records = json.loads((out / "env_steps_per_sec.json").read_text())
     assert records and all({"device", "jax_version", "command"} <= set(r) for r in records)
     summary = json.loads((out / "tiny" / "summary.json").read_text())

@@ -1,0 +1,51 @@
+"""RLIF vs RLHF for one GPU (``pbrl compare``, ``pbrl_jax/compare.py``): two manipulation tasks,
+``arm_push`` and ``arm_button_press``; per task a GT-SAC expert trained here (2 seeds × 32 envs,
+512k env steps, 4 intermediate bundles), graded at 0.5 and 1.0 of its final success; per quality
+RLIF (value-based teacher, threshold 0.5 in the expert's Q units — arm_reach's scale, not
+calibrated on these tasks; random teacher, probability 0.2) and HG-DAgger; once per task PEBBLE
+(oracle and ``mistake`` teachers, 500 labels in sessions of 50) and GT-SAC. 4 seeds × 32 envs per
+arm, 256k env steps per run, SAC 256 × 256 with batch 512 and 4 updates per env step (the sizes of
+``configs/arm_reach_pebble_gpu.py``).
+
+    pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/rlif_vs_rlhf_gpu
+    pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/rlif_vs_rlhf_gpu --tasks arm_push   # a task at a time
+    bash benchmarks/gpu_all.sh OUT --full 6        # the same, a task per step, cut-proof
+
+Not yet run on a GPU: the sizes are estimates (no GPU figure of SAC on these tasks exists yet)."""
+
+from pbrl_jax.compare import default_spec
+
+TASKS = ("arm_push", "arm_button_press")
+ENV_STEPS = 256_000  # per run: 16 evaluations of 50 iterations × 32 envs × 10 steps
+EXPERT_STEPS = 512_000
+
+
+def _sizes(c, steps):
+    c.num_envs = 32
+    c.rollout_length = 10
+    c.total_env_steps = steps
+    c.eval_every = 50
+    c.num_eval_envs = 64
+    c.sac.hidden = (256, 256)
+    c.sac.batch_size = 512
+    c.sac.utd = 4.0
+    c.sac.buffer_capacity = steps  # the whole run: nothing is evicted
+
+
+def get_config():
+    s = default_spec(TASKS)
+    s.seeds = 4
+    s.qualities = (0.5, 1.0)
+    _sizes(s.expert, EXPERT_STEPS)
+    s.expert.num_seeds = 2
+    s.expert_checkpoints = 4
+    _sizes(s.rlif, ENV_STEPS)
+    _sizes(s.pebble, ENV_STEPS)
+    s.pebble.reward_model.hidden = (256, 256, 256)
+    s.pebble.reward_model.batch_size = 128
+    s.pebble.reward_model.updates_per_session = 200
+    s.pebble.feedback.budget = 500
+    s.pebble.feedback.queries_per_session = 50
+    s.pebble.feedback.session_every = 40
+    s.pebble.feedback.query_window = 400
+    return s

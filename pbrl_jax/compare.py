@@ -531,6 +531,7 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
             ax.axhline(target, color="gray", ls="--",
                        label=f"{spec.target_fraction:g} × expert ({g[metric]:.2f})")
             ax.set_xscale("symlog", linthresh=10)
+            ax.set_xlim(left=0)  # efforts are counts
             ax.set_xlabel("effort (labels / expert steps), mean over seeds")
             ax.set_ylabel(metric.replace("_", " "))
             ax.set_title(f"{task}, expert quality {g['label']} (env steps {g['env_steps']})", fontsize=9)

@@ -210,22 +210,37 @@ def task_experts(spec, task: str, out_dir: str, progress: bool, compile_cache: b
 
 
 # --- running the arms --------------------------------------------------------------------------
+def load_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str) -> Results | None:
+    """The results in ``out_dir`` if its ``arm.json`` records this config and these seeds, else None."""
+    path = os.path.join(out_dir, ARM_FILE)
+    if not (os.path.isfile(path) and os.path.isfile(os.path.join(out_dir, "info.json"))):
+        return None
+    with open(path) as f:
+        same = json.load(f) == _arm_record(config, seeds)
+    return Results.load(out_dir) if same else None
+
+
 def run_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str, progress: bool,
             compile_cache: bool) -> Results:
     """One arm: ``seeds`` runs of ``config`` as a sweep into ``out_dir``, or the results already
-    there if ``out_dir/arm.json`` records the same config and seeds."""
+    there (``load_arm``). Otherwise the arm trains from scratch: what a cut or differently
+    configured run left in ``out_dir/checkpoints`` is removed first."""
+    import shutil
+
     from pbrl_jax.sweep import sweep
 
-    record = plog.to_jsonable({"config": config.to_dict(), "seeds": seeds})
-    path = os.path.join(out_dir, ARM_FILE)
-    if os.path.isfile(path) and os.path.isfile(os.path.join(out_dir, "info.json")):
-        with open(path) as f:
-            if json.load(f) == record:
-                return Results.load(out_dir)
+    done = load_arm(config, seeds, out_dir)
+    if done is not None:
+        return done
+    shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
     results = sweep(config, seeds=seeds, grid={}, out_dir=out_dir, progress=progress,
                     compile_cache=compile_cache)
-    plog.write_json(path, record)
+    plog.write_json(os.path.join(out_dir, ARM_FILE), _arm_record(config, seeds))
     return results
+
+
+def _arm_record(config: ml_collections.ConfigDict, seeds: int) -> dict:
+    return plog.to_jsonable({"config": config.to_dict(), "seeds": seeds})
 
 
 @dataclasses.dataclass
@@ -306,10 +321,10 @@ def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
         if key not in done:
             if run:
                 done[key] = run_arm(config, spec.seeds, sub_dir, progress, compile_cache)
-            elif os.path.isfile(os.path.join(sub_dir, "info.json")):
-                done[key] = Results.load(sub_dir)
             else:
-                return None
+                done[key] = load_arm(config, spec.seeds, sub_dir)
+                if done[key] is None:
+                    return None
         labels = {"task": task, "expert_quality": g["label"] if g else NO_EXPERT, "learner": arm.learner,
                   "teacher": arm.teacher, "arm": name, "feedback": arm.feedback,
                   "effort_unit": EFFORT_UNITS[arm.feedback]}

@@ -48,8 +48,8 @@ def _labels(arm, quality):
             "arm": arm, "feedback": a.feedback, "effort_unit": compare.EFFORT_UNITS[a.feedback]}
 
 
-def _table() -> Results:
-    parts = [
+def _parts() -> list:
+    return [
         # q 0.5 (target 0.4): rlif mean [0.1, 0.45, 0.5] → chunk 1 at mean effort (40 + 60) / 2 = 50
         (_labels("rlif_value", "0.5"),
          _arm_results([[0.1, 0.4, 0.5], [0.1, 0.5, 0.5]], [[0, 40, 70], [0, 60, 90]])),
@@ -71,6 +71,10 @@ def _table() -> Results:
         # GT-SAC: a shorter run (2 evaluations), effort 0
         (_labels("gt_sac", "-"), _arm_results([[0.2, 0.95], [0.4, 0.85]], [[0, 0], [0, 0]])),
     ]
+
+
+def _table() -> Results:
+    parts = _parts()
     grid = {c: list(dict.fromkeys(p[0][c] for p in parts)) for c in compare.GRID}
     return join_results(parts, grid, {}, {"device": "cpu", "num_devices": 1})
 
@@ -155,26 +159,6 @@ def test_verdict_ties_and_one_sided_answers():
     assert v == {"best": {"intervention": "b", "preference": None}, "less_effort": "intervention"}
 
 
-def test_outputs_written(tmp_path):
-    r, spec = _table(), _spec()
-    ans = compare.answer_question(r, EXPERTS, spec)
-    compare.write_outputs(r, EXPERTS, ans, spec, str(tmp_path))
-    for name in ("summary.csv", "summary.md", "comparison.csv", "comparison.md", "success_vs_effort.png",
-                 "answer.json", "curves.png"):
-        assert (tmp_path / name).stat().st_size > 0, name
-    table = pd.read_csv(tmp_path / "comparison.csv")
-    assert len(table) == 6 and set(table["effort_unit"]) == {"intervention_steps", "labels", "none"}
-    md = (tmp_path / "comparison.md").read_text()
-    lines = [" ".join(line.split()) for line in md.splitlines()]
-    # the success table's q 1 row: effort to 0.8 (finite seeds reaching it), best mean where not reached
-    row = "| arm_reach | 1 | 1.00 | 0.80 | 160 (2/2) | – (0.75; 1/2) | 80 (2/2) | 0 (2/2) | preference |"
-    assert row in lines
-    assert json.loads((tmp_path / "answer.json").read_text())["tasks"]["arm_reach"]["success"]["1"][
-        "less_effort"] == "preference"
-    loaded = Results.load(str(tmp_path))
-    assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)
-
-
 def test_graded_experts_resolve_bundles_from_their_entries(tmp_path):
     entries = [{"chunk": c, "env_steps": 4000 * c, "seed": 0, "success": y, "success_at_end": y / 2,
                 "gt_return": 90 * y, "final": c == 9, "path": f"elsewhere/chunk_{c:04d}"}
@@ -217,3 +201,61 @@ def test_arm_configs_of_the_default_arms():
     m = compare.arm_config(s, s.arms.pebble_mistake, "arm_push", None)
     assert m.learner == "sac" and m.teacher.eps_mistake > 0 and m.reward_source == "learned"
     assert compare.arm_config(s, s.arms.gt_sac, "arm_push", None).reward_source == "ground_truth"
+
+
+def test_compare_end_to_end_on_finished_arms_trains_nothing(tmp_path):
+    """``compare`` over an output directory whose arms all hold results of their configs (as a
+    cut comparison leaves them): every arm is loaded (nothing is traced or trained), the table
+    joined and answered as ``answer_question`` answers the constructed table; a spec task with
+    neither expert nor results is left out of the table."""
+    expert_run = tmp_path / "expert_run"
+    expert_run.mkdir()
+    entries = [{"chunk": e["chunk"], "env_steps": e["env_steps"], "seed": 0, "success": e["success"],
+                "success_at_end": e["success_at_end"], "gt_return": e["gt_return"], "final": e["chunk"] == 9,
+                "path": "moved"} for e in EXPERTS["arm_reach"]]
+    (expert_run / "experts.json").write_text(json.dumps(entries))
+    spec = compare.default_spec(("arm_reach", "arm_push"))
+    spec.experts.arm_reach = str(expert_run)
+    spec.qualities = (0.5, 1.0)
+    for unused in ("rlif_random", "pebble_mistake"):
+        del spec.arms[unused]
+    graded = {g["label"]: g for g in compare.graded_experts(str(expert_run), spec.qualities)}
+    out = tmp_path / "cmp"
+    for labels, sub in _parts():
+        q = labels["expert_quality"]
+        g = graded.get(q)
+        arm_dir = out / "runs" / "arm_reach" / (labels["arm"] + (f"-q{q}" if g else ""))
+        sub.save(str(arm_dir))
+        config = compare.arm_config(spec, spec.arms[labels["arm"]], "arm_reach", g["path"] if g else None)
+        (arm_dir / compare.ARM_FILE).write_text(json.dumps(compare._arm_record(config, spec.seeds)))
+    cmp = compare.compare(spec, str(out), tasks=["arm_reach"], progress=False, command="test")
+    assert list(cmp.experts) == ["arm_reach"] and len(cmp.results.runs) == 13
+    expected = compare.answer_question(_table(), EXPERTS, spec)["tasks"]
+    for metric in spec.metrics:
+        for q in ("0.5", "1"):
+            got, want = cmp.answer["tasks"]["arm_reach"][metric][q], expected["arm_reach"][metric][q]
+            assert got["less_effort"] == want["less_effort"] and got["best"] == want["best"]
+            assert {n: a["effort_to_target"] for n, a in got["arms"].items()} == {
+                n: a["effort_to_target"] for n, a in want["arms"].items()}
+    answer = json.loads((out / "answer.json").read_text())
+    assert answer["command"] == "test" and answer["device"] == "cpu"
+    assert answer["tasks"]["arm_reach"]["success"]["1"]["less_effort"] == "preference"
+    for name in ("summary.csv", "summary.md", "comparison.csv", "comparison.md", "success_vs_effort.png",
+                 "curves.png"):
+        assert (out / name).stat().st_size > 0, name
+    table = pd.read_csv(out / "comparison.csv")
+    assert len(table) == 6 and set(table["effort_unit"]) == {"intervention_steps", "labels", "none"}
+    lines = [" ".join(line.split()) for line in (out / "comparison.md").read_text().splitlines()]
+    # the success table's q 1 row (arms: intervention, preference, none; by name): effort to 0.8
+    # (finite seeds reaching it), the best mean where not reached
+    head = ("| task | quality | expert | target | hgdagger | rlif_value | pebble_oracle | gt_sac "
+            "| less effort |")
+    assert head in lines
+    row = "| arm_reach | 1 | 1.00 | 0.80 | – (0.75; 1/2) | 160 (2/2) | 80 (2/2) | 0 (2/2) | preference |"
+    assert row in lines
+    loaded = Results.load(str(out))  # the joined table round-trips
+    assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)
+    # an arm whose recorded config differs is not taken as done
+    changed = compare.arm_config(spec, spec.arms.gt_sac, "arm_reach", None)
+    changed.total_env_steps += 1
+    assert compare.load_arm(changed, spec.seeds, str(out / "runs" / "arm_reach" / "gt_sac")) is None

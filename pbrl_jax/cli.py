@@ -291,7 +291,7 @@ def _compare(args) -> int:
     from pbrl_jax import compare
 
     try:
-        spec = compare.load_spec(args.config, args.set)
+        spec = apply_overrides(load_module(args.config).get_config(), args.set or [])
         if args.print_config:
             print(spec)
             return 0

@@ -198,4 +198,28 @@ def test_every_shipped_config_validates():
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     for path in sorted(glob.glob(os.path.join(root, "configs", "*.py"))):
-        validate(load_module(path).get_config())
+        config = load_module(path).get_config()
+        if "arms" in config:  # a `pbrl compare` spec: its own checks, then every run config it makes
+            _validate_comparison_spec(config, root)
+        else:
+            validate(config)
+
+
+def _validate_comparison_spec(spec, root):
+    """A comparison spec (``compare.py``) passes ``check_spec``, and its expert config and every
+    arm's run config on every task validate. An intervention arm needs an existing bundle path:
+    the spec's graded expert where its expert run is given, else the committed CPU expert (only
+    the path is checked here)."""
+    import os
+
+    from pbrl_jax import compare
+
+    compare.check_spec(spec)
+    validate(spec.expert)
+    fallback = os.path.join(root, "benchmarks", "results", "cpu_expert_arm_reach", "expert")
+    for task in spec.tasks:
+        bundles = ([g["path"] for g in compare.graded_experts(spec.experts[task], spec.qualities)]
+                   if spec.experts[task] else [fallback])
+        for arm in spec.arms.values():
+            for bundle in bundles if arm.base == "rlif" else [None]:
+                validate(compare.arm_config(spec, arm, task, bundle))

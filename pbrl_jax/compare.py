@@ -1,0 +1,359 @@
+"""RLIF vs RLHF side by side (``pbrl compare``): per task, experts of graded quality trained with
+the tool itself, then intervention feedback (RLIF with a value-based and a random teacher,
+HG-DAgger), preference feedback (PEBBLE with an oracle and a noisy teacher) and the GT-SAC
+reference, all joined into one ``Results`` table, with the question the comparison asks answered
+from the measured curves: *which feedback type reaches ``target_fraction`` × the expert's success
+with less effort, per expert quality?*
+
+    pbrl compare configs/rlif_vs_rlhf.py --out runs/rlif_vs_rlhf        # CPU-sized, arm_reach
+    pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/cmp --tasks arm_push   # one task of the GPU form
+    cmp = pbrl_jax.compare.compare(spec, out_dir="runs/cmp")             # Python: spec = get_config()
+
+**Spec** (a config file's ``get_config()``, overridable with ``--set``; ``default_spec``):
+``tasks``; ``seeds`` per arm; ``qualities`` — graded experts, each the earliest exported bundle
+whose measured success is at least that fraction of the final expert's (``expert.select_expert``);
+``experts.<task>`` — an expert run directory to reuse (its ``experts.json``), or ``""`` to train
+one with ``expert.train_expert(expert, checkpoints=expert_checkpoints)`` into
+``OUT/experts/<task>``; ``rlif`` / ``pebble`` — the base configs of the two program families (env
+set per task, ``intervention.expert`` per quality); ``arms`` — what runs on them (``DEFAULT_ARMS``:
+``base``, table labels ``learner`` / ``teacher``, ``feedback`` type, B-Pref ``preset`` for a
+PEBBLE teacher, config ``overrides``); ``target_fraction`` (0.8); ``metrics`` the answer is
+computed for (the first is the plot's); ``label_cost`` — how many intervention steps one label
+counts as when the two feedback types' efforts are compared (1: the units as counted, issue 17's
+"one effort unit").
+
+**Output** (``OUT``): every arm's own sweep directory ``OUT/runs/<task>/<arm>[-q<quality>]``
+(``Results.save`` + ``arm.json``; an arm whose directory already holds results of the same config
+and seeds is loaded, not re-run — so a cut run continues where it stopped), the joined table
+(``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md`` — grid columns ``task``,
+``expert_quality``, ``learner``, ``teacher`` — and ``curves.png``), ``comparison.csv`` and
+``comparison.md`` (final numbers per arm; effort to the target per arm and quality),
+``success_vs_effort.png`` and ``answer.json`` (per task and quality: the expert, the target, each
+arm's effort to it, the best arm of each feedback type and which type needs less effort; device,
+JAX version, command).
+
+**Reaching the target.** An arm *reaches* ``target = target_fraction × expert success`` at the
+first evaluation where its mean over seeds (runs that stayed finite) is ≥ ``target``; its effort
+there is the mean effort over seeds at that evaluation (labels for preference feedback, env steps
+under expert control for intervention feedback; ``seeds_reaching`` counts seeds whose own curve
+gets there). Arms that do not use the expert (PEBBLE, GT-SAC) are measured against every
+quality's target. The answer compares the feedback types' cheapest arms in ``label_cost`` units;
+GT-SAC (no feedback) is reported as the reference and takes no part. Host code only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import ml_collections
+
+from pbrl_jax import logging as plog
+from pbrl_jax.compare_report import (  # noqa: F401  (the analysis, re-exported)
+    EFFORT_UNITS,
+    FEEDBACK_ORDER,
+    FEEDBACK_TYPES,
+    GRID,
+    LABELS,
+    NO_EXPERT,
+    _verdict,
+    answer_question,
+    comparison_frame,
+    comparison_markdown,
+    finite_runs,
+    first_reach,
+    mean_curves,
+    plot_success_vs_effort,
+    seeds_reaching,
+    summary_line,
+    write_outputs,
+)
+from pbrl_jax.config import ConfigError, apply_overrides, teacher_config
+from pbrl_jax.results import Results
+
+BASES = ("rlif", "pebble")
+ARM_FILE = "arm.json"  # an arm directory's resolved config and seeds (reuse check)
+
+
+def _arm(base: str, learner: str, teacher: str, feedback: str, preset: str = "",
+         overrides: tuple[str, ...] = ()) -> ml_collections.ConfigDict:
+    return ml_collections.ConfigDict({"base": base, "learner": learner, "teacher": teacher,
+                                      "feedback": feedback, "preset": preset, "overrides": overrides})
+
+
+def default_arms() -> ml_collections.ConfigDict:
+    """The comparison's arms: RLIF with a value-based and a random teacher (``rlif``'s
+    ``intervention.threshold`` / a random probability of 0.2, the value trigger off), HG-DAgger on
+    the value-based teacher, PEBBLE with the oracle and the ``mistake`` (ε = 0.1 wrong labels)
+    teacher, GT-SAC (PEBBLE's config on the true reward)."""
+    arms = ml_collections.ConfigDict()
+    arms.rlif_value = _arm("rlif", "rlif", "value", "intervention")
+    arms.rlif_random = _arm("rlif", "rlif", "random", "intervention",
+                            overrides=("intervention.threshold=1e9", "intervention.random_prob=0.2"))
+    arms.hgdagger = _arm("rlif", "hgdagger", "value", "intervention", overrides=("learner=hgdagger",))
+    arms.pebble_oracle = _arm("pebble", "pebble", "oracle", "preference", preset="oracle")
+    arms.pebble_mistake = _arm("pebble", "pebble", "mistake", "preference", preset="mistake")
+    arms.gt_sac = _arm("pebble", "sac", "ground_truth", "none", overrides=("reward_source=ground_truth",))
+    return arms
+
+
+def default_spec(tasks: tuple[str, ...] = ("arm_reach",)) -> ml_collections.ConfigDict:
+    """The CPU defaults of a comparison (``configs/rlif_vs_rlhf.py`` sizes them)."""
+    from pbrl_jax.config import default_config
+    from pbrl_jax.expert import DEFAULT_EVAL_EPISODES, expert_config
+
+    s = ml_collections.ConfigDict()
+    s.tasks = tuple(tasks)
+    s.seeds = 2
+    s.qualities = (0.3, 1.0)
+    s.target_fraction = 0.8
+    s.metrics = ("success", "success_at_end")
+    s.label_cost = 1.0
+    s.experts = ml_collections.ConfigDict({t: "" for t in tasks})
+    s.expert = expert_config()
+    s.expert_checkpoints = 4
+    s.expert_eval_episodes = DEFAULT_EVAL_EPISODES
+    s.rlif = default_config("rlif")
+    s.pebble = default_config("sac")
+    s.arms = default_arms()
+    return s
+
+
+def check_spec(s: ml_collections.ConfigDict) -> None:
+    """Every problem of a comparison spec at once (``ConfigError``), before anything trains."""
+    p = []
+    if not s.tasks:
+        p.append("tasks is empty")
+    for t in s.tasks:
+        if t not in s.experts:
+            p.append(f"experts.{t} is missing (an expert run directory to reuse, or '' to train one)")
+        elif s.experts[t] and not os.path.isfile(os.path.join(s.experts[t], "experts.json")):
+            p.append(f"experts.{t} = {s.experts[t]!r} holds no experts.json (pbrl expert --checkpoints N "
+                     "writes one; '' trains an expert)")
+    if not (isinstance(s.seeds, int) and s.seeds >= 1):
+        p.append(f"seeds must be an integer ≥ 1, got {s.seeds!r}")
+    qs = tuple(s.qualities)
+    if not qs or any(not (0 < q <= 1) for q in qs) or len(set(qs)) != len(qs):
+        p.append(f"qualities must be distinct fractions in (0, 1], got {s.qualities!r}")
+    if not 0 < s.target_fraction <= 1:
+        p.append(f"target_fraction must be in (0, 1], got {s.target_fraction!r}")
+    if not s.label_cost > 0:
+        p.append(f"label_cost must be > 0, got {s.label_cost!r}")
+    if not s.metrics or any(m not in ("success", "success_at_end") for m in s.metrics):
+        p.append("metrics are success metrics the experts are measured on ('success', 'success_at_end'), "
+                 f"got {s.metrics!r}")
+    seen = {}
+    for name, a in s.arms.items():
+        if a.base not in BASES:
+            p.append(f"arms.{name}.base must be one of {BASES}, got {a.base!r}")
+        if a.feedback not in EFFORT_UNITS:
+            p.append(f"arms.{name}.feedback must be one of {tuple(EFFORT_UNITS)}, got {a.feedback!r}")
+        if (a.learner, a.teacher) in seen:
+            p.append(f"arms.{name} and arms.{seen[a.learner, a.teacher]} share learner/teacher labels "
+                     f"{(a.learner, a.teacher)} (the table's rows would merge)")
+        seen[a.learner, a.teacher] = name
+    if p:
+        raise ConfigError("invalid comparison spec:\n  - " + "\n  - ".join(p))
+
+
+def quality_label(q: float) -> str:
+    return f"{q:g}"
+
+
+def arm_config(spec: ml_collections.ConfigDict, arm: ml_collections.ConfigDict, task: str,
+               expert_path: str | None) -> ml_collections.ConfigDict:
+    """The run config of one arm on ``task`` (with the graded expert at ``expert_path``)."""
+    c = ml_collections.ConfigDict(spec[arm.base].to_dict())
+    c.env = task
+    if arm.preset:
+        c.teacher = teacher_config(arm.preset)
+    c = apply_overrides(c, list(arm.overrides))
+    if arm.base == "rlif":
+        c.intervention.expert = expert_path
+    c.out = ""
+    return c
+
+
+# --- experts -----------------------------------------------------------------------------------
+def graded_experts(run_dir: str, qualities) -> list[dict]:
+    """The bundle of ``run_dir`` for each quality (``expert.select_expert``'s rule), with what
+    ``experts.json`` measured for it: ``quality``, ``label``, ``path`` (absolute), ``chunk``,
+    ``env_steps``, ``success``, ``success_at_end``, ``gt_return``, ``fraction_of_final``."""
+    from pbrl_jax.expert import FINAL_DIR, INDEX, INTERMEDIATE_DIR
+
+    with open(os.path.join(run_dir, INDEX)) as f:
+        entries = json.load(f)
+    top = entries[-1]["success"]
+    out = []
+    for q in qualities:
+        e = next((e for e in entries if e["success"] >= q * top), None)
+        if e is None:
+            raise ConfigError(f"no expert in {run_dir!r} reaches {q} × the final success ({top})")
+        # where the bundle lies follows from its entry (experts.json's paths may be relative)
+        path = (os.path.join(run_dir, FINAL_DIR) if e["final"]
+                else os.path.join(run_dir, INTERMEDIATE_DIR, f"chunk_{e['chunk']:04d}"))
+        out.append({"quality": float(q), "label": quality_label(q), "path": os.path.abspath(path),
+                    **{k: e[k] for k in ("chunk", "env_steps", "success", "success_at_end", "gt_return")},
+                    "fraction_of_final": e["success"] / top if top > 0 else math.nan})
+    return out
+
+
+def task_experts(spec, task: str, out_dir: str, progress: bool, compile_cache: bool) -> str:
+    """The expert run directory of ``task``: ``experts.<task>`` if given, else ``OUT/experts/<task>``
+    (trained there with ``expert.train_expert`` unless it already holds ``experts.json``)."""
+    from pbrl_jax import expert
+
+    if spec.experts[task]:
+        return spec.experts[task]
+    run_dir = os.path.join(out_dir, "experts", task)
+    if not os.path.isfile(os.path.join(run_dir, expert.INDEX)):
+        c = ml_collections.ConfigDict(spec.expert.to_dict())
+        c.env = task
+        expert.train_expert(c, out_dir=run_dir, checkpoints=spec.expert_checkpoints,
+                            eval_episodes=spec.expert_eval_episodes, progress=progress,
+                            compile_cache=compile_cache)
+    return run_dir
+
+
+# --- running the arms --------------------------------------------------------------------------
+def load_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str) -> Results | None:
+    """The results in ``out_dir`` if its ``arm.json`` records this config and these seeds, else None."""
+    path = os.path.join(out_dir, ARM_FILE)
+    if not (os.path.isfile(path) and os.path.isfile(os.path.join(out_dir, "info.json"))):
+        return None
+    with open(path) as f:
+        same = json.load(f) == _arm_record(config, seeds)
+    return Results.load(out_dir) if same else None
+
+
+def run_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str, progress: bool,
+            compile_cache: bool) -> Results:
+    """One arm: ``seeds`` runs of ``config`` as a sweep into ``out_dir``, or the results already
+    there (``load_arm``). Otherwise the arm trains from scratch: what a cut or differently
+    configured run left in ``out_dir/checkpoints`` is removed first."""
+    import shutil
+
+    from pbrl_jax.sweep import sweep
+
+    done = load_arm(config, seeds, out_dir)
+    if done is not None:
+        return done
+    shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
+    results = sweep(config, seeds=seeds, grid={}, out_dir=out_dir, progress=progress,
+                    compile_cache=compile_cache)
+    plog.write_json(os.path.join(out_dir, ARM_FILE), _arm_record(config, seeds))
+    return results
+
+
+def _arm_record(config: ml_collections.ConfigDict, seeds: int) -> dict:
+    return plog.to_jsonable({"config": config.to_dict(), "seeds": seeds})
+
+
+@dataclasses.dataclass
+class Comparison:
+    """What ``compare`` returns: the joined table, the graded experts per task, the answer."""
+
+    results: Results
+    experts: dict[str, list[dict]]
+    answer: dict[str, Any]
+    out_dir: str
+
+
+def compare(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | None = None,
+            progress: bool = True, compile_cache: bool = True, command: str | None = None) -> Comparison:
+    """Run (or reuse) every arm of ``spec`` on ``tasks`` (default ``spec.tasks``), join them and
+    write the comparison (see the module docstring). The joined table covers every task of
+    ``spec.tasks`` whose arms all have results in ``out_dir`` (so runs of one task at a time
+    join into the whole table at the last)."""
+    import jax
+
+    from pbrl_jax import compile_cache as _compile_cache
+    from pbrl_jax.sweep import _joined_info
+
+    check_spec(spec)
+    tasks = list(tasks or spec.tasks)
+    unknown = [t for t in tasks if t not in spec.tasks]
+    if unknown:
+        raise ConfigError(f"tasks {unknown} are not in the spec's tasks {list(spec.tasks)}")
+    _compile_cache.enable(compile_cache)
+    t_start = time.time()
+    experts, parts = {}, []
+    for task in spec.tasks:  # the requested tasks run; the others join if their results exist
+        run = task in tasks
+        try:
+            expert_dir = task_experts(spec, task, out_dir, progress, compile_cache) if run else (
+                spec.experts[task] or os.path.join(out_dir, "experts", task))
+            graded = graded_experts(expert_dir, spec.qualities)
+        except (FileNotFoundError, ConfigError):
+            if run:
+                raise
+            continue
+        task_parts = _task_parts(spec, task, graded, out_dir, run, progress, compile_cache)
+        if task_parts is not None:
+            experts[task] = graded
+            parts.extend(task_parts)
+    infos, seen = {}, set()
+    for labels, sub in parts:  # each run once (qualities that select one bundle share its runs)
+        if id(sub) not in seen:
+            seen.add(id(sub))
+            infos[f"{labels['task']}/{labels['arm']}/q{labels['expert_quality']}"] = sub.info
+    info = {**_joined_info(infos, key="arms"), "jax_version": jax.__version__,
+            "compare_wall_s": round(time.time() - t_start, 2), "command": command}
+    grid = {c: list(dict.fromkeys(labels[c] for labels, _ in parts)) for c in GRID}
+    results = _with_units(_join(parts, grid, spec, info))
+    answer = answer_question(results, experts, spec)
+    answer.update(device=info["device"], num_devices=info["num_devices"], jax_version=jax.__version__,
+                  command=command, wall_s=info["compare_wall_s"], train_wall_s=info["wall_s"])
+    if jax.process_index() == 0:
+        write_outputs(results, experts, answer, spec, out_dir)
+    return Comparison(results=results, experts=experts, answer=answer, out_dir=out_dir)
+
+
+def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
+    """The labelled ``Results`` of every arm of ``task`` (run, or loaded when ``run`` is False:
+    None if some arm has no results yet). Qualities outer, arms inner: arms of one program
+    family and one expert share its compiled programs; qualities that select the same bundle
+    share its runs."""
+    parts, done = [], {}
+    order = sorted(spec.arms, key=lambda n: (FEEDBACK_ORDER.index(spec.arms[n].feedback), n))
+    uses_expert = [n for n in order if spec.arms[n].base == "rlif"]
+    plain = [n for n in order if spec.arms[n].base != "rlif"]
+    jobs = [(n, g) for g in graded for n in uses_expert] + [(n, None) for n in plain]
+    for name, g in jobs:
+        arm = spec.arms[name]
+        config = arm_config(spec, arm, task, g["path"] if g else None)
+        sub_dir = os.path.join(out_dir, "runs", task, name + (f"-q{g['label']}" if g else ""))
+        key = (name, g["path"] if g else None)
+        if key not in done:
+            if run:
+                done[key] = run_arm(config, spec.seeds, sub_dir, progress, compile_cache)
+            else:
+                done[key] = load_arm(config, spec.seeds, sub_dir)
+                if done[key] is None:
+                    return None
+        labels = {"task": task, "expert_quality": g["label"] if g else NO_EXPERT, "learner": arm.learner,
+                  "teacher": arm.teacher, "arm": name, "feedback": arm.feedback,
+                  "effort_unit": EFFORT_UNITS[arm.feedback]}
+        parts.append((labels, done[key]))
+    return parts
+
+
+def _join(parts, grid, spec, info) -> Results:
+    from pbrl_jax.sweep import join_results
+
+    return join_results(parts, grid, plog.to_jsonable(spec.to_dict()), info)
+
+
+def _with_units(results: Results) -> Results:
+    results.info["effort_unit"] = "per run: labels (preference) / intervention_steps (intervention)"
+    return results
+
+
+def command_line() -> str:
+    return " ".join(["pbrl", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith(("pbrl", "cli.py")) \
+        else " ".join(sys.argv)

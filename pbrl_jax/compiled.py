@@ -16,7 +16,9 @@ at a barrier after compiling (``sync_processes``), before their first collective
 **Cache.** Compiled programs are kept (in this process, the last ``CACHE_SIZE``) per static
 config: the config minus its traced fields, seed, seed count and host fields, plus the env,
 padded run count and devices. A later sweep or ``train`` of the same static config — other grid
-values, other teachers — runs without compiling; ``clear_cache()`` forgets.
+values, other teachers — runs without compiling; ``clear_cache()`` forgets. Across processes,
+``compile_cache`` keeps them on disk (serialized executables, keyed by the static config, the
+inputs, the devices and the source): a later process loads them without tracing anything.
 
 **Memory guard.** Before compiling, the vmapped train state (``jax.eval_shape``, no FLOPs) must
 fit one device's ``memory_stats()["bytes_limit"]``; after compiling (ahead of time, so nothing is
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
 import dataclasses
 import itertools
 import json
@@ -42,7 +45,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from pbrl_jax import learners
+from pbrl_jax import compile_cache, learners
 from pbrl_jax.config import HOST_FIELDS, ConfigError, _get, flat_keys, is_host_key, traced_fields
 from pbrl_jax.nan_guard import guarded_chunk
 
@@ -116,7 +119,8 @@ class Compiled:
     evaluate: Any  # (state [R], key [R], use_random scalar bool) -> eval metrics [R] of the policy
     #               (False) or of the uniform-random baseline (True): ``Program.evaluate_either``
     chunk: Any  # (state [R] (donated), hp [R], active [R], it0 scalar int32)
-    #            -> (state [R], metrics [R], finite flags [R]); see ``guarded_chunk``
+    #            -> (state [R], metrics [R] but eval_*, finite flags [R], evaluation key [R]);
+    #            see ``guarded_chunk`` (the host loop then runs ``evaluate`` with that key)
     state_bytes: int  # per device, of the train state (eval_shape)
     program_bytes: dict[str, int]  # per device, XLA's memory_analysis of each program
 
@@ -151,13 +155,23 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         _CACHE.move_to_end(key)
         return _CACHE[key][0]
     program = learners.build(config, env)  # validated by the entry point
-    lowered = lowered_programs(program, hp, keys, num_padded)
-    _, state_bytes = lowered.pop("state")
-    lowered = {k: low() for k, low in lowered.items()}
-    # XLA compiles release the GIL: compile the programs side by side (biggest first).
-    with concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-        futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
-        compiled = {k: f.result() for k, f in futures.items()}
+    # Whole compiled programs from disk (compile_cache: no trace, lowering or compile), else built.
+    disk_key = compile_cache.program_key(key[0], env, (hp, keys), num_padded)
+    loaded = compile_cache.load_programs(disk_key)
+    if loaded is not None:
+        compiled, extra = loaded
+        state_bytes = extra["state_bytes"]
+    else:
+        lowered = lowered_programs(program, hp, keys, num_padded)
+        _, state_bytes = lowered.pop("state")
+        lowered = {k: low() for k, low in lowered.items()}
+        # XLA compiles release the GIL: compile the programs side by side (biggest first). Ones
+        # that will be stored whole are compiled afresh (compile_cache.fresh_compiles says why).
+        fresh = compile_cache.fresh_compiles() if disk_key is not None else contextlib.nullcontext()
+        with fresh, concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
+            futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
+            compiled = {k: f.result() for k, f in futures.items()}
+        compile_cache.store_programs(disk_key, compiled, {"state_bytes": int(state_bytes)})
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
     out = Compiled(program=program, state_bytes=int(state_bytes), program_bytes=estimates, **compiled)
     _CACHE[key] = (out, env)  # the env reference keeps id(env) from being reused

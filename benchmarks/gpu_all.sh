@@ -14,7 +14,8 @@
 # as soon as it exists; checkpoints go to a scratch directory outside OUT. Every JSON names the
 # device, the JAX version and the command.
 #
-# default: 1. PrefPPO vs raw MJX vs GT-PPO steps/s on arm_reach at 4096 and 16384 envs;
+# default: 1. PrefPPO vs raw MJX vs GT-PPO steps/s on arm_reach at 4096 and 16384 envs, and what a
+#             feedback session costs alone and in the chunk (benchmarks/session_cost.py);
 #          2. raw env steps/s of arm_reach and of Brax's own `reacher` (MJX) at 4096 envs;
 #          3. GT-PPO calibration of arm_push and arm_pick_place, short budget (2 seeds × 2048 envs,
 #             4M env steps per seed).
@@ -122,6 +123,9 @@ case "$part" in
   default)
     step steps_per_sec 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
       --num-envs 4096 16384 --out "$out/steps_per_sec_gpu.json"
+    # where PrefPPO's time goes beyond GT-PPO's: a session alone and inside the compiled chunk
+    step session_cost 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
+      --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
     step env_steps_ref 80 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
       --tasks arm_reach brax:reacher --out "$out/env_steps_per_sec_ref_gpu.json"
     for task in arm_push arm_pick_place; do

@@ -4,11 +4,14 @@
     python benchmarks/session_cost.py --num-seeds 2 --repeats 5
     python benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py --num-seeds 1
 
-At the default config's shapes, ``--num-seeds`` seeds vmapped, everything timed in one process
+At the config's shapes (``--config``, else the default config), ``--num-seeds`` seeds vmapped, everything timed in one process
 (best of ``--repeats``, calls interleaved so machine noise hits every timing alike):
 
 - ``matmul``: a square f32 matmul (``--matmul-n``), the reference FLOP rate of this machine;
 - ``session_alone``: ``program.feedback(ts, hp, key, session)`` jitted and vmapped over seeds;
+- ``chunk_with_session`` / ``chunk_without``: the compiled chunk holding the fewest sessions (at least
+  one; ``sessions_in_chunk``) and one holding none; their difference per session is
+  ``session_in_chunk_s``;
 - ``iters_with_session`` / ``iters_without``: ``--iters`` PPO iterations (``program.iteration``
   under ``lax.scan``, the chunk's loop) from an ``it0`` where one session is due vs none is; the
   difference is the session's cost inside the chunk, and ``in_chunk_over_alone`` its ratio to
@@ -106,7 +109,10 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
     sessions = [fb.first_session + k * fb.session_every for k in range(program.num_sessions)]
     # Chunks of eval_every iterations holding exactly one session, and none.
     in_chunk = lambda i: sum(i * config.eval_every <= s < (i + 1) * config.eval_every for s in sessions)
-    chunk_with = next(i for i in range(1, program.num_chunks) if in_chunk(i) == 1)
+    # the chunk (after the first) with the fewest sessions, at least one; its cost over a chunk
+    # without any, per session, is a session's cost in the chunk
+    chunk_with = min((i for i in range(1, program.num_chunks) if in_chunk(i) > 0), key=in_chunk)
+    sessions_in_chunk = in_chunk(chunk_with)
     chunk_without = next(i for i in range(program.num_chunks) if in_chunk(i) == 0)
     it_with = np.int32(chunk_with * config.eval_every)
     it_without = np.int32(chunk_without * config.eval_every)
@@ -148,7 +154,7 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
     fit_flops = num_seeds * rm.updates_per_session * fwd_bwd
     matmul_rate = 2 * n**3 / best["matmul"]
     in_iters = best["iters_with_session"] - best["iters_without"]
-    in_chunk = best["chunk_with_session"] - best["chunk_without"]
+    in_chunk = (best["chunk_with_session"] - best["chunk_without"]) / sessions_in_chunk
     # cost_analysis counts a while loop's body once: the fit's is one Adam step.
     xla_step = xla_flops(fit, state.reward, state.prefs, fb_keys, lr)
     return {
@@ -160,7 +166,9 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
         **{f"{k}_cpu_s": v for k, v in cpu.items()},
         "session_in_iters_s": in_iters, "in_iters_over_alone": in_iters / best["session_alone"],
         "session_in_chunk_s": in_chunk, "in_chunk_over_alone": in_chunk / best["session_alone"],
-        "in_chunk_over_alone_cpu": (cpu["chunk_with_session"] - cpu["chunk_without"]) / cpu["session_alone"],
+        "sessions_in_chunk": sessions_in_chunk,
+        "in_chunk_over_alone_cpu": (cpu["chunk_with_session"] - cpu["chunk_without"]) / sessions_in_chunk
+        / cpu["session_alone"],
         "in_iters_over_alone_cpu": (cpu["iters_with_session"] - cpu["iters_without"]) / cpu["session_alone"],
         "matmul_n": n, "matmul_flops_per_s": matmul_rate,
         "fit_flops_analytic": fit_flops,

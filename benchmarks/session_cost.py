@@ -4,8 +4,9 @@
     python benchmarks/session_cost.py --num-seeds 2 --repeats 5
     python benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py --num-seeds 1
 
-At the config's shapes (``--config``, else the default config), ``--num-seeds`` seeds vmapped, everything timed in one process
-(best of ``--repeats``, calls interleaved so machine noise hits every timing alike):
+At the config's shapes (``--config``, else the default config), ``--num-seeds`` seeds vmapped,
+everything timed in one process (best of ``--repeats``, calls interleaved so machine noise hits
+every timing alike):
 
 - ``matmul``: a square f32 matmul (``--matmul-n``), the reference FLOP rate of this machine;
 - ``session_alone``: ``program.feedback(ts, hp, key, session)`` jitted and vmapped over seeds;
@@ -198,8 +199,8 @@ def main(argv=None) -> int:
     records = []
     for seeds in args.num_seeds:
         r = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
-             "num_envs": config.num_envs, "config": args.config, "label": args.label, **bench(config, seeds, args.iters,
-                                                                      args.repeats, args.matmul_n),
+             "num_envs": config.num_envs, "config": args.config, "label": args.label,
+             **bench(config, seeds, args.iters, args.repeats, args.matmul_n),
              "command": command, "xla_flags": os.environ.get("XLA_FLAGS", "")}
         records.append(r)
         print(f"seeds {seeds}: session alone {r['session_alone_s']:.3f} s, in the chunk "

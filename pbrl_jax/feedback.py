@@ -125,12 +125,10 @@ class Feedback:
     largest of the hooks'; 0 without a cropping hook, when nothing changes): the teacher and the
     query scores see the H core steps, a crop may reach into the context.
 
-    ``warm_started``: the reward model arrives at the first session already trained (RIME's warm
-    start, ``pbrl_jax.methods.rime``): the first session's input statistics then preserve its
-    function (``set_normalizer(preserve=True)``) instead of starting it afresh."""
+    ``warm_started``: the model arrives trained (RIME's warm start, ``pbrl_jax.methods.rime``), so
+    the first session's input statistics preserve its function instead of starting it afresh."""
 
-    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None,
-                 warm_started: bool = False):
+    def __init__(self, rm: RewardModel, feedback_config, reward_config, config=None, warm_started=False):
         self.rm, self.fb = rm, feedback_config
         self.warm_started = bool(warm_started)
         if config is None:
@@ -148,8 +146,7 @@ class Feedback:
         self.num_candidates = feedback_config.candidates_factor * feedback_config.queries_per_session
 
     def create_prefs(self, dim: int) -> PreferenceBuffer:
-        fb = self.fb
-        return PreferenceBuffer.create(fb.budget + fb.queries_per_session, self.stored_length, dim)
+        return PreferenceBuffer.create(self.fb.budget + self.fb.queries_per_session, self.stored_length, dim)
 
     def init_hook_states(self) -> tuple:
         """Every fit hook's initial persistent state (``FeedbackState.hooks``)."""
@@ -203,16 +200,14 @@ class Feedback:
         return st._replace(prefs=prefs, labels_used=st.labels_used + num_asked)
 
     def fit(self, st: FeedbackState, segs: Segments, hp, key: jax.Array, session: jax.Array):
-        """Update the input statistics from ``segs`` by ``self.renormalize`` (``RENORMALIZE``;
-        the first session preserves the function when ``warm_started``), then train the
-        ensemble on every label so far."""
+        """Update the input statistics from ``segs`` by ``self.renormalize`` (``RENORMALIZE``; see
+        ``warm_started``), then train the ensemble on every label so far."""
+        first = session == 0
         if self.renormalize == "freeze":
             fresh = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=self.warm_started)
-            reward = jax.tree.map(lambda a, b: jnp.where(session == 0, a, b), fresh, st.reward)
+            reward = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, st.reward)
         else:
-            preserve = (session > 0) & (self.renormalize == "preserve")
-            if self.warm_started:  # keep the warm-started function through the first statistics
-                preserve = preserve | (session == 0)
+            preserve = (~first & (self.renormalize == "preserve")) | (first & self.warm_started)
             reward = self.rm.set_normalizer(st.reward, segs.x, segs.valid, preserve=preserve)
         if len(st.hooks) != len(self.hooks):
             raise ValueError(f"FeedbackState.hooks: {len(st.hooks)} states for {len(self.hooks)} fit hooks "
@@ -284,11 +279,8 @@ class Feedback:
     def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp, segs, hook_states):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
-        if self.hooks:
-            key, key_prep = jax.random.split(key)
-            labels, weights, hook_states = self._prepare(state, prefs, key_prep, hp, segs, hook_states)
-        else:
-            labels, weights = prefs.label, prefs.mask.astype(jnp.float32)
+        key, key_prep = jax.random.split(key) if self.hooks else (key, None)  # no split without hooks
+        labels, weights, hook_states = self._prepare(state, prefs, key_prep, hp, segs, hook_states)
 
         def step(st, k):
             # The hooks get a key of their own (split only when there are hooks, so the plain
@@ -358,8 +350,7 @@ class Feedback:
         return jnp.sum(correct & hard) / jnp.maximum(hard.sum(), 1)
 
     def skipped_metrics(self) -> dict[str, jax.Array]:
-        """Metrics of an iteration without a session (NaN: excluded from chunk means), the same
-        names as a session's (``metric_names``)."""
+        """NaN metrics of an iteration without a session (left out of chunk means), named as a session's."""
         return {k: jnp.float32(jnp.nan) for k in self.metric_names}
 
     @property

@@ -15,9 +15,15 @@ Reward (per step, in [0, 10]) = reach + grasp + lift + place:
     reward_reach = reach_weight * tolerance(|ee - cube|, (0, reach_bound), reach_margin)
     reward_grasp = grasp_weight * grasped
     reward_lift  = lift_weight  * grasped * clip(height / lift_height, 0, 1)
-    reward_place = place_weight * grasped * tolerance(|cube - goal|, (0, place_bound), place_margin)
+    lifted       = clip(height / lift_height, 0, 1)
+    reward_place = place_weight * grasped * lifted
+                   * tolerance(|cube - goal|, (0, place_bound), place_margin)
 Lift and place pay only while the cube is held, so knocking or throwing it
-towards the goal earns nothing.  Success: |cube - goal| < 0.05 m (3-D; the
+towards the goal earns nothing; place pays only once the cube is off the
+table (as Meta-World v2 gates its in-place term on the object being lifted):
+without that gate GT-PPO settles on sliding the held cube along the table
+towards the goal's x-y (CPU calibration, benchmarks/results/cpu_calibration/:
+grasped 1.0, height 0.000, success 0.00 after 2M steps).  Success: |cube - goal| < 0.05 m (3-D; the
 goal is in the air, so this needs the cube lifted).
 """
 
@@ -48,7 +54,8 @@ class ArmPickPlace(ArmPush):
             # reward_lift = lift_weight * grasped * clip(cube height above rest / lift_height).
             lift_weight=2.0,
             lift_height=0.04,
-            # reward_place = place_weight * grasped * tolerance(|cube - goal|): bound, margin (m).
+            # reward_place = place_weight * grasped * lifted * tolerance(|cube - goal|): bound,
+            # margin (m); lifted = clip(height / lift_height), the lift term's ramp.
             place_weight=6.0,
             place_bound=0.01,
             place_margin=0.3,
@@ -66,11 +73,12 @@ class ArmPickPlace(ArmPush):
         obj_to_goal = jnp.linalg.norm(cube - goal)
         height = cube[2] - self._rest_z
         grasped = self.grasped(data, ee_to_obj, 2 * self._cube_half)
+        lifted = ramp(height, cfg["lift_height"])
         terms = {
             "reach": reach_term(ee_to_obj, cfg),
             "grasp": cfg["grasp_weight"] * grasped,
-            "lift": cfg["lift_weight"] * grasped * ramp(height, cfg["lift_height"]),
-            "place": cfg["place_weight"] * grasped * closeness(obj_to_goal, cfg, "place"),
+            "lift": cfg["lift_weight"] * grasped * lifted,
+            "place": cfg["place_weight"] * grasped * lifted * closeness(obj_to_goal, cfg, "place"),
         }
         diagnostics = {
             "ee_to_object": ee_to_obj,

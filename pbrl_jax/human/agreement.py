@@ -70,7 +70,7 @@ def _judge(params, gt, margin, keys):
     traced: one compile for every teacher."""
     def one(g, m, k):
         probs, lab = teachers.label_distribution(params, g[None, 0], g[None, 1], m)
-        y, lab_draw = teachers.label(k, params, g[None, 0], g[None, 1], m)
+        y, _ = teachers.label(k, params, g[None, 0], g[None, 1], m)  # labelled: the same as lab
         return probs[0], lab[0], y[0]
 
     return jax.vmap(one)(gt, margin, keys)

@@ -2,10 +2,10 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 5 (each ≤ 10 min)
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 8 (each ≤ 10 min)
 #   bash benchmarks/gpu_all.sh OUT --full 2
-#   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 5 (the methods table)
-#   bash benchmarks/gpu_all.sh OUT --full 6        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
+#   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table)
+#   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
 #
@@ -19,22 +19,24 @@
 #          2. raw env steps/s of arm_reach and of Brax's own `reacher` (MJX) at 4096 envs;
 #          3. GT-PPO calibration of arm_push and arm_pick_place, short budget (2 seeds × 2048 envs,
 #             4M env steps per seed).
-# --full 1: raw env steps/s of every arm task; GT-PPO calibration at 20M env steps per seed
-#           (configs/arm_tasks_gt_ppo_gpu.py) of push, pick-place, button.
-# --full 2: the same calibration of drawer and door; PrefPPO on arm_push and arm_button_press
-#           (configs/arm_tasks_prefppo_gpu.py).
-# --full 3: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
+# --full 1: GT-PPO calibration at 20M env steps per seed (configs/arm_tasks_gt_ppo_gpu.py: 4 seeds
+#           × 2048 envs; ~60 s compile + ~0.4-0.6M env steps/s on an H100, so ~4 min a task) of
+#           arm_pick_place, the task not yet shown learnable; what a feedback session costs alone
+#           and in the chunk (benchmarks/session_cost.py); raw env steps/s of every arm task.
+# --full 2: the same calibration of push and button; --full 3: of drawer and door.
+# --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
+# --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
 #           B-Pref six-teacher × 8-seed table.
-# --full 4, --full 5: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (4) and
-#           QPA, RIME (5) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
-# --full 6: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
+# --full 6, --full 7: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (6) and
+#           QPA, RIME (7) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
+# --full 8: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
 #           then arm_button_press — a GT-SAC expert per task graded at 0.5 and 1.0 of its success,
 #           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
 #           table, success-vs-effort plot and answer.json in OUT/rlif_vs_rlhf after each step. Its
 #           work directory ($PBRL_COMPARE_WORK, default /tmp/pbrl_gpu_all_compare) outlives the run:
-#           rerunning --full 6 after a cut reuses the experts and every finished arm.
+#           rerunning --full 8 after a cut reuses the experts and every finished arm.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1|2|3|4|5|6 | --toy] [--tar FILE]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..8 | --toy] [--tar FILE]}
 shift
 part=default
 tar_to=""
@@ -56,7 +58,18 @@ pack() {
   tar -czf "$tar_to.tmp" -C "$(dirname "$out")" "$(basename "$out")" && mv "$tar_to.tmp" "$tar_to"
 }
 
-# step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, pack the results.
+# collect: the small result files (json, csv, md, png; checkpoints excluded) of every run directory
+# in scratch, copied to the same place under OUT. A run's metrics.csv is rewritten after every
+# chunk, so a step cut by its timeout still leaves its curve so far.
+collect() {
+  (cd "$scratch" && find . -name checkpoints -prune -o -type f -size -5M \( -name '*.json' -o \
+    -name '*.csv' -o -name '*.md' -o -name '*.png' \) -print) | while read -r f; do
+    mkdir -p "$out/$(dirname "$f")" && cp "$scratch/$f" "$out/$f"
+  done
+}
+
+# step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, collect and pack the
+# results.
 step() {
   local name=$1 limit=$2
   shift 2
@@ -68,6 +81,7 @@ step() {
   printf '{"step": "%s", "rc": %d, "wall_s": %s, "limit_s": %d, "command": "%s"}\n' \
     "$name" "$rc" "$(awk "BEGIN {printf \"%.1f\", $(date +%s.%N) - $t0}")" "$limit" "${*//\"/\'}" \
     >> "$out/steps.jsonl"
+  collect
   pack
 }
 
@@ -106,10 +120,11 @@ $py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax._
 case "$part" in
   toy)
     # The machinery at CPU toy sizes (tests/test_benchmarks.py): a benchmark JSON, a training run
-    # copied out of scratch, a step over its limit recorded as rc 124 while the next one still runs.
+    # copied out of scratch, a step over its limit recorded as rc 124 while the next one still runs,
     step env_steps 300 $py benchmarks/env_steps_per_sec.py --num-envs 8 --steps 5 --repeats 1 \
       --tasks point_mass --out "$out/env_steps_per_sec.json"
-    step over_limit 1 sleep 5
+    # … and what it wrote before the cut (a run's metrics.csv so far) still reaches OUT
+    step over_limit 1 bash -c 'mkdir -p "$scratch/over_limit" && echo partial > "$scratch/over_limit/metrics.csv" && sleep 5'
     # tests/test_cli.py's TINY config: in the suite its programs are already in the compile cache
     step train_tiny 300 bash -c "train_copy tiny --set env=point_mass num_seeds=2 num_envs=8 episode_length=20 \
       rollout_length=20 total_env_steps=1280 eval_every=4 num_eval_envs=4 'ppo.hidden=(16,16)' \
@@ -134,24 +149,27 @@ case "$part" in
     done
     ;;
   full1)
+    step calib_arm_pick_place 330 bash -c "train_copy calibration/arm_pick_place \
+      --config configs/arm_tasks_gt_ppo_gpu.py --set env=arm_pick_place"
+    step session_cost 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
+      --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
     step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
       --tasks arm_reach $tasks brax:reacher --out "$out/env_steps_per_sec_gpu.json"
-    for task in arm_push arm_pick_place arm_button_press; do
-      step "calib_$task" 150 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
+    ;;
+  full2 | full3)
+    pair=$([ "$part" = full2 ] && echo "arm_push arm_button_press" || echo "arm_drawer_open arm_door_open")
+    for task in $pair; do
+      step "calib_$task" 270 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
         --set env=$task"
     done
     ;;
-  full2)
-    for task in arm_drawer_open arm_door_open; do
-      step "calib_$task" 150 bash -c "train_copy calibration/$task --config configs/arm_tasks_gt_ppo_gpu.py \
-        --set env=$task"
-    done
+  full4)
     for task in arm_push arm_button_press; do
-      step "prefppo_$task" 140 bash -c "train_copy pbrl/prefppo_$task --config configs/arm_tasks_prefppo_gpu.py \
+      step "prefppo_$task" 280 bash -c "train_copy pbrl/prefppo_$task --config configs/arm_tasks_prefppo_gpu.py \
         --set env=$task"
     done
     ;;
-  full3)
+  full5)
     step pebble_16 200 bash -c "train_copy pebble_gpu --config configs/arm_reach_pebble_gpu.py"
     step gt_sac_16 120 bash -c "train_copy gt_sac_gpu --config configs/arm_reach_pebble_gpu.py \
       --set reward_source=ground_truth"
@@ -159,14 +177,14 @@ case "$part" in
       --num-seeds 1 4 16 --iters 40 --repeats 1 --out "$out/pebble_steps_per_sec_gpu.json"
     step bpref_table 150 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
     ;;
-  full4 | full5)
-    methods=$([ "$part" = full4 ] && echo "pebble surf rune" || echo "qpa rime")
+  full6 | full7)
+    methods=$([ "$part" = full6 ] && echo "pebble surf rune" || echo "qpa rime")
     for m in $methods; do
       step "methods_$m" 180 bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
         --grid method=$m teacher=oracle,mistake --seeds 4"
     done
     ;;
-  full6)
+  full8)
     for task in arm_push arm_button_press; do
       step "rlif_vs_rlhf_$task" 290 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task"
     done

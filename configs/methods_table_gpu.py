@@ -4,7 +4,7 @@
     pbrl sweep --config configs/methods_table_gpu.py \\
         --grid method=pebble,surf,rune,qpa,rime teacher=oracle,mistake --seeds 4 --out runs/methods_table
 
-(``benchmarks/gpu_all.sh OUT --full 4`` and ``--full 5`` run it, a method per step.) Sizes as
+(``benchmarks/gpu_all.sh OUT --full 6`` and ``--full 7`` run it, a method per step.) Sizes as
 ``configs/arm_reach_pebble_gpu.py`` (32 envs per run, SAC 256 × 256, batch 512, reference-sized
 ensemble), 512k env steps and 1,000 labels per seed in sessions of 50 (PEBBLE's Meta-World runs
 take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` for those). Each

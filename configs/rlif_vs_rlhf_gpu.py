@@ -9,7 +9,7 @@ arm, 256k env steps per run, SAC 256 × 256 with batch 512 and 4 updates per env
 
     pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/rlif_vs_rlhf_gpu
     pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/rlif_vs_rlhf_gpu --tasks arm_push   # a task at a time
-    bash benchmarks/gpu_all.sh OUT --full 6        # the same, a task per step, cut-proof
+    bash benchmarks/gpu_all.sh OUT --full 8        # the same, a task per step, cut-proof
 
 Not yet run on a GPU: the sizes are estimates (no GPU figure of SAC on these tasks exists yet)."""
 

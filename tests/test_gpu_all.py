@@ -1,7 +1,8 @@
 """benchmarks/gpu_all.sh, the one command for every GPU figure, at CPU toy sizes: each step's
-result is written and packed as soon as it exists, a step over its limit is recorded (rc 124)
-and the next step still runs, and every benchmark JSON names its device, JAX version and command.
-Named to run after tests/test_cli.py, whose tiny programs it finds in the suite's compile cache."""
+result is written and packed as soon as it exists, a step over its limit is recorded (rc 124) with
+what it wrote before the cut kept, the next step still runs, and every benchmark JSON names its
+device, JAX version and command. Named to run after tests/test_cli.py, whose tiny programs it finds
+in the suite's compile cache."""
 
 import json
 import os
@@ -22,6 +23,7 @@ def test_gpu_all_toy_run(tmp_path):
     steps = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
     assert [(s["step"], s["rc"]) for s in steps] == [("env_steps", 0), ("over_limit", 124), ("train_tiny", 0),
                                                      ("compare_spec", 0)]
+    assert (out / "over_limit" / "metrics.csv").read_text() == "partial\n"  # a cut step's results so far
     assert "rlif_value" in (out / "log.txt").read_text()  # pbrl compare's spec, printed by its step
     records = json.loads((out / "env_steps_per_sec.json").read_text())
     assert records and all({"device", "jax_version", "command"} <= set(r) for r in records)

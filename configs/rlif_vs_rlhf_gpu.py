@@ -30,6 +30,7 @@ def _sizes(c, steps):
     c.sac.batch_size = 512
     c.sac.utd = 4.0
     c.sac.buffer_capacity = steps  # the whole run: nothing is evicted
+    c.checkpoint_every = 4  # a run cut by a GPU call's time limit resumes from its last 4th chunk
 
 
 def get_config():

@@ -24,7 +24,8 @@ counts as when the two feedback types' efforts are compared (1: the units as cou
 
 **Output** (``OUT``): every arm's own sweep directory ``OUT/runs/<task>/<arm>[-q<quality>]``
 (``Results.save`` + ``arm.json``; an arm whose directory already holds results of the same config
-and seeds is loaded, not re-run — so a cut run continues where it stopped), the joined table
+and seeds is loaded, not re-run, and one cut after a checkpoint of them resumes from it — so a cut
+run continues where it stopped), the joined table
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md`` — grid columns ``task``,
 ``expert_quality``, ``learner``, ``teacher`` — and ``curves.png``), ``comparison.csv`` and
 ``comparison.md`` (final numbers per arm; effort to the target per arm and quality),
@@ -78,6 +79,7 @@ from pbrl_jax.results import Results
 
 BASES = ("rlif", "pebble")
 ARM_FILE = "arm.json"  # an arm directory's resolved config and seeds (reuse check)
+ARM_STARTED_FILE = "arm.started.json"  # the same, written when the arm starts (resume check)
 
 
 def _arm(base: str, learner: str, teacher: str, feedback: str, preset: str = "",
@@ -234,19 +236,31 @@ def load_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str) -> Res
 def run_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str, progress: bool,
             compile_cache: bool) -> Results:
     """One arm: ``seeds`` runs of ``config`` as a sweep into ``out_dir``, or the results already
-    there (``load_arm``). Otherwise the arm trains from scratch: what a cut or differently
-    configured run left in ``out_dir/checkpoints`` is removed first."""
+    there (``load_arm``). An arm that was cut after a checkpoint (``config.checkpoint_every``) of
+    this same config and seeds (``arm.started.json``, written before it trains) resumes from its
+    latest complete checkpoint, exactly as ``pbrl sweep --resume`` would; otherwise it trains from
+    scratch, and what a differently configured run left in ``out_dir/checkpoints`` is removed
+    first."""
     import shutil
 
+    from pbrl_jax import checkpoint
     from pbrl_jax.sweep import sweep
 
     done = load_arm(config, seeds, out_dir)
     if done is not None:
         return done
-    shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
-    results = sweep(config, seeds=seeds, grid={}, out_dir=out_dir, progress=progress,
+    record, started = _arm_record(config, seeds), os.path.join(out_dir, ARM_STARTED_FILE)
+    resume = None
+    if os.path.isfile(started) and checkpoint.latest_step(out_dir) is not None:
+        with open(started) as f:
+            resume = out_dir if json.load(f) == record else None
+    if resume is None:
+        shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
+        os.makedirs(out_dir, exist_ok=True)
+        plog.write_json(started, record)
+    results = sweep(config, seeds=seeds, grid={}, out_dir=out_dir, progress=progress, resume=resume,
                     compile_cache=compile_cache)
-    plog.write_json(os.path.join(out_dir, ARM_FILE), _arm_record(config, seeds))
+    plog.write_json(os.path.join(out_dir, ARM_FILE), record)
     return results
 
 

@@ -190,3 +190,39 @@ def test_cli_sweep_resume(reference, tmp_path, capsys):
                                   check_exact=True)
     assert main(["sweep", "--resume", str(out), "--grid", "teacher=oracle,skip"]) == 2
     assert "grid" in capsys.readouterr().err
+
+
+def test_a_cut_compare_arm_resumes_from_its_checkpoint(reference, tmp_path):
+    """``pbrl compare``'s arm (``compare.run_arm``, the same compiled program): cut after its
+    chunk-1 checkpoint (no ``arm.json``, the last checkpoint lost), it resumes from chunk 1 and ends
+    with the uninterrupted arm's metrics; with a different config's start record it trains from
+    scratch instead (its checkpoints removed), to the same numbers."""
+    from pbrl_jax import compare
+
+    out, config = tmp_path / "arm", checkpointed_config()
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        full = compare.run_arm(config, 2, str(out), progress=False, compile_cache=True)
+    assert traces.count == 0 and full.info["resumed_from_chunk"] is None
+    record = compare._arm_record(config, 2)
+    assert json.loads((out / compare.ARM_STARTED_FILE).read_text()) == record
+    drop = lambda df: df.drop(columns="wall_s")
+
+    def cut():
+        (out / compare.ARM_FILE).unlink()
+        shutil.rmtree(out / "checkpoints" / "2")
+        assert checkpoint.latest_step(str(out)) == 1
+
+    cut()
+    resumed = compare.run_arm(config, 2, str(out), progress=False, compile_cache=True)
+    assert resumed.info["resumed_from_chunk"] == 1
+    pd.testing.assert_frame_equal(drop(resumed.metrics), drop(full.metrics), check_dtype=False,
+                                  check_exact=True)
+    assert compare.load_arm(config, 2, str(out)) is not None  # finished: the next call loads it
+    cut()
+    (out / compare.ARM_STARTED_FILE).write_text(json.dumps({**record, "seeds": 3}))
+    fresh = compare.run_arm(config, 2, str(out), progress=False, compile_cache=True)
+    assert fresh.info["resumed_from_chunk"] is None
+    assert json.loads((out / compare.ARM_STARTED_FILE).read_text()) == record
+    pd.testing.assert_frame_equal(drop(fresh.metrics), drop(full.metrics), check_dtype=False,
+                                  check_exact=True)

@@ -19,7 +19,10 @@ def knn_distance(x: jax.Array, reference: jax.Array, k: int) -> jax.Array:
     ``reference [S, d]`` (k ≥ 1; a row equal to x counts as a neighbour at distance 0) → ``[B]``."""
     sq = (jnp.sum(x**2, -1)[:, None] + jnp.sum(reference**2, -1)[None, :]
           - 2.0 * x @ reference.T)  # [B, S]
-    kth = -jax.lax.top_k(-sq, k)[0][:, -1]
+    # The k-th is the smallest of the k largest -sq (the same value as top_k's last column): taking
+    # the min keeps XLA's CPU TopK kernel, while top_k(...)[:, -1] is lowered as a full sort of
+    # every row (~25× slower at 3200 × 1024).
+    kth = -jnp.min(jax.lax.top_k(-sq, k)[0], axis=-1)
     return jnp.sqrt(jnp.maximum(kth, 0.0))
 
 

@@ -142,9 +142,17 @@ class RewardModel:
         """Segment returns of every member on its own segments: ``x [E, ..., H, d]``
         (normalised features) → ``[E, ...]``; ``steps [E, ..., H]`` (optional) weighs each step
         (a temporal crop's mask)."""
+        # Each member's steps go through the MLP as one [rows, d] matrix: on the batched
+        # [..., B, 2, H, d] shape the weight gradients contract three row dims, which XLA
+        # canonicalises with a transposed copy of every layer's activation gradient per step
+        # (~20 % of a CPU fit); the flat rows give the same dots on the same data, bit for bit.
+        def returns(p, xe, se=None):
+            r = self.net.apply(p, xe.reshape(-1, xe.shape[-1]))[..., 0].reshape(xe.shape[:-1])
+            return (r if se is None else r * se).sum(-1)
+
         if steps is None:
-            return jax.vmap(lambda p, xe: self.net.apply(p, xe)[..., 0].sum(-1))(params, x)
-        return jax.vmap(lambda p, xe, se: (self.net.apply(p, xe)[..., 0] * se).sum(-1))(params, x, steps)
+            return jax.vmap(returns)(params, x)
+        return jax.vmap(returns)(params, x, steps)
 
     def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array,
              steps: jax.Array | None = None):

@@ -107,7 +107,9 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
     state = cp.init(key_init, hp)
     state, _, _, _ = jax.block_until_ready(cp.chunk(state, hp, active, np.int32(0)))
     it_first = config.eval_every  # the state's next iteration
-    sessions = [fb.first_session + k * fb.session_every for k in range(program.num_sessions)]
+    # The program's first session comes after the k-NN pre-training iterations (feedback.first_session
+    # counts from their end).
+    sessions = [program.first_session + k * fb.session_every for k in range(program.num_sessions)]
     # Chunks of eval_every iterations holding exactly one session, and none.
     in_chunk = lambda i: sum(i * config.eval_every <= s < (i + 1) * config.eval_every for s in sessions)
     # the chunk (after the first) with the fewest sessions, at least one; its cost over a chunk

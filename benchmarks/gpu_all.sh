@@ -86,15 +86,11 @@ step() {
 }
 
 # run_copy train|sweep RUN_DIR ARGS...: `pbrl train` / `pbrl sweep` into scratch (checkpoints stay
-# there), then copy the small result files (json, csv, md, png) into OUT/RUN_DIR.
+# there); `step`'s collect then copies its small result files into OUT/RUN_DIR, also after a cut.
 run_copy() {
   local command=$1 dir=$2
   shift 2
   $py -m pbrl_jax.cli "$command" --no-progress --out "$scratch/$dir" "$@"
-  local rc=$?
-  mkdir -p "$out/$dir"
-  cp "$scratch/$dir"/*.{json,csv,md,png} "$out/$dir/" 2>/dev/null
-  return $rc
 }
 train_copy() { run_copy train "$@"; }
 sweep_copy() { run_copy sweep "$@"; }

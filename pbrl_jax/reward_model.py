@@ -150,9 +150,7 @@ class RewardModel:
             r = self.net.apply(p, xe.reshape(-1, xe.shape[-1]))[..., 0].reshape(xe.shape[:-1])
             return (r if se is None else r * se).sum(-1)
 
-        if steps is None:
-            return jax.vmap(returns)(params, x)
-        return jax.vmap(returns)(params, x, steps)
+        return jax.vmap(returns)(params, x, steps)  # steps None: an empty pytree, not mapped
 
     def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array,
              steps: jax.Array | None = None):

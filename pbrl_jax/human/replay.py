@@ -66,6 +66,7 @@ class Recording:
         flat = self.x.reshape(-1, self.x.shape[-1])
         std = flat.std(0)
         self.scale = np.where(std < SCALE_FLOOR, 1.0, std)  # [d]
+        self.scaled = self.x / self.scale  # [N, 2, H, d], what every query is compared with
         self.by_keys: dict[tuple[str, str], int] = {}
         for i, r in enumerate(recs):
             self.by_keys.setdefault((r["key_left"], r["key_right"]), i)  # the earliest
@@ -79,7 +80,7 @@ class Recording:
         """D of ``pair`` ``[2, H, d]`` to every recorded pair, and whether the swapped order is the
         nearer (``[N]`` each; see the module docstring)."""
         z = pair[None] / self.scale  # [1, 2, H, d]
-        r = self.x / self.scale  # [N, 2, H, d]
+        r = self.scaled
         d = lambda a, b: np.sqrt(np.mean((a - b) ** 2, axis=(-2, -1)))  # noqa: E731
         same = np.maximum(d(z[:, 0], r[:, 0]), d(z[:, 1], r[:, 1]))
         swapped = np.maximum(d(z[:, 0], r[:, 1]), d(z[:, 1], r[:, 0]))

@@ -91,7 +91,7 @@ def main(argv=None) -> int:
         print(f"{name:32} trace+lower {lower_s:6.1f} s  compile {compile_s:6.1f} s  "
               f"{rec['hlo_instructions']:6d} HLO instructions, {rec['hlo_while_loops']} while loops",
               flush=True)
-    total = {**common, "program": "sum (chunk, init, evaluate), one at a time",
+    total = {**common, "program": "sum (evaluate, chunk, init), one at a time",
              **{k: sum(r[k] for r in records)
                 for k in ("lower_s", "compile_s", "lower_cpu_s", "compile_cpu_s")}}
     records.append(total)

@@ -164,12 +164,13 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
     else:
         lowered = lowered_programs(program, hp, keys, num_padded)
         _, state_bytes = lowered.pop("state")
-        lowered = {k: low() for k, low in lowered.items()}
-        # XLA compiles release the GIL: compile the programs side by side (biggest first). Ones
-        # that will be stored whole are compiled afresh (compile_cache.fresh_compiles says why).
+        # XLA compiles release the GIL, tracing and lowering (Python) do not: each program's
+        # compile starts as soon as it is lowered, so the next one's lowering overlaps it and
+        # the compiles run side by side. Programs that will be stored whole are compiled afresh
+        # (compile_cache.fresh_compiles says why).
         fresh = compile_cache.fresh_compiles() if disk_key is not None else contextlib.nullcontext()
         with fresh, concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-            futures = {k: pool.submit(low.compile) for k, low in lowered.items()}
+            futures = {k: pool.submit(low().compile) for k, low in lowered.items()}
             compiled = {k: f.result() for k, f in futures.items()}
         compile_cache.store_programs(disk_key, compiled, {"state_bytes": int(state_bytes)})
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}
@@ -182,7 +183,7 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
 
 def lowered_programs(program, hp: Any, keys: jax.Array, num_padded: int) -> dict[str, Any]:
     """The sharded programs of ``program`` at ``num_padded`` runs, each as a thunk that traces and
-    lowers it: ``{"chunk", "init", "evaluate"}`` (biggest first), plus ``"state"``: (the vmapped
+    lowers it: ``{"evaluate", "chunk", "init"}``, plus ``"state"``: (the vmapped
     train state's shapes, its bytes per device), checked against the device memory before
     anything is lowered (memory guard, part 1). ``benchmarks/compile_s.py`` times each."""
     devices = jax.devices()
@@ -219,10 +220,14 @@ def lowered_programs(program, hp: Any, keys: jax.Array, num_padded: int) -> dict
     it0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=NamedSharding(mesh, P()))
     use_random = jax.ShapeDtypeStruct((), jnp.bool_, sharding=NamedSharding(mesh, P()))
     active = jax.ShapeDtypeStruct((num_padded,), jnp.bool_, sharding=sharding)
+    # In the order ``compiled_programs`` lowers them, each compile starting as soon as its program
+    # is lowered: evaluate first (the longest trace for its compile: MJX's reset and step), then
+    # the chunk's trace overlaps evaluate's compile. Measured on 2 CPU cores, default config:
+    # 42.5 s for the three against 44.0 s with the chunk first.
     return {"state": (state_shape, state_bytes),
+            "evaluate": lambda: evaluate.lower(state_shape, keys, use_random),
             "chunk": lambda: chunk.lower(state_shape, hp, active, it0),
-            "init": lambda: init.lower(keys, hp),
-            "evaluate": lambda: evaluate.lower(state_shape, keys, use_random)}
+            "init": lambda: init.lower(keys, hp)}
 
 
 # --- memory guard -----------------------------------------------------------------------------

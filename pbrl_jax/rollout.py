@@ -57,13 +57,15 @@ def reset(env, key: jax.Array, num_envs: int, episode_length: int = 0, stagger: 
 
 
 def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
-           key: jax.Array, length: int, episode_length: int) -> tuple[EnvCarry, Transition]:
-    """Run ``length`` steps of ``policy(key, obs [N, o]) -> action [N, a]``.
+           key: jax.Array, length: int, episode_length: int, fresh=None) -> tuple[EnvCarry, Transition]:
+    """Run ``length`` steps of ``policy(key, obs [N, o]) -> action [N, a]``; ended episodes restart
+    from ``fresh`` (batched states; default: a batched reset drawn from ``key``).
 
     Returns the final carry and the stacked transitions ``[length, N, ...]``.
     """
     key_reset, key_steps = jax.random.split(key)
-    fresh = fresh_states(env, key_reset, carry.t.shape[0])
+    if fresh is None:
+        fresh = fresh_states(env, key_reset, carry.t.shape[0])
 
     def step(c: EnvCarry, key_t):
         return env_step(env, c, policy(key_t, c.state.obs), fresh, episode_length)
@@ -99,21 +101,29 @@ def _where_batch(cond: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
 def evaluate(env, policy, key: jax.Array, num_envs: int, episode_length: int) -> dict[str, jax.Array]:
     """One episode of ``num_envs`` envs from fresh resets (clocks at 0, never staggered).
 
-    Returns scalars: ``gt_return`` (mean ground-truth return), ``success`` (fraction of episodes
-    with success at *any* step — the Meta-World / PEBBLE / B-Pref metric; steps after an env's
-    own termination are not counted) and ``success_at_end`` (success at the last step).
+    Returns scalars: ``gt_return`` (mean ground-truth return of the first episode),
+    ``success`` (fraction of episodes with success at *any* step — the Meta-World / PEBBLE /
+    B-Pref metric) and ``success_at_end`` (success at the last step). Steps after an env's own
+    termination count in neither return nor success, so an ended env restarts from its own
+    initial state rather than a new reset: one reset per evaluation, not two (a whole MJX
+    forward pass fewer to trace and compile).
     """
     key_reset, key_run = jax.random.split(key)
     carry = reset(env, key_reset, num_envs)
-    _, tr = unroll(env, policy, carry, key_run, episode_length, episode_length)
+    _, tr = unroll(env, policy, carry, key_run, episode_length, episode_length, fresh=carry.state)
+    in_first = first_episode(tr.done)
     success_any, success_at_end = episode_success(tr.success, tr.done)
-    return {"gt_return": tr.gt_reward.sum(0).mean(), "success": success_any.mean(),
-            "success_at_end": success_at_end.mean()}
+    return {"gt_return": jnp.where(in_first, tr.gt_reward, 0.0).sum(0).mean(),
+            "success": success_any.mean(), "success_at_end": success_at_end.mean()}
+
+
+def first_episode(done: jax.Array) -> jax.Array:
+    """``[T, N]`` bool: the step belongs to the env's first episode (no episode end before it)."""
+    done = done.astype(jnp.int32)
+    return (jnp.cumsum(done, 0) - done) == 0
 
 
 def episode_success(success: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Per-env success of the first episode of ``[T, N]`` steps that all start at t = 0: (reached
     at any step up to and including the env's first episode end ``[N]``, at the last step ``[N]``)."""
-    done = done.astype(jnp.int32)
-    in_first = (jnp.cumsum(done, 0) - done) == 0  # no episode end before this step
-    return jnp.max(jnp.where(in_first, success, 0.0), axis=0), success[-1]
+    return jnp.max(jnp.where(first_episode(done), success, 0.0), axis=0), success[-1]

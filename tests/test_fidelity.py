@@ -17,14 +17,17 @@ from pbrl_jax.prefppo import cut_segments
 class Clock:
     """A brax-style env whose observation is its own clock: obs = [steps since reset]. Success
     after a step depends on the action (a < −0.5: only at k = 3; |a| ≤ 0.5: only at
-    k = ``last``; a > 0.5: never); 0.2 < a < 0.3 terminates at k = 2 (after success at k = 1)."""
+    k = ``last``; a > 0.5: never); 0.2 < a < 0.3 terminates at k = 2 (after success at k = 1).
+    Reward 1 per step; ``traced_resets`` counts how often ``reset`` is traced."""
 
     observation_size, action_size = 1, 1
 
     def __init__(self, last: int = 20):
         self.last = last
+        self.traced_resets = 0
 
     def reset(self, rng):
+        self.traced_resets += 1
         zero = jnp.zeros(())
         return State(pipeline_state=zero, obs=zero[None], reward=zero, done=zero,
                      metrics={"success": zero}, info={})
@@ -34,7 +37,7 @@ class Clock:
         a = action[0]
         mid, end, term = a < -0.5, jnp.abs(a) <= 0.5, (a > 0.2) & (a < 0.3)
         success = (mid & (k == 3)) | (end & ~term & (k == self.last)) | (term & (k == 1))
-        return state.replace(pipeline_state=k, obs=k[None], reward=jnp.zeros(()),
+        return state.replace(pipeline_state=k, obs=k[None], reward=jnp.ones(()),
                              done=(term & (k == 2)).astype(jnp.float32),
                              metrics={"success": success.astype(jnp.float32)})
 
@@ -62,6 +65,11 @@ def test_evaluate_reports_success_at_any_step_and_at_the_end():
     # any step: envs 0, 1 (k = 3), 2 (k = 8) and 5 (k = 1, before its termination at k = 2)
     np.testing.assert_allclose(float(out["success"]), 4 / 6, rtol=1e-6)
     np.testing.assert_allclose(float(out["success_at_end"]), 1 / 6, rtol=1e-6)
+    # the return counts the first episode only: 8 steps in envs 0-4, 2 in env 5 (it terminates
+    # at k = 2; the steps after count in neither return nor success)
+    np.testing.assert_allclose(float(out["gt_return"]), (5 * 8 + 2) / 6, rtol=1e-6)
+    # one reset per evaluation: ended envs restart from their own initial state, no second draw
+    assert env.traced_resets == 1
 
 
 # --- item 6: staggered episodes -----------------------------------------------------------------

@@ -2,6 +2,8 @@
 
 import functools
 import os
+import shutil
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -15,8 +17,19 @@ from pbrl_jax.methods import rime
 jax.config.update("jax_platforms", "cpu")
 
 
+def pytest_configure(config):
+    """One compilation-cache directory for the whole run, made before pytest-xdist starts its
+    workers so that they all inherit it (and every subprocess a test starts): a program one
+    worker has compiled, the other loads. Removed at the end of the run."""
+    if compile_cache.ENV_VAR in os.environ or hasattr(config, "workerinput"):
+        return  # set outside, or a worker (it inherits the controller's)
+    path = tempfile.mkdtemp(prefix="pbrl_jax_test_xla_cache_")
+    os.environ[compile_cache.ENV_VAR] = path
+    config.add_cleanup(lambda: shutil.rmtree(path, ignore_errors=True))
+
+
 @pytest.fixture(scope="session", autouse=True)
-def suite_compile_cache(tmp_path_factory):
+def suite_compile_cache():
     """One persistent compilation cache for the whole session, shared with the subprocesses
     that tests start (CLI runs, killed-and-resumed runs), so a program the suite has compiled
     once is loaded, not compiled again. ``PBRL_JAX_CACHE_DIR`` set outside points it at a
@@ -27,8 +40,6 @@ def suite_compile_cache(tmp_path_factory):
     in this process tests count traces of programs they expect to be built, and some swap a
     program's pieces at run time, which no source digest sees; test_compile_cache.py turns them
     on where it tests them."""
-    if compile_cache.ENV_VAR not in os.environ:
-        os.environ[compile_cache.ENV_VAR] = str(tmp_path_factory.mktemp("xla_cache"))
     compile_cache.executables_enabled = False
     return compile_cache.enable()
 

@@ -21,8 +21,9 @@
 #             4M env steps per seed).
 # --full 1: GT-PPO calibration at 20M env steps per seed (configs/arm_tasks_gt_ppo_gpu.py: 4 seeds
 #           × 2048 envs; ~60 s compile + ~0.4-0.6M env steps/s on an H100, so ~4 min a task) of
-#           arm_pick_place, the task not yet shown learnable; what a feedback session costs alone
-#           and in the chunk (benchmarks/session_cost.py); raw env steps/s of every arm task.
+#           arm_pick_place, the task not yet shown learnable; PrefPPO vs GT-PPO steps/s at the
+#           config's 4 seeds × 4096 envs; what a feedback session costs alone and in the chunk
+#           (benchmarks/session_cost.py); raw env steps/s of every arm task.
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
@@ -147,6 +148,10 @@ case "$part" in
   full1)
     step calib_arm_pick_place 330 bash -c "train_copy calibration/arm_pick_place \
       --config configs/arm_tasks_gt_ppo_gpu.py --set env=arm_pick_place"
+    # the config's own 4 seeds: a session's fixed latency (sequential Adam steps) is shared by
+    # the vmapped seeds, so the ratios at 1 seed (the default part) are the worst case
+    step steps_per_sec_4seeds 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
+      --num-envs 4096 --num-seeds 4 --out "$out/steps_per_sec_4seeds_gpu.json"
     step session_cost 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
       --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
     step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \

@@ -63,7 +63,7 @@ def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvC
 
     Returns the final carry and the stacked transitions ``[length, N, ...]``.
     """
-    key_reset, key_steps = jax.random.split(key)
+    key_reset, key_steps = jax.random.split(key)  # split either way: the step keys stay the same
     if fresh is None:
         fresh = fresh_states(env, key_reset, carry.t.shape[0])
 

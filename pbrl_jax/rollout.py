@@ -103,7 +103,7 @@ def evaluate(env, policy, key: jax.Array, num_envs: int, episode_length: int) ->
 
     Returns scalars: ``gt_return`` (mean ground-truth return of the first episode),
     ``success`` (fraction of episodes with success at *any* step — the Meta-World / PEBBLE /
-    B-Pref metric) and ``success_at_end`` (success at the last step). Steps after an env's own
+    B-Pref metric) and ``success_at_end`` (success at the episode's last step). Steps after an env's own
     termination count in neither return nor success, so an ended env restarts from its own
     initial state rather than a new reset: one reset per evaluation, not two (a whole MJX
     forward pass fewer to trace and compile).
@@ -125,5 +125,9 @@ def first_episode(done: jax.Array) -> jax.Array:
 
 def episode_success(success: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Per-env success of the first episode of ``[T, N]`` steps that all start at t = 0: (reached
-    at any step up to and including the env's first episode end ``[N]``, at the last step ``[N]``)."""
-    return jnp.max(jnp.where(first_episode(done), success, 0.0), axis=0), success[-1]
+    at any step up to and including the env's first episode end ``[N]``, at the episode's last
+    step ``[N]``: its terminal step if it ended, else step T − 1)."""
+    in_first = first_episode(done)
+    last = in_first.sum(0) - 1  # in_first is a prefix of every column
+    at_end = jnp.take_along_axis(success, last[None], axis=0)[0]
+    return jnp.max(jnp.where(in_first, success, 0.0), axis=0), at_end

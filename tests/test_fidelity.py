@@ -44,15 +44,16 @@ class Clock:
 
 # --- item 3: success at any step ----------------------------------------------------------------
 def test_episode_success_on_a_hand_built_trajectory():
-    # 4 envs × 5 steps. env 0: success mid-episode only; env 1: at the last step only; env 2:
-    # never; env 3: terminates at step 1, "succeeds" at step 3 in its next episode (not counted)
-    success = np.zeros((5, 4), np.float32)
-    success[2, 0] = success[4, 1] = success[3, 3] = 1.0
-    done = np.zeros((5, 4), bool)
-    done[1, 3] = True
+    # 5 envs × 5 steps. env 0: success mid-episode only; env 1: at the last step only; env 2:
+    # never; env 3: terminates at step 1, "succeeds" at steps 3 and 4 in its next episode (counted
+    # in neither); env 4: terminates at step 2 in success (its episode's end, so success at end)
+    success = np.zeros((5, 5), np.float32)
+    success[2, 0] = success[4, 1] = success[3, 3] = success[4, 3] = success[2, 4] = 1.0
+    done = np.zeros((5, 5), bool)
+    done[1, 3] = done[2, 4] = done[4, 4] = True
     any_step, at_end = rollout.episode_success(jnp.asarray(success), jnp.asarray(done))
-    np.testing.assert_array_equal(any_step, [1, 1, 0, 0])
-    np.testing.assert_array_equal(at_end, [0, 1, 0, 0])
+    np.testing.assert_array_equal(any_step, [1, 1, 0, 0, 1])
+    np.testing.assert_array_equal(at_end, [0, 1, 0, 0, 1])
 
 
 def test_evaluate_reports_success_at_any_step_and_at_the_end():

@@ -45,7 +45,7 @@ from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.methods import qpa, rime, rune
 from pbrl_jax.program import Program, register_learner
-from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
+from pbrl_jax.reward_model import RewardModel, RewardModelState, pearson, step_features
 
 
 @struct.dataclass
@@ -69,7 +69,7 @@ class Train(Program):
 
     # NaN in iterations without a session, and in the random phase (no updates)
     sparse_metrics = ("reward_loss", "reward_acc", "reward_epochs", "critic_loss", "q_mean", "actor_loss",
-                      "entropy", "alpha", "batch_reward")
+                      "entropy", "alpha", "batch_reward", "batch_reward_corr")
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
         self.config, self.env = config, env
@@ -116,7 +116,8 @@ class Train(Program):
                      entropy_stats: exploration.RunningMeanStd):
         """A SAC batch rewarded by the current reward of this iteration's phase.
 
-        Returns (``Batch``, updated entropy stats). Pre-training (``it`` before the end of
+        Returns (``Batch``, updated entropy stats, the batch's stored true reward ``[B]`` for the
+        metrics). Pre-training (``it`` before the end of
         pre-training): entropy_scale × k-NN distance of next_obs / running std; afterwards the
         ensemble mean on (obs, action), or the stored ground truth for the GT baseline.
         """
@@ -149,7 +150,13 @@ class Train(Program):
             reward, entropy_stats = extrinsic(entropy_stats)
         discount = 1.0 - buf.terminated[row, env].astype(jnp.float32)
         batch = Batch(obs=obs, action=action, reward=reward, next_obs=next_obs, discount=discount)
-        return batch, entropy_stats
+        return batch, entropy_stats, buf.gt_reward[row, env]
+
+    @staticmethod
+    def _batch_metrics(batch: Batch, gt: jax.Array) -> dict[str, jax.Array]:
+        """A SAC batch's mean reward and its correlation with the batch's true reward (a metric
+        only: the true reward reaches SAC only in the ground-truth baseline)."""
+        return {"batch_reward": batch.reward.mean(), "batch_reward_corr": pearson(batch.reward, gt)}
 
     def num_updates(self, it: jax.Array) -> jax.Array:
         """SAC updates in iteration ``it`` (after the random phase): ``updates_per_iter``, plus
@@ -167,9 +174,9 @@ class Train(Program):
         def step(i, carry):
             agent, stats, total = carry
             key_batch, key_update = jax.random.split(jax.random.fold_in(key, i))
-            batch, stats = self.sample_batch(ts, hp, key_batch, it, stats)  # reads buffer, reward
+            batch, stats, gt = self.sample_batch(ts, hp, key_batch, it, stats)  # reads buffer, reward
             agent, m = self.agent.update(agent, hp.sac, batch, key_update)
-            m = {**m, "batch_reward": batch.reward.mean()}
+            m = {**m, **self._batch_metrics(batch, gt)}
             return agent, stats, jax.tree.map(jnp.add, total, m)
 
         n = self.num_updates(it)
@@ -181,8 +188,8 @@ class Train(Program):
         """Zeros shaped like one update's metrics (the loop's running sums start here)."""
 
         def one(agent, stats):
-            batch, _ = self.sample_batch(ts, hp, key, it, stats)
-            return {**self.agent.update(agent, hp.sac, batch, key)[1], "batch_reward": batch.reward.mean()}
+            batch, _, gt = self.sample_batch(ts, hp, key, it, stats)
+            return {**self.agent.update(agent, hp.sac, batch, key)[1], **self._batch_metrics(batch, gt)}
 
         shapes = jax.eval_shape(one, ts.agent, ts.entropy_stats)
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)

@@ -43,7 +43,7 @@ from pbrl_jax.configlib import Component, register_component
 from pbrl_jax.feedback import Feedback, Segments
 from pbrl_jax.methods import qpa, rune
 from pbrl_jax.program import Program, register_learner
-from pbrl_jax.reward_model import RewardModel, RewardModelState, step_features
+from pbrl_jax.reward_model import RewardModel, RewardModelState, pearson, step_features
 
 
 @struct.dataclass
@@ -85,6 +85,9 @@ def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int)
 @register_learner("ppo")
 class Train(Program):
     """The PrefPPO program for one config and env (static); call ``train(key, hparams)``."""
+
+    # NaN in iterations without a session; the reward correlation is NaN if a reward is constant
+    sparse_metrics = Program.sparse_metrics + ("train_reward_corr",)
 
     def __init__(self, config: ml_collections.ConfigDict, env: Any):
         self.config, self.env = config, env
@@ -197,6 +200,7 @@ class Train(Program):
         metrics.update(ppo_metrics)
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         metrics["train_reward"] = reward.mean()  # what PPO was trained on: bonus, learned or true
+        metrics["train_reward_corr"] = pearson(reward, tr.gt_reward)  # … and how it tracks the true one
         return ts.replace(agent=agent), metrics
 
 

@@ -50,6 +50,16 @@ def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
     return jnp.concatenate([obs, action], axis=-1)
 
 
+def pearson(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Pearson correlation of two same-shaped arrays over all their elements (float32 scalar;
+    NaN if either is constant). The training metrics' measure of how well the reward a learner
+    is trained on tracks the true one (``train_reward_corr``, ``batch_reward_corr``): a reward
+    model can rank its labelled pairs right and still pay the policy for the wrong states."""
+    a = a.ravel().astype(jnp.float32) - a.mean()
+    b = b.ravel().astype(jnp.float32) - b.mean()
+    return (a * b).sum() / jnp.sqrt((a * a).sum() * (b * b).sum())
+
+
 class RewardModelState(NamedTuple):
     params: Any  # member params, every leaf [E, ...]
     opt_state: Any  # optax state of the stacked params

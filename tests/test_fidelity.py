@@ -12,6 +12,7 @@ from pbrl_jax import rollout
 from pbrl_jax.agents.ppo import PPO, PPOHParams
 from pbrl_jax.buffers import ReplayBuffer
 from pbrl_jax.prefppo import cut_segments
+from pbrl_jax.reward_model import pearson, step_features
 
 
 class Clock:
@@ -199,4 +200,28 @@ def test_pretraining_reward_is_the_knn_bonus_and_the_first_session_follows(tiny)
     ts2, m1 = iteration(ts1, hp, jnp.int32(1))
     assert int(ts2.labels_used) == c.feedback.queries_per_session and np.isfinite(float(m1["reward_acc"]))
     np.testing.assert_array_equal(ts2.pretrain_obs, ts1.pretrain_obs)  # no longer written
+    # iteration 1's PPO reward is the refitted model's r̂ on its rollout (replayed here with the
+    # iteration's rollout key); train_reward_corr is its Pearson correlation with the true reward
+    key_roll = jax.random.split(ts1.key, 7)[1]
+    _, tr = jax.jit(lambda: rollout.unroll(p.env, lambda k, o: p.agent.sample(ts1.agent, k, o), ts1.env,
+                                           key_roll, c.rollout_length, c.episode_length))()
+    r_hat = np.asarray(p.rm.predict(ts2.reward, step_features(tr.obs, tr.action))[0], np.float64)
+    np.testing.assert_allclose(float(m1["train_reward"]), r_hat.mean(), rtol=1e-4)
+    want = np.corrcoef(r_hat.ravel(), np.asarray(tr.gt_reward, np.float64).ravel())[0, 1]
+    np.testing.assert_allclose(float(m1["train_reward_corr"]), want, rtol=1e-4)
+    assert abs(want) < 0.999  # a learned reward, not the true one
+
+
+def test_pearson_matches_numpy_and_is_nan_for_a_constant():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(7, 5)).astype(np.float32)
+    b = (0.3 * a + rng.normal(size=(7, 5))).astype(np.float32)
+    np.testing.assert_allclose(float(pearson(jnp.asarray(a), jnp.asarray(b))),
+                               np.corrcoef(a.ravel(), b.ravel())[0, 1], rtol=1e-5)
+    # invariant to a positive affine map of either argument, odd under negation
+    np.testing.assert_allclose(float(pearson(jnp.asarray(a), jnp.asarray(4 * b - 2))),
+                               float(pearson(jnp.asarray(a), jnp.asarray(b))), rtol=1e-5)
+    np.testing.assert_allclose(float(pearson(jnp.asarray(-a), jnp.asarray(b))),
+                               -float(pearson(jnp.asarray(a), jnp.asarray(b))), rtol=1e-5)
+    assert np.isnan(float(pearson(jnp.asarray(a), jnp.full((7, 5), 2.0))))
 

@@ -307,7 +307,8 @@ def test_rime_without_its_warm_start_is_todays_rime_bit_for_bit():
     program = pbrl_jax.make_train(c)
     _, m = jax.jit(program.train)(jax.random.PRNGKey(0), hparams_from_config(c))
     now, then = _runs(m), golden["pebble_rime"]
-    assert set(now) == set(then) and now == then
+    assert set(then) <= set(now)  # metrics added since (e.g. ``batch_reward_corr``) are new columns
+    assert {k: now[k] for k in then} == then
 
 
 # --- RUNE ---------------------------------------------------------------------------------------
@@ -332,7 +333,7 @@ def test_pebble_batches_under_rune_get_the_ensemble_std_times_the_decayed_weight
     buf = ts.buffer.add(obs, act, nxt, gt, no, no)
     ts = ts.replace(buffer=buf, env_steps=jnp.int32(3000))
     it = jnp.int32(program.pretrain_end + 1)  # training on the learned reward
-    batch, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(5), it, ts.entropy_stats)
+    batch, _, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(5), it, ts.entropy_stats)
     mean, std = program.rm.predict(ts.reward, jnp.concatenate([batch.obs, batch.action], -1))
     beta = 0.5 * float(np.float32(1.0) - np.float32(1e-4)) ** 3000  # ρ is a float32 leaf
     np.testing.assert_allclose(batch.reward, mean + beta * std, rtol=1e-5, atol=1e-7)
@@ -377,7 +378,7 @@ def test_pebble_qpa_queries_and_hybrid_batches_use_the_window(tiny_pebble):
     segs = program.recent_segments(ts, jax.random.PRNGKey(1))
     seg_tags = np.asarray(segs.x[..., 0])[np.asarray(segs.valid)]
     assert seg_tags.min() >= n - 30  # queries only from the newest 30 rows
-    batch, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(2), jnp.int32(0), ts.entropy_stats)
+    batch, _, _ = program.sample_batch(ts, hp, jax.random.PRNGKey(2), jnp.int32(0), ts.entropy_stats)
     k = qpa.hybrid_count(c)
     assert k == round(0.25 * c.sac.batch_size)
     assert np.asarray(batch.obs[:k, 0]).min() >= n - 30  # the hybrid part: from the window

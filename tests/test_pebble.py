@@ -192,9 +192,14 @@ def test_batch_rewards_come_from_the_current_model(tiny_pebble):
     sample = jax.jit(p.sample_batch)
     key = jax.random.PRNGKey(3)
     after = jnp.int32(p.pretrain_end)
-    batch0, _ = sample(ts, hp, key, after, ts.entropy_stats)
+    batch0, _, _ = sample(ts, hp, key, after, ts.entropy_stats)
     ts1, _ = jax.jit(p.feedback)(ts, hp, jax.random.PRNGKey(4), jnp.int32(0))  # fits the model
-    batch1, _ = sample(ts1, hp, key, after, ts1.entropy_stats)
+    batch1, _, gt1 = sample(ts1, hp, key, after, ts1.entropy_stats)
+    # the batch's true reward (a metric's input only) is the buffer's at the sampled transitions
+    row, env = ts1.buffer.sample_index(jax.random.split(key)[0], p.config.sac.batch_size)
+    np.testing.assert_array_equal(gt1, ts1.buffer.gt_reward[row, env])
+    want = np.corrcoef(np.asarray(batch1.reward, np.float64), np.asarray(gt1, np.float64))[0, 1]
+    np.testing.assert_allclose(float(p._batch_metrics(batch1, gt1)["batch_reward_corr"]), want, rtol=1e-4)
     np.testing.assert_array_equal(batch0.obs, batch1.obs)  # the same transitions…
     for b, st in ((batch0, ts.reward), (batch1, ts1.reward)):  # …rewarded by the model of the moment
         expected = p.rm.predict(st, step_features(b.obs, b.action))[0]
@@ -202,7 +207,7 @@ def test_batch_rewards_come_from_the_current_model(tiny_pebble):
     assert not np.allclose(batch0.reward, batch1.reward)
     # pre-training: bonus = scale × k-NN distance / running std (stats include this batch)
     hp2 = hp.replace(entropy_scale=jnp.float32(2.0))
-    batch, stats = sample(ts, hp2, key, jnp.int32(p.random_iters), ts.entropy_stats)
+    batch, stats, _ = sample(ts, hp2, key, jnp.int32(p.random_iters), ts.entropy_stats)
     ratio = np.asarray(batch.reward) * float(stats.std) / 2.0
     assert np.all(ratio > 0) and int(stats.count) > 0
     _, key_ref = jax.random.split(key)
@@ -223,6 +228,10 @@ def test_tiny_pebble_learns_and_spends_exactly_the_budget(tiny_pebble):
     assert int(ts.prefs.size) == tiny_pebble.config.feedback.budget
     assert np.all(np.diff(np.asarray(m["labels_used"])) >= 0)
     assert np.isfinite(np.asarray(m["critic_loss"][1:])).all()
+    # the batch reward's correlation with the true one: a chunk mean wherever SAC updated
+    corr = np.asarray(m["batch_reward_corr"])
+    np.testing.assert_array_equal(np.isnan(corr), np.isnan(np.asarray(m["batch_reward"])))
+    assert np.isfinite(corr[1:]).all() and (np.abs(corr[1:]) <= 1).all()
 
 
 def test_reset_iteration_runs_the_extra_updates(tiny_pebble):
@@ -273,10 +282,12 @@ def test_ground_truth_sac_is_plain_sac_by_default(tiny_pebble, keep_phases):
     assert int(p.num_updates(jnp.int32(tiny_pebble.program.pretrain_end))) == (
         p.updates_per_iter + (100 if keep_phases else 0))
     if not keep_phases:  # the first SAC batch is already rewarded by the ground truth
-        batch, _ = jax.jit(p.sample_batch)(ts, hp, jax.random.PRNGKey(3), jnp.int32(first_update),
-                                           ts.entropy_stats)
+        batch, _, gt = jax.jit(p.sample_batch)(ts, hp, jax.random.PRNGKey(3), jnp.int32(first_update),
+                                               ts.entropy_stats)
         row, env = ts.buffer.sample_index(jax.random.split(jax.random.PRNGKey(3))[0], c.sac.batch_size)
         np.testing.assert_array_equal(batch.reward, ts.buffer.gt_reward[row, env])
+        np.testing.assert_array_equal(gt, batch.reward)  # so its batch_reward_corr is 1
+        assert float(p._batch_metrics(batch, gt)["batch_reward_corr"]) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_second_pebble_train_does_not_recompile(tiny_pebble):

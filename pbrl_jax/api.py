@@ -66,7 +66,7 @@ def train(config: ml_collections.ConfigDict | None = None, env: Any = None, out_
         title = (f"{summary['env']} {config.learner} ({config.reward_source} reward, "
                  f"{summary['labels_used']:.0f} labels), {plan.seeds} seeds")
         plog.plot_curves(df, os.path.join(out_dir, "curve.png"), title=title,
-                         columns=[rows.EVAL_PREFIX + n for n in rows.eval_names(df.columns)],
+                         columns=rows.curve_columns(df, config.reward_source == "learned"),
                          baselines={rows.EVAL_PREFIX + k.removeprefix(rows.RANDOM_PREFIX): summary[k]
                                     for k in batch.random})
     return RunResult(out_dir=out_dir, summary=summary, metrics=df, state=batch.state)

@@ -41,6 +41,9 @@ def write_json(path: str, obj) -> None:
 
 
 DEFAULT_COLUMNS = ("eval_gt_return", "eval_success")
+# panel labels that the column name alone would not make clear
+LABELS = {"train_reward_corr": "Pearson(PPO's reward, true reward)",
+          "batch_reward_corr": "Pearson(SAC batch reward, true reward)"}
 
 
 def _baselines(random_return: float | None, baselines: dict[str, float] | None) -> dict[str, float]:
@@ -73,7 +76,7 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
         if col in baselines:
             ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
         ax.set_xlabel("env steps per run")
-        ax.set_ylabel(col.removeprefix("eval_").replace("_", " "))
+        ax.set_ylabel(LABELS.get(col, col.removeprefix("eval_").replace("_", " ")))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     if title:

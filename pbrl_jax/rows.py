@@ -55,6 +55,18 @@ def eval_names(columns) -> list[str]:
     return [c.removeprefix(EVAL_PREFIX) for c in columns if str(c).startswith(EVAL_PREFIX)]
 
 
+REWARD_CORR = ("train_reward_corr", "batch_reward_corr")  # how a learned reward tracks the true one
+
+
+def curve_columns(table: pd.DataFrame, learned: bool) -> list[str]:
+    """The columns a run's ``curve.png`` plots, a panel each: every ``eval_*`` metric, then, for a
+    learned-reward run, the reward-correlation metric its learner logs (``REWARD_CORR``)."""
+    cols = [EVAL_PREFIX + n for n in eval_names(table.columns)]
+    if learned:
+        cols += [c for c in REWARD_CORR if c in table.columns and table[c].notna().any()]
+    return cols
+
+
 def sample_std(values) -> float:
     """The sample standard deviation (ddof=1) over seeds; NaN for fewer than two values. The one
     definition of "std over seeds" in summary.json and ``Results.summary``."""

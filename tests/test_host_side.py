@@ -190,6 +190,17 @@ def test_plots_have_a_panel_per_eval_metric(tmp_path):
         assert im.size[0] == round(3 * 5 * 110)
 
 
+def test_curve_adds_the_reward_correlation_panel_for_learned_rewards_only():
+    df = rows.seed_table(_fake_metrics().drop(columns=["teacher", "seed"]).iloc[:6])
+    evals = [f"eval_{n}" for n in rows.eval_names(df.columns)]
+    assert rows.curve_columns(df, learned=True) == evals  # the learner logged none
+    df["train_reward_corr"] = np.nan
+    assert rows.curve_columns(df, learned=True) == evals  # all NaN (no learned-reward iteration)
+    df.loc[df.index[1:], "train_reward_corr"] = 0.5
+    assert rows.curve_columns(df, learned=True) == evals + ["train_reward_corr"]
+    assert rows.curve_columns(df, learned=False) == evals  # ground truth: the correlation is 1
+
+
 def test_train_summary_numbers_hand_computed():
     """summary.json's metric block: final_* mean and sample std (ddof=1, as Results) of the
     finite seeds' last evaluation, random_* means; a new eval metric appears without an edit."""

@@ -41,12 +41,16 @@ from pbrl_jax.reward_model import step_features  # noqa: E402
 
 
 def episode(program, policy, key: jax.Array, num_envs: int):
-    """Transitions ``[episode_length, num_envs]`` of one episode from fresh resets."""
+    """Transitions ``[episode_length, num_envs]`` of one episode from fresh resets (an env that
+    ends restarts from its own initial state, as in ``rollout.evaluate``: no second reset)."""
     env, length = program.env, program.config.episode_length
     key_reset, key_run = jax.random.split(key)
-    run = jax.jit(lambda: rollout.unroll(env, policy, rollout.reset(env, key_reset, num_envs), key_run,
-                                         length, length)[1])
-    return run()
+
+    def run():
+        carry = rollout.reset(env, key_reset, num_envs)
+        return rollout.unroll(env, policy, carry, key_run, length, length, fresh=carry.state)[1]
+
+    return jax.jit(run)()
 
 
 def score(program, reward_state, tr) -> dict:

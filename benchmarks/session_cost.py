@@ -17,6 +17,13 @@ every timing alike):
   under ``lax.scan``, the chunk's loop) from an ``it0`` where one session is due vs none is; the
   difference is the session's cost inside the chunk, and ``in_chunk_over_alone`` its ratio to
   ``session_alone``;
+- the phases of one PPO iteration, each jitted and vmapped alone on the state's shapes
+  (``phase_<name>_s``): ``rollout`` (``rollout_length`` steps of physics and policy sampling),
+  ``cut_segments`` (segments cut and added to the pool), ``reward_predict`` (the ensemble on every
+  rollout step), ``ppo_update`` (GAE and ``epochs × num_minibatches`` Adam steps), ``knn_bonus``
+  (the k-NN pre-training reward of one rollout, learned-reward runs that pre-train) and
+  ``session`` (= ``session_alone``); ``run_share_<name>`` is each phase's share of a whole run's
+  time, every phase weighted by how many of the run's iterations run it;
 - ``fit_alone``: ``Feedback.fit_reward`` (``updates_per_session`` Adam steps) jitted and vmapped,
   with its FLOPs counted analytically (forward + backward of the E-member MLP over
   E × batch × 2 × H steps per Adam step, backward = 2 × forward less the unneeded input gradient
@@ -42,10 +49,11 @@ from jax.sharding import Mesh, NamedSharding  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import pbrl_jax  # noqa: E402
-from pbrl_jax import compiled, grid  # noqa: E402
+from pbrl_jax import compiled, grid, prefppo, rollout  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
+from pbrl_jax.reward_model import step_features  # noqa: E402
 
 
 def interleaved_best(calls: dict, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
@@ -148,6 +156,8 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
         "chunk_with_session": (cp.chunk, lambda: (fresh(), hp, active, it_with)),
         "chunk_without": (cp.chunk, lambda: (fresh(), hp, active, it_without)),
     }
+    phases, runs_phase = phase_calls(program, state, hp, num_seeds)
+    calls.update(phases)
     best, cpu = interleaved_best(calls, repeats)
 
     rm = config.reward_model
@@ -179,7 +189,58 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
         "fit_flops_per_s": fit_flops / best["fit_alone"],
         "fit_over_flop_bound": best["fit_alone"] / (fit_flops / matmul_rate),
         "fit_share_of_session": best["fit_alone"] / best["session_alone"],
+        **phase_breakdown(best, runs_phase),
     }
+
+
+def phase_calls(program, state, hp, num_seeds: int) -> tuple[dict, dict[str, int]]:
+    """The phases of one PPO iteration as separately jitted, seed-vmapped calls (for
+    ``interleaved_best``), and how many of the run's iterations run each one."""
+    c = program.config
+    fb = c.feedback
+    env = program.env
+    keys = jax.random.split(jax.random.PRNGKey(3), num_seeds)
+
+    def roll(ts, key):
+        policy = lambda k, o: program.agent.sample(ts.agent, k, o)
+        return rollout.unroll(env, policy, ts.env, key, c.rollout_length, c.episode_length)[1]
+
+    roll = jax.jit(jax.vmap(roll))
+    tr = jax.block_until_ready(roll(state, keys))  # one rollout per seed, the later phases' input
+    ppo = jax.jit(jax.vmap(lambda ts, hp, key, tr: program.agent.update(
+        ts.agent, hp.ppo, key, tr.obs, tr.raw_action, tr.gt_reward, tr.done, tr.truncated, tr.next_obs)))
+    same = lambda *args: lambda: args
+    calls = {"phase_rollout": (roll, same(state, keys)),
+             "phase_ppo_update": (ppo, same(state, hp, keys, tr))}
+    iters = program.num_iterations
+    runs = {"rollout": iters, "ppo_update": iters}
+    if program.learned:
+        def cut(ts, key, tr):
+            x, gt, valid = prefppo.cut_segments(key, tr, fb.segments_per_iter, program.fb.stored_length)
+            return ts.pool.add(x, gt, valid)
+
+        predict = jax.vmap(lambda ts, tr: program.rm.predict(ts.reward, step_features(tr.obs, tr.action)))
+        calls["phase_cut_segments"] = (jax.jit(jax.vmap(cut)), same(state, keys, tr))
+        calls["phase_reward_predict"] = (jax.jit(predict), same(state, tr))
+        runs.update(cut_segments=iters, session=program.num_sessions,
+                    reward_predict=iters - program.pretrain_iters)
+        if program.pretrain_iters:
+            knn = jax.vmap(lambda ts, hp, key, tr: program.intrinsic_reward(ts, hp, key, 0, tr.obs)[0])
+            calls["phase_knn_bonus"] = (jax.jit(knn), same(state, hp, keys, tr))
+            runs["knn_bonus"] = program.pretrain_iters
+    return calls, runs
+
+
+def phase_breakdown(best: dict[str, float], runs: dict[str, int]) -> dict:
+    """Each phase's seconds per call and its share of a whole run (seconds × iterations that run
+    it, over the sum of all phases)."""
+    alone = {k: best[f"phase_{k}"] if k != "session" else best["session_alone"] for k in runs}
+    total = {k: alone[k] * runs[k] for k in runs}
+    whole = sum(total.values())
+    return {**{f"phase_{k}_s": v for k, v in alone.items()},
+            **{f"phase_{k}_runs": runs[k] for k in runs},
+            "run_phases_s": whole,
+            **{f"run_share_{k}": total[k] / whole for k in runs}}
 
 
 def main(argv=None) -> int:
@@ -214,6 +275,10 @@ def main(argv=None) -> int:
               f"fit {r['fit_alone_s']:.3f} s = {r['fit_flops_per_s'] / 1e9:.1f} GFLOP/s vs matmul "
               f"{r['matmul_flops_per_s'] / 1e9:.1f} (×{r['fit_over_flop_bound']:.2f} of the bound; "
               f"{r['fit_share_of_session']:.0%} of the session)", flush=True)
+        shares = {k[len("run_share_"):]: v for k, v in r.items() if k.startswith("run_share_")}
+        print("  share of a whole run: " + ", ".join(
+            f"{k} {v:.0%} ({r[f'phase_{k}_s'] * 1e3:.1f} ms × {r[f'phase_{k}_runs']})"
+            for k, v in sorted(shares.items(), key=lambda kv: -kv[1])), flush=True)
         write_json(out, records)
     print(f"wrote {out}")
     return 0

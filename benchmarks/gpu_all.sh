@@ -23,7 +23,8 @@
 #           × 2048 envs; ~60 s compile + ~0.4-0.6M env steps/s on an H100, so ~4 min a task) of
 #           arm_pick_place, the task not yet shown learnable; PrefPPO vs GT-PPO steps/s at the
 #           config's 4 seeds × 4096 envs; what a feedback session costs alone and in the chunk
-#           (benchmarks/session_cost.py); raw env steps/s of every arm task.
+#           and the time of every phase of an iteration (benchmarks/session_cost.py); the same
+#           PrefPPO/raw/GT-PPO ratios on arm_push at its PrefPPO config's 4 seeds × 2048 envs.
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
@@ -51,7 +52,6 @@ while [ $# -gt 0 ]; do
 done
 mkdir -p "$out"
 scratch=$(mktemp -d)
-tasks="arm_push arm_pick_place arm_button_press arm_drawer_open arm_door_open"
 py=${PYTHON:-python3}
 
 pack() {
@@ -154,8 +154,10 @@ case "$part" in
       --num-envs 4096 --num-seeds 4 --out "$out/steps_per_sec_4seeds_gpu.json"
     step session_cost 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
       --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
-    step env_steps 110 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
-      --tasks arm_reach $tasks brax:reacher --out "$out/env_steps_per_sec_gpu.json"
+    # the same ratios where the physics is not nearly free: arm_push (0.66M raw steps/s at 4096
+    # envs against arm_reach's 11.8M), at its PrefPPO config's own 4 seeds × 2048 envs
+    step steps_per_sec_arm_push 150 $py benchmarks/steps_per_sec.py --config configs/arm_tasks_prefppo_gpu.py \
+      --num-envs 2048 --num-seeds 4 --out "$out/steps_per_sec_arm_push_gpu.json"
     ;;
   full2 | full3)
     pair=$([ "$part" = full2 ] && echo "arm_push arm_button_press" || echo "arm_drawer_open arm_door_open")

@@ -96,7 +96,8 @@ class Train(Program):
         self.learned = c.reward_source == "learned"
         self.agent = PPO(self.obs_dim, self.act_dim, hidden=tuple(c.ppo.hidden),
                          activation=c.ppo.activation, epochs=c.ppo.epochs,
-                         num_minibatches=c.ppo.num_minibatches, max_grad_norm=c.ppo.max_grad_norm)
+                         num_minibatches=c.ppo.num_minibatches, max_grad_norm=c.ppo.max_grad_norm,
+                         reward_scale=c.ppo.reward_scale)
         self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every

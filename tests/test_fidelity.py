@@ -162,6 +162,32 @@ def test_value_head_reset_keeps_hidden_layers():
                                   state.actor["params"]["Dense_0"]["kernel"])
 
 
+def test_ppo_reward_scale_is_a_reward_multiplied_before_the_update():
+    """``ppo.reward_scale = c`` trains exactly as the reward × c does with scale 1 (GAE and value
+    targets see the scaled reward), and changes the update when c ≠ 1."""
+    ppo = PPO(3, 2, hidden=(8, 8), num_minibatches=2, epochs=2)
+    tenth = PPO(3, 2, hidden=(8, 8), num_minibatches=2, epochs=2, reward_scale=0.1)
+    hp = PPOHParams()
+    state = ppo.init(jax.random.PRNGKey(0), hp)
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    T, N = 4, 3
+    obs, next_obs = jax.random.normal(k[0], (T, N, 3)), jax.random.normal(k[1], (T, N, 3))
+    action, reward = jax.random.normal(k[2], (T, N, 2)), jax.random.uniform(k[3], (T, N), maxval=10.0)
+    done = jnp.zeros((T, N), bool).at[2, 1].set(True)
+    def run(agent, factor=None):  # the by-hand product inside the same program, as the scale's
+        update = lambda r: agent.update(state, hp, jax.random.PRNGKey(2), obs, action,
+                                        r if factor is None else r * jnp.float32(factor), done, done, next_obs)
+        return jax.jit(update)(reward)
+
+    scaled, m_scaled = run(tenth)
+    by_hand, m_hand = run(ppo, 0.1)
+    unscaled, m_unscaled = run(ppo)
+    for a, b in zip(jax.tree.leaves(scaled), jax.tree.leaves(by_hand), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(float(m_scaled["value_loss"]), float(m_hand["value_loss"]))
+    assert float(m_unscaled["value_loss"]) > 10 * float(m_scaled["value_loss"])
+
+
 def _bonus_reference(obs, stored, rows, envs, k, scale):
     """Numpy: k-th nearest distance of every obs [T, N, o] among stored[rows, envs], over the
     std of those bonuses (RunningMeanStd from its prior: mean 0, var 1, count 1e-4)."""

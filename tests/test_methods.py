@@ -299,16 +299,11 @@ def _rime_golden_config():
 def test_rime_without_its_warm_start_is_todays_rime_bit_for_bit():
     """``rime.warm_start = False``: the run equals, bit for bit, that of the code before the warm
     start existed (``tests/data/golden_rime_run.json``, written by the commit it names)."""
-    golden = json.load(open(GOLDEN_RIME))
-    if golden["jax"] != jax.__version__:
-        pytest.skip(f"golden run is from JAX {golden['jax']}; bitwise equality needs the same version")
     c = _rime_golden_config()
     assert not c.rime.warm_start
     program = pbrl_jax.make_train(c)
     _, m = jax.jit(program.train)(jax.random.PRNGKey(0), hparams_from_config(c))
-    now, then = _runs(m), golden["pebble_rime"]
-    assert set(then) <= set(now)  # metrics added since (e.g. ``batch_reward_corr``) are new columns
-    assert {k: now[k] for k in then} == then
+    _assert_equals_a_golden_variant(GOLDEN_RIME, {"pebble_rime": _runs(m)})
 
 
 # --- RUNE ---------------------------------------------------------------------------------------
@@ -470,17 +465,34 @@ def _runs(metrics: dict) -> dict:
     return {k: [float(x).hex() for x in np.asarray(v, np.float64).ravel()] for k, v in metrics.items()}
 
 
+def _assert_equals_a_golden_variant(path: str, now: dict[str, dict]) -> None:
+    """``now`` (``{run name: _runs(metrics)}``) equals, bit for bit on every metric the golden file
+    holds, the runs of one of its ``variants``: the old code's runs, each made on one kind of
+    machine (XLA's CPU code, and so float rounding, differs between machines; see
+    tests/data/README.md). Skips on another JAX version."""
+    golden = json.load(open(path))
+    if golden["jax"] != jax.__version__:
+        pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
+    misses = []
+    for variant in golden["variants"]:
+        bad = []
+        for name, now_run in now.items():
+            then = variant[name]
+            assert set(then) <= set(now_run)  # metrics added since (e.g. ``effort``) are new columns
+            bad += [f"{name}.{k}" for k in then if now_run[k] != then[k]]
+        if not bad:
+            return
+        misses.append(f"{variant['machine']}: {', '.join(bad)}")
+    pytest.fail("matches no golden variant (a code change, or a kind of machine without a variant: "
+                "tests/data/README.md says how to make one)\n" + "\n".join(misses))
+
+
 def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
     """The tiny PrefPPO (2 seeds) and PEBBLE runs equal, bit for bit, those of the code before the
     methods and the per-component config (``tests/data/golden_tiny_runs.json``, written by the
-    commit it names on the same JAX version)."""
-    golden = json.load(open(GOLDEN))
-    if golden["jax"] != jax.__version__:
-        pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
-    for now, then in ((_runs(tiny.two_seed_run[3]), golden["prefppo_two_seed"]),
-                      (_runs(tiny_pebble.run[1]), golden["pebble"])):
-        assert set(then) <= set(now)  # metrics added since (e.g. ``effort``) are new columns
-        assert {k: now[k] for k in then} == then
+    commit it names on the same JAX version, one variant per kind of machine)."""
+    _assert_equals_a_golden_variant(GOLDEN, {"prefppo_two_seed": _runs(tiny.two_seed_run[3]),
+                                             "pebble": _runs(tiny_pebble.run[1])})
 
 
 def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():

@@ -1,7 +1,10 @@
 """PPO: Gaussian actor and value critic (separate MLPs), GAE, clipped surrogate.
 
-Pure functions over a frozen ``PPOState``. Static: widths, epochs, minibatches. Traced (in
-``PPOHParams``): learning rate, entropy coefficient, clip ε, discount γ, GAE λ.
+Pure functions over a frozen ``PPOState``. Static: widths, epochs, minibatches, reward scale (the
+update trains on ``reward_scale × reward``, as Brax PPO's ``reward_scaling``; the arm tasks' true
+rewards are ~1-10 a step, a learned one is in [-1, 1]; static so that the default 1.0 compiles to
+exactly the program without it). Traced (in ``PPOHParams``): learning rate, entropy coefficient,
+clip ε, discount γ, GAE λ, value-loss coefficient.
 
 Observations are normalised by a running mean/std (``RunningNorm``) that is part of the state.
 """
@@ -49,12 +52,14 @@ def ppo_config() -> ml_collections.ConfigDict:
     c.gamma = 0.97  # traced
     c.gae_lambda = 0.95  # traced
     c.value_coef = 0.5  # traced
+    c.reward_scale = 1.0  # static: PPO trains on reward_scale × the reward (logged rewards unscaled)
     return c
 
 
 def check_ppo_config(c, v, block: str = "ppo") -> None:
     """Rules of the ``ppo`` block (a ``configlib.Checker`` ``v``)."""
-    v.positive(*(f"{block}.{f}" for f in ("epochs", "num_minibatches", "learning_rate", "max_grad_norm")))
+    v.positive(*(f"{block}.{f}" for f in ("epochs", "num_minibatches", "learning_rate", "max_grad_norm",
+                                          "reward_scale")))
     v.unit(f"{block}.gamma", f"{block}.gae_lambda")
     v.non_negative(f"{block}.entropy_coef", f"{block}.clip_eps", f"{block}.value_coef")
     v.rule(f"{block}.activation", lambda a: a in ACTIVATIONS,
@@ -104,12 +109,13 @@ class PPOState:
 class PPO:
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (64, 64),
                  activation: str = "tanh", epochs: int = 4, num_minibatches: int = 4,
-                 max_grad_norm: float = 0.5):
+                 max_grad_norm: float = 0.5, reward_scale: float = 1.0):
         act = ACTIVATIONS[activation]
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.actor = MLP(hidden=tuple(hidden), out_dim=act_dim, activation=act, final_scale=0.01)
         self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act, final_scale=1.0)
         self.epochs, self.num_minibatches = epochs, num_minibatches
+        self.reward_scale = float(reward_scale)
         self.tx = optax.chain(optax.clip_by_global_norm(max_grad_norm),
                               optax.inject_hyperparams(optax.adam)(learning_rate=3e-4, eps=1e-5))
 
@@ -154,6 +160,8 @@ class PPO:
         both = self.value(state, jnp.concatenate([obs, next_obs], 0))  # [2T, N]
         values, next_values = both[:t_len], both[t_len:]
         old_logp = _log_prob(self.mean_action(state, obs), state.log_std, action)
+        if self.reward_scale != 1.0:
+            reward = reward * self.reward_scale
         adv, returns = gae(reward, values, next_values, done, truncated, hp.gamma, hp.gae_lambda)
 
         batch = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),

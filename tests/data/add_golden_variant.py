@@ -1,0 +1,17 @@
+"""Adds a golden file made on another kind of machine (by make_golden_tiny.py or make_golden_rime.py
+at the same source commit, on the same JAX version) to a committed golden file as a new variant:
+
+    python tests/data/add_golden_variant.py tests/data/golden_tiny_runs.json NEW.json \
+        "CPU model, ISA (AVX2/AVX-512), who made it" prefppo_two_seed pebble
+"""
+import json
+import sys
+
+path, new_path, machine, *names = sys.argv[1:]
+g, new = json.load(open(path)), json.load(open(new_path))
+assert new["jax"] == g["jax"] and new["source_commit"] == g["source_commit"], "another JAX or commit"
+v = {"machine": machine, **{n: new[n] for n in names}}
+assert all(v[n] != w[n] for w in g["variants"] for n in names), "the same runs as a variant already there"
+g["variants"].append(v)
+json.dump(g, open(path, "w"), indent=1)
+print(path, len(g["variants"]), "variants")

@@ -176,7 +176,8 @@ def test_ppo_reward_scale_is_a_reward_multiplied_before_the_update():
     done = jnp.zeros((T, N), bool).at[2, 1].set(True)
     def run(agent, factor=None):  # the by-hand product inside the same program, as the scale's
         update = lambda r: agent.update(state, hp, jax.random.PRNGKey(2), obs, action,
-                                        r if factor is None else r * jnp.float32(factor), done, done, next_obs)
+                                        r if factor is None else r * jnp.float32(factor), done, done,
+                                        next_obs)
         return jax.jit(update)(reward)
 
     scaled, m_scaled = run(tenth)

@@ -10,7 +10,10 @@ the states of the two policies that learned, the wide models barely told the ste
 pressed from the rest (mean r̂ 0.54-1.00 against 0.58-0.98) and tracked the true reward poorly
 (Pearson 0.18-0.39); the narrow ones separated them (0.58-0.95 against 0.01-0.39; Pearson
 0.75-0.88). `benchmarks/learned_reward_vs_true.py` measures this.
-`--set 'reward_model.hidden=(256,256,256)'` gives the reference width back."""
+`--set 'reward_model.hidden=(256,256,256)'` gives the reference width back.
+
+PPO trains on the learned reward unscaled (`ppo.reward_scale = 1`): it is in [-1, 1] already; the
+GT config's 0.1 is for the true reward's 1-10 a step."""
 
 import os
 
@@ -21,6 +24,7 @@ def get_config():
     c = load_config(os.path.join(os.path.dirname(os.path.abspath(__file__)), "arm_tasks_gt_ppo_gpu.py"))
     c.unlock()
     c.reward_source = "learned"
+    c.ppo.reward_scale = 1.0  # the learned reward is in [-1, 1]; the GT config scales the true one
     c.reward_model.hidden = (128, 128, 128)  # not 256: see above
     c.reward_model.batch_size = 128
     c.feedback.budget = 2000

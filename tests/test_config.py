@@ -110,6 +110,7 @@ BAD = [
     ("ppo", {"ppo__learning_rate": float("nan")}, "ppo.learning_rate must be a positive number, got nan"),
     ("ppo", {"reward_model__learning_rate": 0.0}, "reward_model.learning_rate must be a positive number"),
     ("ppo", {"ppo__max_grad_norm": 0.0}, "ppo.max_grad_norm must be a positive number"),
+    ("ppo", {"ppo__reward_scale": 0.0}, "ppo.reward_scale must be a positive number"),
     ("ppo", {"ppo__gamma": 1.5}, "ppo.gamma must be in [0, 1]"),
     ("ppo", {"ppo__gae_lambda": -0.1}, "ppo.gae_lambda must be in [0, 1]"),
     ("ppo", {"ppo__value_coef": -1.0}, "ppo.value_coef must be ≥ 0"),

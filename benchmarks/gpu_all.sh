@@ -2,7 +2,8 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 8 (each ≤ 10 min)
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 8 (each ≤ 10 min;
+#                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table)
 #   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
@@ -25,6 +26,8 @@
 #           4 seeds × 2048 envs; last, the GT-PPO calibration at 20M env steps per seed
 #           (configs/arm_tasks_gt_ppo_gpu.py: 4 seeds × 2048 envs; ~60 s compile + ~0.4-0.6M env
 #           steps/s on an H100, so ~4 min a task) of arm_pick_place, not yet shown on the GPU.
+#           Its steps' limits add to 750 s, so in a 10-minute call the calibration gets what the
+#           others leave; a cut one still leaves its curve so far (rerun --full 1 for the rest).
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
@@ -137,7 +140,7 @@ case "$part" in
       --num-envs 4096 16384 --out "$out/steps_per_sec_gpu.json"
     # where PrefPPO's time goes beyond GT-PPO's: a session alone and inside the compiled chunk
     step session_cost 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
-      --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
+      --num-seeds 1 --repeats 3 --matmul-n 8192 --no-phases --out "$out/session_cost_gpu.json"
     step env_steps_ref 80 $py benchmarks/env_steps_per_sec.py --num-envs 4096 \
       --tasks arm_reach brax:reacher --out "$out/env_steps_per_sec_ref_gpu.json"
     for task in arm_push arm_pick_place; do

@@ -22,8 +22,9 @@ every timing alike):
   ``cut_segments`` (segments cut and added to the pool), ``reward_predict`` (the ensemble on every
   rollout step), ``ppo_update`` (GAE and ``epochs × num_minibatches`` Adam steps), ``knn_bonus``
   (the k-NN pre-training reward of one rollout, learned-reward runs that pre-train) and
-  ``session`` (= ``session_alone``); ``run_share_<name>`` is each phase's share of a whole run's
-  time, every phase weighted by how many of the run's iterations run it;
+  ``session`` (= ``session_alone``); ``run_share_<name>`` is each phase's share of the summed
+  phase time of a whole run, every phase weighted by how many of the run's iterations run it
+  (evaluation and host time are not in it); ``--no-phases`` skips them;
 - ``fit_alone``: ``Feedback.fit_reward`` (``updates_per_session`` Adam steps) jitted and vmapped,
   with its FLOPs counted analytically (forward + backward of the E-member MLP over
   E × batch × 2 × H steps per Adam step, backward = 2 × forward less the unneeded input gradient
@@ -96,7 +97,7 @@ def xla_flops(fn, *args) -> float | None:
     return float(cost.get("flops", float("nan"))) if cost else None
 
 
-def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> dict:
+def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int, phases: bool = True) -> dict:
     fb = config.feedback
     # The sweep's own compiled programs (shard_map of vmap, NaN guard, donated state): the
     # chunk a `pbrl train` runs.
@@ -156,8 +157,8 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
         "chunk_with_session": (cp.chunk, lambda: (fresh(), hp, active, it_with)),
         "chunk_without": (cp.chunk, lambda: (fresh(), hp, active, it_without)),
     }
-    phases, runs_phase = phase_calls(program, state, hp, num_seeds)
-    calls.update(phases)
+    phase_fns, runs_phase = phase_calls(program, state, hp, num_seeds) if phases else ({}, {})
+    calls.update(phase_fns)
     best, cpu = interleaved_best(calls, repeats)
 
     rm = config.reward_model
@@ -189,7 +190,7 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int) -> di
         "fit_flops_per_s": fit_flops / best["fit_alone"],
         "fit_over_flop_bound": best["fit_alone"] / (fit_flops / matmul_rate),
         "fit_share_of_session": best["fit_alone"] / best["session_alone"],
-        **phase_breakdown(best, runs_phase),
+        **(phase_breakdown(best, runs_phase) if phases else {}),
     }
 
 
@@ -251,6 +252,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--matmul-n", type=int, default=2048)
     p.add_argument("--label", default="", help="free text stored in each record (e.g. before/after)")
+    p.add_argument("--no-phases", action="store_true",
+                   help="skip the per-phase timings (5-6 more programs to compile)")
     p.add_argument("--out", default=None,
                    help="JSON path (default benchmarks/results/session_cost_<device>.json)")
     args = p.parse_args(argv)
@@ -263,7 +266,7 @@ def main(argv=None) -> int:
     for seeds in args.num_seeds:
         r = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
              "num_envs": config.num_envs, "config": args.config, "label": args.label,
-             **bench(config, seeds, args.iters, args.repeats, args.matmul_n),
+             **bench(config, seeds, args.iters, args.repeats, args.matmul_n, not args.no_phases),
              "command": command, "xla_flags": os.environ.get("XLA_FLAGS", "")}
         records.append(r)
         print(f"seeds {seeds}: session alone {r['session_alone_s']:.3f} s, in the chunk "

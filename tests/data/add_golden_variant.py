@@ -10,8 +10,9 @@ import sys
 path, new_path, machine, *names = sys.argv[1:]
 g, new = json.load(open(path)), json.load(open(new_path))
 assert new["jax"] == g["jax"] and new["source_commit"] == g["source_commit"], "another JAX or commit"
+assert new.get("patch") in (None, g.get("patch")), "made with another patch"
 v = {"machine": machine, **{n: new[n] for n in names}}
-assert all(v[n] != w[n] for w in g["variants"] for n in names), "the same runs as a variant already there"
+assert all(any(v[n] != w[n] for n in names) for w in g["variants"]), "the same runs as a variant"
 g["variants"].append(v)
 json.dump(g, open(path, "w"), indent=1)
 print(path, len(g["variants"]), "variants")

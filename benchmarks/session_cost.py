@@ -77,6 +77,11 @@ def interleaved_best(calls: dict, repeats: int) -> tuple[dict[str, float], dict[
     return wall, cpu
 
 
+def same(*args):
+    """``make_args`` for ``interleaved_best``: the same arguments on every call."""
+    return lambda: args
+
+
 def mlp_flops(d: int, hidden: tuple[int, ...], rows: int) -> tuple[int, int]:
     """(forward, forward + backward) matmul FLOPs of a d → hidden → 1 MLP over ``rows`` rows.
     Backward: weight gradients (= forward) plus input gradients of every layer but the first."""
@@ -147,7 +152,6 @@ def bench(config, num_seeds: int, iters: int, repeats: int, matmul_n: int, phase
     a = jax.random.normal(jax.random.PRNGKey(2), (n, n), jnp.float32)
     matmul = jax.jit(lambda a, b: a @ b)
     fresh = lambda: jax.tree.map(jnp.copy, state)  # the chunk donates its state
-    same = lambda *args: lambda: args
     calls = {
         "matmul": (matmul, same(a, a)),
         "session_alone": (session_alone, same(state, hp, fb_keys, jnp.int32(session_idx))),
@@ -210,7 +214,6 @@ def phase_calls(program, state, hp, num_seeds: int) -> tuple[dict, dict[str, int
     tr = jax.block_until_ready(roll(state, keys))  # one rollout per seed, the later phases' input
     ppo = jax.jit(jax.vmap(lambda ts, hp, key, tr: program.agent.update(
         ts.agent, hp.ppo, key, tr.obs, tr.raw_action, tr.gt_reward, tr.done, tr.truncated, tr.next_obs)))
-    same = lambda *args: lambda: args
     calls = {"phase_rollout": (roll, same(state, keys)),
              "phase_ppo_update": (ppo, same(state, hp, keys, tr))}
     iters = program.num_iterations
@@ -279,9 +282,10 @@ def main(argv=None) -> int:
               f"{r['matmul_flops_per_s'] / 1e9:.1f} (×{r['fit_over_flop_bound']:.2f} of the bound; "
               f"{r['fit_share_of_session']:.0%} of the session)", flush=True)
         shares = {k[len("run_share_"):]: v for k, v in r.items() if k.startswith("run_share_")}
-        print("  share of a whole run: " + ", ".join(
-            f"{k} {v:.0%} ({r[f'phase_{k}_s'] * 1e3:.1f} ms × {r[f'phase_{k}_runs']})"
-            for k, v in sorted(shares.items(), key=lambda kv: -kv[1])), flush=True)
+        if shares:  # not with --no-phases
+            print("  share of a whole run: " + ", ".join(
+                f"{k} {v:.0%} ({r[f'phase_{k}_s'] * 1e3:.1f} ms × {r[f'phase_{k}_runs']})"
+                for k, v in sorted(shares.items(), key=lambda kv: -kv[1])), flush=True)
         write_json(out, records)
     print(f"wrote {out}")
     return 0

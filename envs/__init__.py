@@ -17,6 +17,8 @@ from typing import Any
 
 # First: drops mujoco-mjx's and Brax's import notices (envs/_quiet.py says which, exactly).
 import envs._quiet  # noqa: F401  # isort: skip
+# jaxlib 0.10's batched LAPACK on CPU can deadlock XLA's thread pool (envs/_cpu_lapack.py says how).
+import envs._cpu_lapack  # noqa: F401  # isort: skip
 from brax.envs.base import Env
 
 from envs._common import merge_config, tolerance

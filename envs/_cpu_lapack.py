@@ -17,8 +17,10 @@ The remedy here: on CPU, with an affected jaxlib, ``cholesky`` and ``triangular_
 lowered as LAPACK calls over slices of the batch, each small enough that jaxlib runs it on the
 calling thread. The matrices go through the same LAPACK routine one by one as before, so every
 result is the same, bit for bit; the slices are independent ops that XLA may still run in
-parallel. GPU lowerings and other jaxlib versions are untouched. It is installed when ``envs``
-is imported (``install()`` is idempotent).
+parallel. GPU lowerings and other jaxlib versions are untouched. jaxlib's other batched
+kernels (LU, QR, eigh, SVD, …) fan out the same way; neither MJX's step nor pbrl_jax calls
+them, so they are left as they are. It is installed when ``envs`` is imported (``install()``
+is idempotent).
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@
 #   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
+#   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
+#                                                    OUT/steps.jsonl): to redo a cut one, or to fit
+#                                                    a short device budget
 #
 # Each step runs under its own `timeout`; a step that fails or times out is logged in
 # OUT/steps.jsonl and the next one starts. Every result (JSON/CSV/PNG, small files only) is written
@@ -41,15 +44,18 @@
 #           work directory ($PBRL_COMPARE_WORK, default /tmp/pbrl_gpu_all_compare) outlives the run:
 #           rerunning --full 8 after a cut reuses the experts and every finished arm.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1..8 | --toy] [--tar FILE]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..8 | --toy] [--tar FILE] [--only NAME[,NAME]]}
 shift
 part=default
 tar_to=""
+only=""
+ran=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --full) part="full$2"; shift 2 ;;
     --toy) part=toy; shift ;;
     --tar) tar_to="$2"; shift 2 ;;
+    --only) only="$2"; shift 2 ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -77,6 +83,10 @@ collect() {
 step() {
   local name=$1 limit=$2
   shift 2
+  if [ -n "$only" ] && [[ ",$only," != *",$name,"* ]]; then
+    return 0
+  fi
+  ran="$ran,$name"
   echo "=== $name (limit ${limit}s): $*"
   local t0 rc
   t0=$(date +%s.%N)
@@ -200,4 +210,10 @@ case "$part" in
 esac
 rm -rf "$scratch"
 pack
+for name in ${only//,/ }; do  # a name no step of this part has: say so, not a silent no-op
+  if [[ "$ran," != *",$name,"* ]]; then
+    echo "gpu_all.sh: part $part has no step named $name (see the steps it runs above)" >&2
+    exit 2
+  fi
+done
 echo "done: $out"

@@ -33,3 +33,13 @@ def test_gpu_all_toy_run(tmp_path):
     with tarfile.open(tar) as t:
         names = t.getnames()
     assert "res/tiny/summary.json" in names and "res/steps.jsonl" in names
+
+
+def test_only_runs_the_named_steps_and_refuses_an_unknown_name(tmp_path):
+    out = tmp_path / "res"
+    env = {**os.environ, "PYTHON": sys.executable}
+    args = ["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--only", "over_limit,no_such_step"]
+    proc = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    steps = [json.loads(line)["step"] for line in (out / "steps.jsonl").read_text().splitlines()]
+    assert steps == ["over_limit"]  # env_steps, train_tiny and compare_spec were skipped
+    assert proc.returncode == 2 and "no step named no_such_step" in proc.stderr

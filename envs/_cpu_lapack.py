@@ -9,7 +9,7 @@ thread pool, and the calling thread, itself a worker of that pool, blocks until 
 once as the pool has threads, every worker waits for chunks that no free worker is left to
 run: the program hangs for ever, using no CPU. On 2 cores that takes just two concurrent
 calls; ``pbrl train`` of PrefPPO on arm_push with 4 seeds × 128 envs hung this way in 5 runs
-of 5 (``benchmarks/results/cpu_pbrl_manip/README.md``); four independent Choleskys of 512
+of 5 (``benchmarks/results/cpu_pbrl_manip/README.md``); four independent Choleskys of 1024
 11 × 11 matrices in one jitted function are enough (``tests/test_cpu_lapack.py``).
 jaxlib's main branch no longer fans out in open-source builds (July 2026, after 0.10.2).
 
@@ -107,13 +107,13 @@ def _triangular_solve_rule(original):
     return rule
 
 
-def install(force: bool = False) -> bool:
-    """Register the sliced CPU lowerings if this jaxlib needs them (or ``force``); returns
-    whether they are in place."""
+def install() -> bool:
+    """Register the sliced CPU lowerings if this jaxlib needs them; returns whether they are in
+    place."""
     global _installed
     if _installed:
         return True
-    if not (force or affected()):
+    if not affected():
         return False
     cpu_rules = mlir._platform_specific_lowerings["cpu"]
     for prim, wrap in ((linalg.cholesky_p, _cholesky_rule),

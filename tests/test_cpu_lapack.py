@@ -15,12 +15,12 @@ import pytest
 from jax._src.interpreters import mlir
 from jax._src.lax import linalg
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
 
 import envs  # noqa: E402, F401  (installs the sliced lowerings)
 from envs import _cpu_lapack  # noqa: E402
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 N = 11  # arm_push's mass matrix is 11 x 11: jaxlib's potrf cost 11³ // 3 = 443
 needs_patch = pytest.mark.skipif(not _cpu_lapack._installed,
                                  reason="this jaxlib's CPU LAPACK kernels do not fan out")

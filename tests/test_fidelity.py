@@ -9,7 +9,7 @@ import pytest
 from brax.envs.base import State
 
 from pbrl_jax import rollout
-from pbrl_jax.agents.ppo import PPO, PPOHParams
+from pbrl_jax.agents.ppo import PPO, PPOHParams, _log_of, _log_prob
 from pbrl_jax.buffers import ReplayBuffer
 from pbrl_jax.prefppo import cut_segments
 from pbrl_jax.reward_model import pearson, step_features
@@ -187,6 +187,34 @@ def test_ppo_reward_scale_is_a_reward_multiplied_before_the_update():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(float(m_scaled["value_loss"]), float(m_hand["value_loss"]))
     assert float(m_unscaled["value_loss"]) > 10 * float(m_scaled["value_loss"])
+
+
+def test_ppo_kl_estimate_stays_finite_where_the_ratio_underflows():
+    """A narrow policy (σ = e⁻⁸) moved far in one update: some samples' probability ratio
+    underflows to 0 in float32 (log-ratio below −103). The update stays finite there (the clipped
+    surrogate's gradient is 0), and so must the ``approx_kl`` metric, or the NaN guard stops a
+    healthy run (two seeds of the H200 GT-PPO calibration, session 26). The k3 estimate
+    ``(r − 1) − log r`` is ``expm1(x) − x ≥ 0`` for a log-ratio x. (XLA's CPU compiler rewrites
+    ``log(exp(x))`` to ``x`` inside a jitted update, so there the old ``log(ratio)`` was finite
+    too; the eager check of ``_log_of`` below runs each op on its own, as no compiler may.)"""
+    x = jnp.array([-200.0, -104.0, -1.0, 0.0, 3.0], jnp.float32)
+    r = jnp.exp(x)  # eager: exp, then log, each its own program
+    assert float(r[0]) == 0.0 and np.isinf(float(jnp.log(r)[0]))  # what log(ratio) gives
+    np.testing.assert_allclose((r - 1) - _log_of(r, x), np.expm1(np.float64(x)) - np.float64(x), rtol=1e-6)
+
+    ppo = PPO(3, 2, hidden=(8, 8), num_minibatches=2, epochs=2)
+    hp = PPOHParams(learning_rate=0.5)
+    state = ppo.init(jax.random.PRNGKey(0), hp).replace(log_std=jnp.full((2,), -8.0))
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    T, N = 4, 3
+    obs, reward = jax.random.normal(k[0], (T, N, 3)), jax.random.normal(k[1], (T, N))
+    action = ppo.sample(state, k[2], obs)
+    done = jnp.zeros((T, N), bool)
+    new, m = jax.jit(ppo.update)(state, hp, jax.random.PRNGKey(2), obs, action, reward, done, done, obs)
+    logp = lambda s: _log_prob(ppo.mean_action(s, obs), s.log_std, action)
+    assert float((logp(new) - logp(state)).min()) < -200  # the ratio underflows by the end
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(new))
+    assert np.isfinite(float(m["approx_kl"])) and float(m["approx_kl"]) > 0
 
 
 def _bonus_reference(obs, stored, rows, envs, k, scale):

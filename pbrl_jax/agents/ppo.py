@@ -175,14 +175,15 @@ class PPO:
             o = state.obs_norm(o)
             mean = self.actor.apply(params["actor"], o)
             logp = _log_prob(mean, params["log_std"], a)
-            ratio = jnp.exp(logp - lp_old)
+            log_ratio = logp - lp_old
+            ratio = jnp.exp(log_ratio)
             pg = -jnp.minimum(ratio * ad, jnp.clip(ratio, 1 - hp.clip_eps, 1 + hp.clip_eps) * ad).mean()
             v = self.critic.apply(params["critic"], o)[..., 0]
             v_loss = 0.5 * ((v - ret) ** 2).mean()
             entropy = jnp.sum(params["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
             loss = pg + hp.value_coef * v_loss - hp.entropy_coef * entropy
             return loss, {"policy_loss": pg, "value_loss": v_loss, "entropy": entropy,
-                          "approx_kl": ((ratio - 1) - jnp.log(ratio)).mean()}
+                          "approx_kl": ((ratio - 1) - _log_of(ratio, log_ratio)).mean()}
 
         def minibatch_step(carry, mb_batch):
             params, opt_state = carry
@@ -203,6 +204,15 @@ class PPO:
         new = state.replace(actor=params["actor"], critic=params["critic"], log_std=params["log_std"],
                             opt_state=opt_state, obs_norm=state.obs_norm.update(obs))
         return new, jax.tree.map(jnp.mean, metrics)
+
+
+def _log_of(ratio: jax.Array, log_ratio: jax.Array) -> jax.Array:
+    """``log(ratio)`` for the KL estimate ``(r − 1) − log r``: ``log_ratio`` where the float32
+    ratio underflowed to 0 (log-ratio below ≈ −103; ``log`` would give −inf, the estimate +inf,
+    and the NaN guard would stop a healthy run: the loss is finite there, as the clipped
+    surrogate's gradient is 0 there), else ``jnp.log(ratio)``, whose rounding the estimate has always
+    had."""
+    return jnp.where(ratio > 0, jnp.log(ratio), log_ratio)
 
 
 def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:

@@ -16,13 +16,27 @@ from pbrl_jax.methods import rime
 
 jax.config.update("jax_platforms", "cpu")
 
+# XLA:CPU spends most of a compile in LLVM, and the suite's programs are small: it compiles them
+# without LLVM's optimisations (``FAST_XLA_FLAGS``, set for the whole run, subprocesses included),
+# about 2x faster to compile and up to 2x slower to run. Programs whose bits are compared with
+# golden runs (made with XLA's defaults) or that run long jit with ``compiler_options=XLA_DEFAULTS``.
+FAST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+XLA_DEFAULTS = {"xla_backend_optimization_level": 3, "xla_llvm_disable_expensive_passes": False}
+
 
 def pytest_configure(config):
-    """One compilation-cache directory for the whole run, made before pytest-xdist starts its
-    workers so that they all inherit it (and every subprocess a test starts): a program one
-    worker has compiled, the other loads. Removed at the end of the run."""
-    if compile_cache.ENV_VAR in os.environ or hasattr(config, "workerinput"):
-        return  # set outside, or a worker (it inherits the controller's)
+    """``FAST_XLA_FLAGS`` (unless ``XLA_FLAGS`` already sets the optimisation level) and one
+    compilation-cache directory for the whole run, both set before pytest-xdist starts its workers
+    and before any backend starts, so that every worker and every subprocess a test starts
+    inherits them: a program one worker has compiled, the other loads. The cache is removed at the
+    end of the run."""
+    if hasattr(config, "workerinput"):
+        return  # a worker: it inherits the controller's environment
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FAST_XLA_FLAGS}".strip()
+    if compile_cache.ENV_VAR in os.environ:
+        return  # set outside
     path = tempfile.mkdtemp(prefix="pbrl_jax_test_xla_cache_")
     os.environ[compile_cache.ENV_VAR] = path
     config.add_cleanup(lambda: shutil.rmtree(path, ignore_errors=True))
@@ -118,8 +132,8 @@ class Tiny:
             self.trace_count += 1
             return self.program.train(key, hp)
 
-        self.train = jax.jit(counted_train)
-        self.train_vmapped = jax.jit(jax.vmap(self.program.train))
+        self.train = jax.jit(counted_train, compiler_options=XLA_DEFAULTS)  # golden bits
+        self.train_vmapped = jax.jit(jax.vmap(self.program.train), compiler_options=XLA_DEFAULTS)
 
     @functools.cached_property
     def two_seed_run(self):
@@ -148,7 +162,7 @@ class TinyPebble:
             self.trace_count += 1
             return self.program.train(key, hp)
 
-        self.train = jax.jit(counted)
+        self.train = jax.jit(counted, compiler_options=XLA_DEFAULTS)  # golden bits; 400 iterations
 
     @functools.cached_property
     def run(self):

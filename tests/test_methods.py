@@ -12,7 +12,7 @@ import ml_collections
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import tiny_config, tiny_pebble_config
+from conftest import XLA_DEFAULTS, tiny_config, tiny_pebble_config
 
 import pbrl_jax
 from pbrl_jax import exploration, methods, teachers
@@ -302,7 +302,8 @@ def test_rime_without_its_warm_start_is_todays_rime_bit_for_bit():
     c = _rime_golden_config()
     assert not c.rime.warm_start
     program = pbrl_jax.make_train(c)
-    _, m = jax.jit(program.train)(jax.random.PRNGKey(0), hparams_from_config(c))
+    train = jax.jit(program.train, compiler_options=XLA_DEFAULTS)  # golden bits
+    _, m = train(jax.random.PRNGKey(0), hparams_from_config(c))
     _assert_equals_a_golden_variant(GOLDEN_RIME, {"pebble_rime": _runs(m)})
 
 
@@ -498,8 +499,12 @@ def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
 def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():
     """PEBBLE + crop + SURF + RIME (with its warm start) + RUNE + QPA compose; two values of each
     method's traced coefficients run as one vmapped program (one trace). 80 iterations: the warm
-    start in the pre-training iterations 5 … 24 (chunk 0), the five sessions at 25, 35, …, 65."""
+    start in the pre-training iterations 5 … 24 (chunk 0), the five sessions at 25, 35, …, 65.
+    The networks, batches and fits are shrunk: this test checks that the pieces compose, not
+    that they learn (the tiny PEBBLE's sizes cost ~20x its run time)."""
     c = tiny_pebble_config()
+    c.sac.hidden, c.sac.batch_size, c.reward_model.hidden = (16, 16), 32, (16, 16)
+    c.reward_model.updates_per_session, c.pebble.knn_samples = 20, 64
     for block in ("crop", "surf", "rime", "rune", "qpa"):
         c[block].enabled = True
     c.rime.warm_start, c.rime.warm_start_steps = True, 1  # RIME's 5 steps cost 5 k-NN searches each

@@ -39,13 +39,6 @@ REWARD_TERMS = {
     "arm_door_open": ("reach", "grasp", "open"),
 }
 
-# XLA:CPU spends most of a compile in LLVM; these tiny rollouts run ~2x slower
-# without its optimisations but compile ~2x faster (~15 s instead of ~30 s a task).
-FAST_COMPILE = (
-    {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-    if jax.default_backend() == "cpu" else None
-)
-
 OPEN, CLOSE = -1.0, 1.0
 PAD_REACH = 0.025  # m, the pads extend this far below the ee
 APPROACH_HEIGHT = 0.07  # m above a grasp point while approaching it
@@ -198,7 +191,7 @@ class Compiled:
                 body, (state, key_act), jnp.arange(N_STEPS))
             return state0, state, rewards, metrics, finite
 
-        self.rollout = jax.jit(rollout, compiler_options=FAST_COMPILE)
+        self.rollout = jax.jit(rollout)  # compiled fast: tests/conftest.py's FAST_XLA_FLAGS
 
     def keys(self, seed):
         return jax.random.split(jax.random.PRNGKey(seed), (BATCH, 2))

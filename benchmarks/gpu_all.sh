@@ -2,11 +2,12 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 8 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 10 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table)
 #   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
+#   bash benchmarks/gpu_all.sh OUT --full 9        # PEBBLE and GT-SAC on arm_push (10: arm_button_press)
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
@@ -43,8 +44,14 @@
 #           table, success-vs-effort plot and answer.json in OUT/rlif_vs_rlhf after each step. Its
 #           work directory ($PBRL_COMPARE_WORK, default /tmp/pbrl_gpu_all_compare) outlives the run:
 #           rerunning --full 8 after a cut reuses the experts and every finished arm.
+# --full 9, --full 10: PEBBLE with 2,000 oracle labels and GT-SAC beside it, 4 seeds × 32 envs ×
+#           1.02M env steps (configs/arm_tasks_pebble_gpu.py), on arm_push (9) and arm_button_press
+#           (10): figure 4's SAC half. Each run's limit is 280 s; a cut one keeps its curve so far.
+#
+# On a device that returns only files at most 2 folders below OUT, add --tar OUT/part.tar: run
+# folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings them back.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1..8 | --toy] [--tar FILE] [--only NAME[,NAME]]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..10 | --toy] [--tar FILE] [--only NAME[,NAME]]}
 shift
 part=default
 tar_to=""
@@ -59,6 +66,10 @@ while [ $# -gt 0 ]; do
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
+case "$part" in
+  default | toy | full[1-9] | full10) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
+esac
 mkdir -p "$out"
 scratch=$(mktemp -d)
 py=${PYTHON:-python3}
@@ -206,6 +217,13 @@ case "$part" in
     for task in arm_push arm_button_press; do
       step "rlif_vs_rlhf_$task" 290 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task"
     done
+    ;;
+  full9 | full10)
+    task=$([ "$part" = full9 ] && echo arm_push || echo arm_button_press)
+    step "pebble_$task" 280 bash -c "train_copy pbrl/pebble_$task --config configs/arm_tasks_pebble_gpu.py \
+      --set env=$task"
+    step "gt_sac_$task" 280 bash -c "train_copy pbrl/gt_sac_$task --config configs/arm_tasks_pebble_gpu.py \
+      --set env=$task reward_source=ground_truth"
     ;;
 esac
 rm -rf "$scratch"

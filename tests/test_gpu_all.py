@@ -43,3 +43,11 @@ def test_only_runs_the_named_steps_and_refuses_an_unknown_name(tmp_path):
     steps = [json.loads(line)["step"] for line in (out / "steps.jsonl").read_text().splitlines()]
     assert steps == ["over_limit"]  # env_steps, train_tiny and compare_spec were skipped
     assert proc.returncode == 2 and "no step named no_such_step" in proc.stderr
+
+
+def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):
+    out = tmp_path / "res"
+    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "11"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "no part 11" in proc.stderr
+    assert not out.exists()  # nothing ran, nothing was written

@@ -27,11 +27,11 @@
 # --full 1: the time of every phase of a PrefPPO iteration on arm_reach and what a feedback session
 #           costs alone and in the chunk (benchmarks/session_cost.py); PrefPPO vs GT-PPO steps/s at
 #           the config's 4 seeds × 4096 envs; the same ratios on arm_push at its PrefPPO config's
-#           4 seeds × 2048 envs; last, the GT-PPO calibration at 20M env steps per seed
-#           (configs/arm_tasks_gt_ppo_gpu.py: 4 seeds × 2048 envs; ~60 s compile + ~0.4-0.6M env
-#           steps/s on an H100, so ~4 min a task) of arm_pick_place, not yet shown on the GPU.
-#           Its steps' limits add to 750 s, so in a 10-minute call the calibration gets what the
-#           others leave; a cut one still leaves its curve so far (rerun --full 1 for the rest).
+#           4 seeds × 2048 envs; the phase breakdown at the 4 seeds; last, the GT-PPO calibration
+#           at 20M env steps per seed (configs/arm_tasks_gt_ppo_gpu.py: 4 seeds × 2048 envs; ~2 min
+#           on an H200, session 26) of arm_pick_place. Its steps' limits add to 950 s, so a
+#           10-minute call does not finish them all: use --only (session 26 ran all but
+#           session_cost_4seeds; a cut step still leaves its results so far).
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
@@ -173,14 +173,17 @@ case "$part" in
     # where the time goes, phase by phase (issue 13: the throughput goals were missed)
     step session_cost 150 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
       --num-seeds 1 --repeats 3 --matmul-n 8192 --out "$out/session_cost_gpu.json"
-    # the config's own 4 seeds: a session's fixed latency (sequential Adam steps) is shared by
-    # the vmapped seeds, so the ratios at 1 seed (the default part) are the worst case
+    # the config's own 4 seeds (H200, session 26: per seed 0.12x raw and 0.56x GT-PPO, below the
+    # 1-seed 0.26x and 0.65x: the vmapped seeds do not share the learners' fixed costs as hoped)
     step steps_per_sec_4seeds 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
       --num-envs 4096 --num-seeds 4 --out "$out/steps_per_sec_4seeds_gpu.json"
     # the same ratios where the physics is not nearly free: arm_push (0.66M raw steps/s at 4096
     # envs against arm_reach's 11.8M), at its PrefPPO config's own 4 seeds × 2048 envs
     step steps_per_sec_arm_push 150 $py benchmarks/steps_per_sec.py --config configs/arm_tasks_prefppo_gpu.py \
       --num-envs 2048 --num-seeds 4 --out "$out/steps_per_sec_arm_push_gpu.json"
+    # the phase breakdown at those 4 seeds: which phase grows with the seeds
+    step session_cost_4seeds 200 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
+      --num-seeds 4 --repeats 3 --matmul-n 8192 --out "$out/session_cost_4seeds_gpu.json"
     # last: a cut leaves its curve so far (metrics.csv after every chunk)
     step calib_arm_pick_place 330 bash -c "train_copy calibration/arm_pick_place \
       --config configs/arm_tasks_gt_ppo_gpu.py --set env=arm_pick_place"

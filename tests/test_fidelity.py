@@ -196,7 +196,7 @@ def test_ppo_kl_estimate_stays_finite_where_the_ratio_underflows():
     healthy run (two seeds of the H200 GT-PPO calibration, session 26). The k3 estimate
     ``(r − 1) − log r`` is ``expm1(x) − x ≥ 0`` for a log-ratio x. (XLA's CPU compiler rewrites
     ``log(exp(x))`` to ``x`` inside a jitted update, so there the old ``log(ratio)`` was finite
-    too; the eager check of ``_log_of`` below runs each op on its own, as no compiler may.)"""
+    too: on CPU the eager check of ``_log_of``, each op its own program, is the one with teeth.)"""
     x = jnp.array([-200.0, -104.0, -1.0, 0.0, 3.0], jnp.float32)
     r = jnp.exp(x)  # eager: exp, then log, each its own program
     assert float(r[0]) == 0.0 and np.isinf(float(jnp.log(r)[0]))  # what log(ratio) gives
@@ -213,7 +213,7 @@ def test_ppo_kl_estimate_stays_finite_where_the_ratio_underflows():
     new, m = jax.jit(ppo.update)(state, hp, jax.random.PRNGKey(2), obs, action, reward, done, done, obs)
     logp = lambda s: _log_prob(ppo.mean_action(s, obs), s.log_std, action)
     assert float((logp(new) - logp(state)).min()) < -200  # the ratio underflows by the end
-    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(new))
+    assert all(np.isfinite(np.asarray(leaf)).all() for leaf in jax.tree.leaves(new))
     assert np.isfinite(float(m["approx_kl"])) and float(m["approx_kl"]) > 0
 
 

@@ -208,10 +208,9 @@ class PPO:
 
 def _log_of(ratio: jax.Array, log_ratio: jax.Array) -> jax.Array:
     """``log(ratio)`` for the KL estimate ``(r − 1) − log r``: ``log_ratio`` where the float32
-    ratio underflowed to 0 (log-ratio below ≈ −103; ``log`` would give −inf, the estimate +inf,
-    and the NaN guard would stop a healthy run: the loss is finite there, as the clipped
-    surrogate's gradient is 0 there), else ``jnp.log(ratio)``, whose rounding the estimate has always
-    had."""
+    ratio underflowed to 0 (a log-ratio below ≈ −103), else ``jnp.log(ratio)`` (the estimate's
+    rounding elsewhere is kept). There ``log`` gives −inf and the estimate +inf, and the NaN guard
+    would stop a healthy run: the loss stays finite, as the clipped surrogate's gradient is 0."""
     return jnp.where(ratio > 0, jnp.log(ratio), log_ratio)
 
 

@@ -11,11 +11,13 @@ For a SAC config (``learner = "sac"``): ``gt_sac`` and ``pebble`` iterations aft
 scaling efficiency rate(n) / (n × rate(1)), the device memory of one seed's state (buffers +
 params + optimiser states) and the largest seed count that fits the device.
 
-For each batch size: ``raw`` = ``jax.vmap(env.step)`` under ``lax.scan`` with random actions;
-``gt_ppo`` and ``prefppo`` = the trainer's PPO iterations (rollout, segment cutting, feedback
-sessions at the configured rate, reward inference, PPO update) with the ground-truth or the
-learned reward — the same code path. Every timing excludes compilation (one warm-up call) and
-is the best of ``--repeats`` calls. Prints a table and writes a JSON list of records.
+For each batch size: ``raw`` = ``jax.vmap(env.step)`` under ``lax.scan`` with random actions
+(with several ``--num-seeds``, also at their whole batch, seeds × envs: the fair baseline where
+one seed's envs leave the device idle); ``gt_ppo`` and ``prefppo`` = the trainer's PPO iterations
+(rollout, segment cutting, feedback sessions at the configured rate, reward inference, PPO update)
+with the ground-truth or the learned reward — the same code path. Every timing excludes
+compilation (one warm-up call) and is the best of ``--repeats`` calls. Prints a table and writes
+a JSON list of records.
 """
 
 from __future__ import annotations
@@ -203,30 +205,42 @@ def main(argv=None) -> int:
         env = envs.make(cfg.env)
         common = {"device": device_name, "platform": device.platform, "jax_version": jax.__version__,
                   "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length}
-        raw = bench_raw(env, n, iters * cfg.rollout_length, args.repeats)
-        records.append({**common, "num_seeds": 1, **raw})
+        raw = {**common, "num_seeds": 1, **bench_raw(env, n, iters * cfg.rollout_length, args.repeats)}
+        # With several seeds, raw physics also at their whole batch (seeds × n envs): the device
+        # may be far from saturated at n, so "per seed against n envs" alone overstates the gap.
+        raw_all = None
+        if num_seeds > 1:
+            raw_all = {**common, "num_envs": n * num_seeds, "num_seeds": 1,
+                       **bench_raw(env, n * num_seeds, iters * cfg.rollout_length, args.repeats)}
+        learners = []
         for source in ("ground_truth", "learned"):
             cfg.reward_source = source
-            records.append({**common, "num_seeds": num_seeds,
-                            **bench_train(cfg, num_seeds, iters, args.repeats)})
-        for r in records[-3:]:
+            learners.append({**common, "num_seeds": num_seeds,
+                             **bench_train(cfg, num_seeds, iters, args.repeats)})
+        new = [raw] + ([raw_all] if raw_all else []) + learners
+        for r in new:
             r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
-        raw_rate = records[-3]["env_steps_per_s"] / 1  # one seed of n envs
-        gt_rate = records[-2]["env_steps_per_s"]
-        records[-1]["ratio_to_raw"] = records[-1]["env_steps_per_s"] / (raw_rate * num_seeds)
-        records[-1]["ratio_to_gt_ppo"] = records[-1]["env_steps_per_s"] / gt_rate
-        records[-2]["ratio_to_raw"] = gt_rate / (raw_rate * num_seeds)
+        gt, pref = learners
+        for r in learners:  # per seed, against one seed of n envs
+            r["ratio_to_raw"] = r["env_steps_per_s"] / (raw["env_steps_per_s"] * num_seeds)
+            if raw_all:  # all seeds, against raw physics of the same batch
+                r["ratio_to_raw_same_batch"] = r["env_steps_per_s"] / raw_all["env_steps_per_s"]
+        pref["ratio_to_gt_ppo"] = pref["env_steps_per_s"] / gt["env_steps_per_s"]
+        records += new
         _write([{**r, "command": command} for r in records], out, quiet=True)  # cut-proof
     for r in records:
         r["command"] = command
 
     print(f"\n{device_name} ({device.platform}), jax {jax.__version__}")
-    print(f"{'mode':8} {'envs':>6} {'seeds':>5} {'env steps/s':>13} {'vs raw':>7} {'vs gt_ppo':>9} "
-          f"{'compile s':>9}")
+    print(f"{'mode':8} {'envs':>6} {'seeds':>5} {'env steps/s':>13} {'vs raw':>7} {'vs raw, same batch':>18} "
+          f"{'vs gt_ppo':>9} {'compile s':>9}")
+    nan = float("nan")
     for r in records:
         print(f"{r['mode']:8} {r['num_envs']:6d} {r['num_seeds']:5d} {r['env_steps_per_s']:13,.0f} "
-              f"{r.get('ratio_to_raw', float('nan')):7.2f} {r.get('ratio_to_gt_ppo', float('nan')):9.2f} "
-              f"{r['compile_s']:9.1f}")
+              f"{r.get('ratio_to_raw', nan):7.2f} {r.get('ratio_to_raw_same_batch', nan):18.2f} "
+              f"{r.get('ratio_to_gt_ppo', nan):9.2f} {r['compile_s']:9.1f}")
+    print("vs raw: per seed, against raw physics of one seed's envs; vs raw, same batch: all seeds,"
+          " against raw physics of all their envs at once")
     return _write(records, out)
 
 

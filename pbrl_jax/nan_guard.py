@@ -61,29 +61,40 @@ def eval_finite(flags: dict[str, np.ndarray], evaluation: dict[str, np.ndarray])
 
 def new_divergences(flags: dict[str, np.ndarray], metrics: dict[str, np.ndarray],
                     active: np.ndarray, num_runs: int, sparse: tuple[str, ...],
-                    runs: pd.DataFrame | None, chunk: int, it0: int, it1: int) -> list[dict[str, Any]]:
+                    runs: pd.DataFrame | None, chunk: int, it0: int, it1: int,
+                    unevaluated: np.ndarray | None = None,
+                    eval_prefix: str = "eval_") -> list[dict[str, Any]]:
     """Records of the real runs, still ``active`` (``[padded runs]``), whose chunk ``chunk``
     (iterations ``it0 … it1 − 1``) failed a finite check: ``flags`` and ``metrics`` are the
-    chunk's host outputs (``[padded runs]`` each); ``sparse`` metrics may be NaN, not ±inf."""
+    chunk's host outputs (``[padded runs]`` each); ``sparse`` metrics may be NaN, not ±inf. The
+    runs ``unevaluated`` (``[padded runs]``: they failed the compiled checks, so their evaluation
+    metrics, named ``eval_prefix…``, are NaN by construction) are not reported for those."""
     ok = np.all([np.asarray(flags[f]) for f in FINITE_FLAGS], axis=0)[:num_runs]
     out = []
     for r in np.flatnonzero(~ok & active[:num_runs]):
         bad = [f"{f} state" for f in ("agent", "reward") if not flags[f][r]]
+        skip = eval_prefix if unevaluated is not None and unevaluated[r] else None
         bad += [k for k, v in metrics.items() if np.issubdtype(np.asarray(v).dtype, np.inexact)
+                and not (skip and k.startswith(skip))
                 and (np.isinf(v[r]) or (np.isnan(v[r]) and k not in sparse))]
-        out.append(divergence(r, runs, chunk, it0, it1, bad))
+        out.append(divergence(r, runs, chunk, it0, it1, bad,
+                              states_finite=bool(flags["agent"][r] and flags["reward"][r])))
     return out
 
 
 def divergence(run: int, runs: pd.DataFrame | None, chunk: int, it0: int, it1: int,
-                bad: list[str]) -> dict[str, Any]:
-    """The record (and message) of run ``run`` turning non-finite in ``chunk``."""
+                bad: list[str], states_finite: bool = False) -> dict[str, Any]:
+    """The record (and message) of run ``run`` turning non-finite in ``chunk``; the message says
+    so when only metrics were non-finite (``states_finite``: its agent and reward-model states
+    passed), which points at how a metric is computed rather than at the learning."""
     labels = {}
     if runs is not None:
         record = runs.set_index("run").loc[[run]].reset_index(drop=True).to_dict("records")[0]
         labels = {k: (v.item() if hasattr(v, "item") else v) for k, v in record.items()}
     where = ", ".join(f"{k}={v}" for k, v in labels.items())
     message = (f"run {run} ({where or 'no grid'}) turned non-finite in chunk {chunk} (iterations "
-               f"{it0}–{it1 - 1}): {', '.join(bad) or 'unknown'}; it is stopped and frozen at its "
+               f"{it0}–{it1 - 1}): {', '.join(bad) or 'unknown'}"
+               f"{' (its agent and reward-model states are finite)' if states_finite else ''}; "
+               f"it is stopped and frozen at its "
                f"state after chunk {chunk - 1}, its later rows are flagged diverged")
     return {"run": int(run), **labels, "chunk": chunk, "nonfinite": bad, "message": message}

@@ -10,7 +10,7 @@ import pytest
 from conftest import ChunkTraces, tiny_config
 
 import pbrl_jax
-from pbrl_jax import checkpoint
+from pbrl_jax import checkpoint, nan_guard
 from pbrl_jax.api import load_run_state
 
 GRID = {"ppo.learning_rate": [1e-3, 1e30]}  # run 0: the tiny config's own rate; run 1 diverges
@@ -35,6 +35,8 @@ def test_a_diverging_run_is_stopped_and_the_other_kept(clean, tmp_path, capsys):
     (d,) = results.info["diverged"]
     assert d["run"] == 1 and d["seed"] == 0 and d["ppo.learning_rate"] == 1e30 and d["chunk"] == 1
     assert "agent state" in d["nonfinite"] and "policy_loss" in d["nonfinite"]
+    assert not any(k.startswith("eval_") for k in d["nonfinite"])  # not evaluated, not reported
+    assert "states are finite" not in err
     m = results.metrics
     assert list(m[m["run"] == 1]["diverged"]) == [False, True, True]
     assert not m[m["run"] == 0]["diverged"].any()
@@ -67,3 +69,28 @@ def test_stop_sweep_ends_the_sweep_after_the_chunk(clean, capsys):
     assert results.info["stopped_early"] and traces.count == 0  # on_nan fixes no compile
     assert results.metrics["chunk"].max() == 1  # of 2
     assert "on_nan='stop_sweep': stopped after chunk 1 of 2" in capsys.readouterr().err
+
+
+def test_a_report_names_only_what_turned_non_finite():
+    """Host side, by hand: run 0 failed on a metric alone (its states passed; its evaluation was
+    skipped, so NaN by construction), run 1 on its agent state, run 2 on its evaluation alone,
+    run 3 is fine. Only real causes are named, and a metric-only failure says the states are
+    finite."""
+    t, f = True, False
+    flags = {"agent": np.array([t, f, t, t]), "reward": np.array([t, t, t, t]),
+             "metrics": np.array([f, f, f, t])}
+    inf, nan = np.inf, np.nan
+    metrics = {"approx_kl": np.array([inf, 0.1, 0.1, 0.1]), "policy_loss": np.array([0.0, nan, 0.0, 0.0]),
+               "reward_acc": np.array([nan, nan, nan, nan]),  # sparse: NaN without a session
+               "eval_gt_return": np.array([nan, nan, inf, 1.0]), "labels_used": np.array([1, 1, 1, 1])}
+    active = np.ones(4, bool)
+    out = nan_guard.new_divergences(flags, metrics, active, 4, ("reward_acc",), None, 3, 40, 60,
+                                    unevaluated=np.array([t, t, f, f]))
+    assert [(d["run"], d["nonfinite"]) for d in out] == [
+        (0, ["approx_kl"]), (1, ["agent state", "policy_loss"]), (2, ["eval_gt_return"])]
+    assert "approx_kl (its agent and reward-model states are finite)" in out[0]["message"]
+    assert "states are finite" not in out[1]["message"]
+    assert "chunk 3 (iterations 40–59)" in out[2]["message"]
+    # without the mask every NaN is named, the evaluation's too
+    (d0, *_) = nan_guard.new_divergences(flags, metrics, active, 4, ("reward_acc",), None, 3, 40, 60)
+    assert d0["nonfinite"] == ["approx_kl", "eval_gt_return"]

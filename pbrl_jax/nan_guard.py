@@ -86,7 +86,7 @@ def divergence(run: int, runs: pd.DataFrame | None, chunk: int, it0: int, it1: i
                 bad: list[str], states_finite: bool = False) -> dict[str, Any]:
     """The record (and message) of run ``run`` turning non-finite in ``chunk``; the message says
     so when only metrics were non-finite (``states_finite``: its agent and reward-model states
-    passed), which points at how a metric is computed rather than at the learning."""
+    passed), which points at a metric or the evaluation rather than at the parameters."""
     labels = {}
     if runs is not None:
         record = runs.set_index("run").loc[[run]].reset_index(drop=True).to_dict("records")[0]

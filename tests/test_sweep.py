@@ -35,7 +35,7 @@ REPO = os.path.dirname(TESTS_DIR)
 
 SUBPROCESS = """
 import os, sys
-os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=3"
 sys.path.insert(0, {tests!r})
 import jax
 from conftest import tiny_config

@@ -238,7 +238,7 @@ def _run_chunk(plan: Plan, cp, loop: _Loop, i: int, sharding) -> dict[str, np.nd
     chunk_rows = rows.chunk_rows(m, num_runs, i + 1, it0 + eval_every, time.time() - loop.t_start)
     for d in nan_guard.new_divergences(flags, m, loop.active, num_runs, cp.program.nan_metrics,
                                        plan.runs, i + 1, it0, it0 + eval_every,
-                                       unevaluated=guard_failed, eval_prefix=rows.EVAL_PREFIX):
+                                       unevaluated=guard_failed):
         loop.diverged.append(d)
         print(f"pbrl: {d['message']}", file=sys.stderr, flush=True)
         loop.active[np.arange(num_padded) % num_runs == d["run"]] = False

@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from pbrl_jax.rows import EVAL_PREFIX
+
 FINITE_FLAGS = ("agent", "reward", "metrics")  # what guarded_chunk checks, per run
 
 
@@ -62,20 +64,19 @@ def eval_finite(flags: dict[str, np.ndarray], evaluation: dict[str, np.ndarray])
 def new_divergences(flags: dict[str, np.ndarray], metrics: dict[str, np.ndarray],
                     active: np.ndarray, num_runs: int, sparse: tuple[str, ...],
                     runs: pd.DataFrame | None, chunk: int, it0: int, it1: int,
-                    unevaluated: np.ndarray | None = None,
-                    eval_prefix: str = "eval_") -> list[dict[str, Any]]:
+                    unevaluated: np.ndarray | None = None) -> list[dict[str, Any]]:
     """Records of the real runs, still ``active`` (``[padded runs]``), whose chunk ``chunk``
     (iterations ``it0 … it1 − 1``) failed a finite check: ``flags`` and ``metrics`` are the
     chunk's host outputs (``[padded runs]`` each); ``sparse`` metrics may be NaN, not ±inf. The
     runs ``unevaluated`` (``[padded runs]``: they failed the compiled checks, so their evaluation
-    metrics, named ``eval_prefix…``, are NaN by construction) are not reported for those."""
+    metrics, ``eval_…``, are NaN by construction) are not reported for those."""
     ok = np.all([np.asarray(flags[f]) for f in FINITE_FLAGS], axis=0)[:num_runs]
     out = []
     for r in np.flatnonzero(~ok & active[:num_runs]):
         bad = [f"{f} state" for f in ("agent", "reward") if not flags[f][r]]
-        skip = eval_prefix if unevaluated is not None and unevaluated[r] else None
+        skip_eval = unevaluated is not None and unevaluated[r]
         bad += [k for k, v in metrics.items() if np.issubdtype(np.asarray(v).dtype, np.inexact)
-                and not (skip and k.startswith(skip))
+                and not (skip_eval and k.startswith(EVAL_PREFIX))
                 and (np.isinf(v[r]) or (np.isnan(v[r]) and k not in sparse))]
         out.append(divergence(r, runs, chunk, it0, it1, bad,
                               states_finite=bool(flags["agent"][r] and flags["reward"][r])))

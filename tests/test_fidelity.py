@@ -9,7 +9,7 @@ import pytest
 from brax.envs.base import State
 
 from pbrl_jax import rollout
-from pbrl_jax.agents.ppo import PPO, PPOHParams, _log_of, _log_prob
+from pbrl_jax.agents.ppo import PPO, PPOHParams, _kl_k3, _log_prob
 from pbrl_jax.buffers import ReplayBuffer
 from pbrl_jax.prefppo import cut_segments
 from pbrl_jax.reward_model import pearson, step_features
@@ -196,11 +196,11 @@ def test_ppo_kl_estimate_stays_finite_where_the_ratio_underflows():
     healthy run (two seeds of the H200 GT-PPO calibration, session 26). The k3 estimate
     ``(r − 1) − log r`` is ``expm1(x) − x ≥ 0`` for a log-ratio x. (XLA's CPU compiler rewrites
     ``log(exp(x))`` to ``x`` inside a jitted update, so there the old ``log(ratio)`` was finite
-    too: on CPU the eager check of ``_log_of``, each op its own program, is the one with teeth.)"""
+    too: on CPU the eager check of ``_kl_k3``, each op its own program, is the one with teeth.)"""
     x = jnp.array([-200.0, -104.0, -1.0, 0.0, 3.0], jnp.float32)
     r = jnp.exp(x)  # eager: exp, then log, each its own program
     assert float(r[0]) == 0.0 and np.isinf(float(jnp.log(r)[0]))  # what log(ratio) gives
-    np.testing.assert_allclose((r - 1) - _log_of(r, x), np.expm1(np.float64(x)) - np.float64(x), rtol=1e-6)
+    np.testing.assert_allclose(_kl_k3(x), np.expm1(np.float64(x)) - np.float64(x), rtol=1e-6)
 
     ppo = PPO(3, 2, hidden=(8, 8), num_minibatches=2, epochs=2)
     hp = PPOHParams(learning_rate=0.5)

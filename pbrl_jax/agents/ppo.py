@@ -183,7 +183,7 @@ class PPO:
             entropy = jnp.sum(params["log_std"] + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
             loss = pg + hp.value_coef * v_loss - hp.entropy_coef * entropy
             return loss, {"policy_loss": pg, "value_loss": v_loss, "entropy": entropy,
-                          "approx_kl": ((ratio - 1) - _log_of(ratio, log_ratio)).mean()}
+                          "approx_kl": _kl_k3(log_ratio).mean()}
 
         def minibatch_step(carry, mb_batch):
             params, opt_state = carry
@@ -206,12 +206,12 @@ class PPO:
         return new, jax.tree.map(jnp.mean, metrics)
 
 
-def _log_of(ratio: jax.Array, log_ratio: jax.Array) -> jax.Array:
-    """``log(ratio)`` for the KL estimate ``(r − 1) − log r``: ``log_ratio`` where the float32
-    ratio underflowed to 0 (a log-ratio below ≈ −103), else ``jnp.log(ratio)`` (the estimate's
-    rounding elsewhere is kept). There ``log`` gives −inf and the estimate +inf, and the NaN guard
-    would stop a healthy run: the loss stays finite, as the clipped surrogate's gradient is 0."""
-    return jnp.where(ratio > 0, jnp.log(ratio), log_ratio)
+def _kl_k3(log_ratio: jax.Array) -> jax.Array:
+    """The KL estimate ``(r − 1) − log r`` from the log-ratio itself: finite where the float32
+    ratio underflows to 0 (a log-ratio below ≈ −103), where ``log(r)`` would give −inf, the
+    estimate +inf, and the NaN guard would stop a healthy run (the loss stays finite there: the
+    clipped surrogate's gradient is 0)."""
+    return (jnp.exp(log_ratio) - 1) - log_ratio
 
 
 def _log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:

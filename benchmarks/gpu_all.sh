@@ -207,7 +207,7 @@ case "$part" in
       --set reward_source=ground_truth"
     step pebble_scaling 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
       --num-seeds 1 4 16 --iters 40 --repeats 1 --out "$out/pebble_steps_per_sec_gpu.json"
-    step bpref_table 150 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
+    step bpref_table 240 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
     ;;
   full6 | full7)
     methods=$([ "$part" = full6 ] && echo "pebble surf rune" || echo "qpa rime")

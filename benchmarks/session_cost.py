@@ -52,7 +52,7 @@ from jax.sharding import PartitionSpec as P  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax import compiled, grid, prefppo, rollout  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
-from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
 from pbrl_jax.reward_model import step_features  # noqa: E402
 
@@ -257,6 +257,8 @@ def main(argv=None) -> int:
     p.add_argument("--label", default="", help="free text stored in each record (e.g. before/after)")
     p.add_argument("--no-phases", action="store_true",
                    help="skip the per-phase timings (5-6 more programs to compile)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override config fields as `pbrl train --set` does (e.g. reward_model.fit=epochs)")
     p.add_argument("--out", default=None,
                    help="JSON path (default benchmarks/results/session_cost_<device>.json)")
     args = p.parse_args(argv)
@@ -265,6 +267,7 @@ def main(argv=None) -> int:
                                    f"session_cost_{device.device_kind.replace(' ', '_')}.json")
     command = "python benchmarks/session_cost.py " + " ".join(argv if argv is not None else sys.argv[1:])
     config = load_config(args.config) if args.config else pbrl_jax.default_config()
+    config = apply_overrides(config, args.set)
     records = []
     for seeds in args.num_seeds:
         r = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,

@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
-from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
 
 
@@ -181,10 +181,13 @@ def main(argv=None) -> int:
     p.add_argument("--reward-sources", nargs="+", default=["ground_truth", "learned"],
                    choices=["ground_truth", "learned"],
                    help="SAC configs: which of GT-SAC (ground_truth) and PEBBLE (learned) to time")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override config fields as `pbrl train --set` does, e.g. to time a variant: "
+                        "--set reward_model.updates_per_session=100")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/<device>.json)")
     args = p.parse_args(argv)
 
-    base = load_config(args.config)
+    base = apply_overrides(load_config(args.config), args.set)
     device = jax.devices()[0]
     device_name = device.device_kind
     command = "python benchmarks/steps_per_sec.py " + " ".join(argv if argv is not None else sys.argv[1:])

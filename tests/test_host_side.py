@@ -312,3 +312,37 @@ def test_session_cost_phase_breakdown_weights_each_phase_by_its_iterations():
     assert r["run_share_session"] == pytest.approx(0.3 / whole)
     assert r["phase_session_s"] == 0.03 and r["phase_knn_bonus_runs"] == 1
     assert sum(v for k, v in r.items() if k.startswith("run_share_")) == pytest.approx(1.0)
+
+
+def _benchmark_module(name):
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    try:
+        return __import__(name)
+    finally:
+        sys.path.pop(0)
+
+
+def test_benchmarks_time_the_config_their_set_overrides_make(monkeypatch):
+    """`steps_per_sec.py --set` and `session_cost.py --set` hand the overridden config to the timed
+    code (caught there, before anything compiles), and a bad key fails as `pbrl train --set` does."""
+    from pbrl_jax.config import ConfigError
+
+    class Caught(Exception):
+        pass
+
+    def catch(config, *args):
+        raise Caught(config)
+
+    steps_per_sec, session_cost = _benchmark_module("steps_per_sec"), _benchmark_module("session_cost")
+    monkeypatch.setattr(steps_per_sec, "main_sac", catch)
+    monkeypatch.setattr(session_cost, "bench", catch)
+    with pytest.raises(Caught) as sac:
+        steps_per_sec.main(["--config", os.path.join(REPO, "configs", "arm_reach_pebble.py"),
+                            "--set", "sac.batch_size=7", "feedback.budget=60"])
+    assert sac.value.args[0].sac.batch_size == 7 and sac.value.args[0].feedback.budget == 60
+    with pytest.raises(Caught) as ppo:
+        session_cost.main(["--set", "reward_model.updates_per_session=3", "--num-seeds", "1"])
+    assert ppo.value.args[0].reward_model.updates_per_session == 3
+    for module in (steps_per_sec, session_cost):
+        with pytest.raises(ConfigError, match="unknown config key 'feedback.bogus'"):
+            module.main(["--set", "feedback.bogus=1"])

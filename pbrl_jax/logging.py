@@ -54,6 +54,22 @@ def _baselines(random_return: float | None, baselines: dict[str, float] | None) 
     return out
 
 
+def _steps_axis(ax) -> None:
+    """The env-steps x axis, ticks as 400k / 1.5M (plain integers run into each other)."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.set_xlabel("env steps per run")
+    ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
+
+
+def steps_label(x: float, _pos=None) -> str:
+    """An env-step count as a tick label: 0, 950, 50k, 400k, 1.5M, 20M."""
+    for unit, scale in (("M", 1e6), ("k", 1e3)):
+        if abs(x) >= scale:
+            return f"{x / scale:.3g}{unit}"
+    return f"{x:.0f}"
+
+
 def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
                 title: str = "", columns: Sequence[str] = DEFAULT_COLUMNS,
                 baselines: dict[str, float] | None = None) -> None:
@@ -75,7 +91,7 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
         ax.fill_between(x, (mean - std).to_numpy(), (mean + std).to_numpy(), alpha=0.25, label="± std")
         if col in baselines:
             ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
-        ax.set_xlabel("env steps per run")
+        _steps_axis(ax)
         ax.set_ylabel(LABELS.get(col, col.removeprefix("eval_").replace("_", " ")))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
@@ -124,7 +140,7 @@ def plot_grid_curves(df: pd.DataFrame, path: str, group_columns: Sequence[str],
     for ax, col in zip(axes, columns, strict=True):
         if col in baselines:
             ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
-        ax.set_xlabel("env steps per run")
+        _steps_axis(ax)
         ax.set_ylabel(col.removeprefix("eval_").replace("_", " ") + " (mean ± std over seeds)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)

@@ -190,6 +190,14 @@ def test_plots_have_a_panel_per_eval_metric(tmp_path):
         assert im.size[0] == round(3 * 5 * 110)
 
 
+def test_curves_label_env_steps_compactly():
+    """The x ticks read 400k / 1.5M, not 400000 / 1500000 (which ran into each other)."""
+    from pbrl_jax.logging import steps_label
+
+    assert [steps_label(x) for x in (0, 950, 50_000, 400_000, 1_024_000, 1_500_000, 20_480_000)] == \
+        ["0", "950", "50k", "400k", "1.02M", "1.5M", "20.5M"]
+
+
 def test_curve_adds_the_reward_correlation_panel_for_learned_rewards_only():
     df = rows.seed_table(_fake_metrics().drop(columns=["teacher", "seed"]).iloc[:6])
     evals = [f"eval_{n}" for n in rows.eval_names(df.columns)]

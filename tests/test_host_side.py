@@ -303,14 +303,19 @@ def test_import_notices_are_dropped_and_real_warnings_kept():
     assert brax not in stdout_ours + stderr_ours and brax in stderr_control
 
 
+def _benchmark_module(name):
+    """A script of benchmarks/ imported as a module."""
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    try:
+        return __import__(name)
+    finally:
+        sys.path.pop(0)
+
+
 def test_session_cost_phase_breakdown_weights_each_phase_by_its_iterations():
     """benchmarks/session_cost.py's per-phase share of a whole run, by hand: 100 iterations of a
     4 ms rollout and a 2 ms PPO update, 10 of a 30 ms session, 1 of a 10 ms k-NN bonus."""
-    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
-    try:
-        import session_cost
-    finally:
-        sys.path.pop(0)
+    session_cost = _benchmark_module("session_cost")
     best = {"phase_rollout": 0.004, "phase_ppo_update": 0.002, "session_alone": 0.03, "phase_knn_bonus": 0.01}
     runs = {"rollout": 100, "ppo_update": 100, "session": 10, "knn_bonus": 1}
     r = session_cost.phase_breakdown(best, runs)
@@ -320,14 +325,6 @@ def test_session_cost_phase_breakdown_weights_each_phase_by_its_iterations():
     assert r["run_share_session"] == pytest.approx(0.3 / whole)
     assert r["phase_session_s"] == 0.03 and r["phase_knn_bonus_runs"] == 1
     assert sum(v for k, v in r.items() if k.startswith("run_share_")) == pytest.approx(1.0)
-
-
-def _benchmark_module(name):
-    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
-    try:
-        return __import__(name)
-    finally:
-        sys.path.pop(0)
 
 
 def test_benchmarks_time_the_config_their_set_overrides_make(monkeypatch):

@@ -45,8 +45,9 @@
 #           work directory ($PBRL_COMPARE_WORK, default /tmp/pbrl_gpu_all_compare) outlives the run:
 #           rerunning --full 8 after a cut reuses the experts and every finished arm.
 # --full 9, --full 10: PEBBLE with 2,000 oracle labels and GT-SAC beside it, 4 seeds × 32 envs ×
-#           1.02M env steps (configs/arm_tasks_pebble_gpu.py), on arm_push (9) and arm_button_press
-#           (10): figure 4's SAC half. Each run's limit is 280 s; a cut one keeps its curve so far.
+#           1.02M env steps, 16 SAC updates a step (configs/arm_tasks_pebble_gpu.py), on arm_push (9)
+#           and arm_button_press (10): figure 4's SAC half. Each run's limit is 285 s; a cut one
+#           keeps its curve so far.
 #
 # On a device that returns only files at most 2 folders below OUT, add --tar OUT/part.tar: run
 # folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings them back.
@@ -223,9 +224,9 @@ case "$part" in
     ;;
   full9 | full10)
     task=$([ "$part" = full9 ] && echo arm_push || echo arm_button_press)
-    step "pebble_$task" 280 bash -c "train_copy pbrl/pebble_$task --config configs/arm_tasks_pebble_gpu.py \
+    step "pebble_$task" 285 bash -c "train_copy pbrl/pebble_$task --config configs/arm_tasks_pebble_gpu.py \
       --set env=$task"
-    step "gt_sac_$task" 280 bash -c "train_copy pbrl/gt_sac_$task --config configs/arm_tasks_pebble_gpu.py \
+    step "gt_sac_$task" 285 bash -c "train_copy pbrl/gt_sac_$task --config configs/arm_tasks_pebble_gpu.py \
       --set env=$task reward_source=ground_truth"
     ;;
 esac

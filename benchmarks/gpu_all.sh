@@ -91,7 +91,7 @@ collect() {
 }
 
 # step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, collect and pack the
-# results.
+# results (also every 30 s while it runs).
 step() {
   local name=$1 limit=$2
   shift 2
@@ -100,10 +100,21 @@ step() {
   fi
   ran="$ran,$name"
   echo "=== $name (limit ${limit}s): $*"
-  local t0 rc
+  local t0 rc keeper
   t0=$(date +%s.%N)
+  # While the step runs, collect and pack every ${GPU_ALL_KEEP_S:-30} s, so that a cut of the
+  # whole call (not only of this step's timeout) still leaves its results so far.
+  rm -f "$scratch/.step_done"
+  (for ((i = 1; ; i++)); do
+    sleep 1
+    [ -e "$scratch/.step_done" ] && break
+    (( i % ${GPU_ALL_KEEP_S:-30} == 0 )) && { collect; pack; }
+  done) &
+  keeper=$!
   timeout --signal=TERM --kill-after=10 "$limit" "$@" 2>&1 | tee -a "$out/log.txt"
   rc=${PIPESTATUS[0]}
+  touch "$scratch/.step_done"  # the keeper ends within a second, after any copy it is making
+  wait "$keeper"
   printf '{"step": "%s", "rc": %d, "wall_s": %s, "limit_s": %d, "command": "%s"}\n' \
     "$name" "$rc" "$(awk "BEGIN {printf \"%.1f\", $(date +%s.%N) - $t0}")" "$limit" "${*//\"/\'}" \
     >> "$out/steps.jsonl"
@@ -146,7 +157,8 @@ case "$part" in
     step env_steps 300 $py benchmarks/env_steps_per_sec.py --num-envs 8 --steps 5 --repeats 1 \
       --tasks point_mass --out "$out/env_steps_per_sec.json"
     # … and what it wrote before the cut (a run's metrics.csv so far) still reaches OUT
-    step over_limit 1 bash -c 'mkdir -p "$scratch/over_limit" && echo partial > "$scratch/over_limit/metrics.csv" && sleep 5'
+    # (and with GPU_ALL_KEEP_S=1, it reaches OUT while the step runs: tests/test_gpu_all.py)
+    step over_limit 3 bash -c 'mkdir -p "$scratch/over_limit" && echo partial > "$scratch/over_limit/metrics.csv" && sleep 30'
     # tests/test_cli.py's TINY config: in the suite its programs are already in the compile cache
     step train_tiny 300 bash -c "train_copy tiny --set env=point_mass num_seeds=2 num_envs=8 episode_length=20 \
       rollout_length=20 total_env_steps=1280 eval_every=4 num_eval_envs=4 'ppo.hidden=(16,16)' \

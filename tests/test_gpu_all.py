@@ -6,9 +6,11 @@ in the suite's compile cache."""
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import tarfile
+import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -43,6 +45,29 @@ def test_only_runs_the_named_steps_and_refuses_an_unknown_name(tmp_path):
     steps = [json.loads(line)["step"] for line in (out / "steps.jsonl").read_text().splitlines()]
     assert steps == ["over_limit"]  # env_steps, train_tiny and compare_spec were skipped
     assert proc.returncode == 2 and "no step named no_such_step" in proc.stderr
+
+
+def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
+    """A device call cut mid-step (the whole script killed, not the step's own timeout) still
+    returns what the step wrote: the keeper collects and packs every GPU_ALL_KEEP_S seconds."""
+    out, tar = tmp_path / "res", tmp_path / "res.tgz"
+    env = {**os.environ, "PYTHON": sys.executable, "GPU_ALL_KEEP_S": "1"}
+    args = ["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--only", "over_limit", "--tar", str(tar)]
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (tar.exists() and (out / "over_limit" / "metrics.csv").exists()):
+            assert proc.poll() is None and time.monotonic() < deadline, "nothing reached OUT while the step ran"
+            time.sleep(0.1)
+        # Still inside the step: it has not been recorded yet, so the copy came from the keeper.
+        assert not (out / "steps.jsonl").exists()
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the device's cut: nothing after this runs
+        proc.wait()
+    assert (out / "over_limit" / "metrics.csv").read_text() == "partial\n"
+    with tarfile.open(tar) as t:
+        assert "res/over_limit/metrics.csv" in t.getnames()
 
 
 def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):

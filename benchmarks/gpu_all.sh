@@ -49,8 +49,11 @@
 #           and arm_button_press (10): figure 4's SAC half. Each run's limit is 285 s; a cut one
 #           keeps its curve so far.
 #
-# On a device that returns only files at most 2 folders below OUT, add --tar OUT/part.tar: run
-# folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings them back.
+# On a device that returns only files at most 2 folders below its output folder, add --tar
+# OUT/part.tar: run folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings
+# them back; or make OUT the output folder itself (files 2 deep there: OUT/pbrl/RUN/metrics.csv).
+# Every step's results so far are collected (and packed) every GPU_ALL_KEEP_S = 30 s while it runs,
+# so a call cut mid-step still returns them.
 set -uo pipefail
 out=${1:?usage: gpu_all.sh OUT [--full 1..10 | --toy] [--tar FILE] [--only NAME[,NAME]]}
 shift

@@ -58,7 +58,7 @@ def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while not (tar.exists() and (out / "over_limit" / "metrics.csv").exists()):
-            assert proc.poll() is None and time.monotonic() < deadline, "nothing reached OUT while the step ran"
+            assert proc.poll() is None and time.monotonic() < deadline, "nothing reached OUT mid-step"
             time.sleep(0.1)
         # Still inside the step: it has not been recorded yet, so the copy came from the keeper.
         assert not (out / "steps.jsonl").exists()

@@ -74,6 +74,8 @@ case "$part" in
   default | toy | full[1-9] | full10) ;;
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
 esac
+keep_s=${GPU_ALL_KEEP_S:-30}
+[[ "$keep_s" =~ ^[1-9][0-9]*$ ]] || { echo "gpu_all.sh: GPU_ALL_KEEP_S must be a whole number of seconds ≥ 1" >&2; exit 2; }
 mkdir -p "$out"
 scratch=$(mktemp -d)
 py=${PYTHON:-python3}
@@ -105,13 +107,13 @@ step() {
   echo "=== $name (limit ${limit}s): $*"
   local t0 rc keeper
   t0=$(date +%s.%N)
-  # While the step runs, collect and pack every ${GPU_ALL_KEEP_S:-30} s, so that a cut of the
+  # While the step runs, collect and pack every $keep_s s, so that a cut of the
   # whole call (not only of this step's timeout) still leaves its results so far.
   rm -f "$scratch/.step_done"
   (for ((i = 1; ; i++)); do
     sleep 1
     [ -e "$scratch/.step_done" ] && break
-    (( i % ${GPU_ALL_KEEP_S:-30} == 0 )) && { collect; pack; }
+    (( i % keep_s == 0 )) && { collect; pack; }
   done) &
   keeper=$!
   timeout --signal=TERM --kill-after=10 "$limit" "$@" 2>&1 | tee -a "$out/log.txt"

@@ -76,3 +76,8 @@ def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "no part 11" in proc.stderr
     assert not out.exists()  # nothing ran, nothing was written
+    env = {**os.environ, "GPU_ALL_KEEP_S": "0"}
+    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--toy"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "GPU_ALL_KEEP_S" in proc.stderr
+    assert not out.exists()

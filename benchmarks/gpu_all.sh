@@ -75,7 +75,10 @@ case "$part" in
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
 esac
 keep_s=${GPU_ALL_KEEP_S:-30}
-[[ "$keep_s" =~ ^[1-9][0-9]*$ ]] || { echo "gpu_all.sh: GPU_ALL_KEEP_S must be a whole number of seconds ≥ 1" >&2; exit 2; }
+if ! [[ "$keep_s" =~ ^[1-9][0-9]*$ ]]; then
+  echo "gpu_all.sh: GPU_ALL_KEEP_S must be a whole number of seconds ≥ 1" >&2
+  exit 2
+fi
 mkdir -p "$out"
 scratch=$(mktemp -d)
 py=${PYTHON:-python3}
@@ -96,7 +99,7 @@ collect() {
 }
 
 # step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, collect and pack the
-# results (also every 30 s while it runs).
+# results (also every $keep_s s while it runs).
 step() {
   local name=$1 limit=$2
   shift 2

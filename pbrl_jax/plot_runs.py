@@ -1,0 +1,221 @@
+"""``pbrl plot``: the learning curves of several finished (or running) run directories on one
+figure, and a table of where each ends. Host code (pandas/matplotlib); nothing here is traced.
+
+A run directory is what ``pbrl train`` writes (``metrics.csv`` with a ``seed`` column: one curve,
+mean over its seeds) or what ``pbrl sweep`` writes (``metrics.csv`` with ``run`` and the grid's
+columns, ``grid.json``: one curve per grid point). Each curve is labelled by the name given on the
+command line (``DIR=LABEL``, default the directory's name), a sweep's points by that name and the
+point's grid values.
+
+The table, per curve: seeds (finite at the end), the last evaluation's env steps, every metric's
+final mean ± sample std over seeds and the half-width of its 95% Student-t interval, the best
+mean over evaluations and where it was, the first metric's mean at the ``--at`` env steps (the
+evaluation nearest to each), and with ``--baseline LABEL`` the first metric's final mean over that
+curve's mean at the same env steps (its evaluation nearest to them; figure 4's "≥ 0.8× the
+GT-reward learner's success" on the same budget)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from pbrl_jax import logging as plog
+from pbrl_jax import rows as prows
+from pbrl_jax.results import ci95
+
+CURVE = "curve"  # the column naming each curve in the joined table
+
+
+class PlotError(ValueError):
+    """A run directory or an option ``pbrl plot`` cannot use (the CLI prints it and exits 2)."""
+
+
+def parse_source(arg: str) -> tuple[str, str]:
+    """``DIR`` or ``DIR=LABEL`` → (directory, label); the label defaults to the directory's name."""
+    path, sep, label = arg.partition("=")
+    if sep and not label:
+        raise PlotError(f"{arg!r}: an empty label after '='")
+    path = path.rstrip("/") or path
+    return path, label if sep else (os.path.basename(path) or path)
+
+
+def load_curves(path: str, label: str) -> pd.DataFrame:
+    """One directory's metrics rows with a ``curve`` column (``label``, or ``label: grid point``
+    for a sweep) and a ``unit`` column (the seed of a train directory, the run id of a sweep) that
+    identifies a run within its curve. Rows of a run that turned non-finite are dropped from the
+    chunk it did on, and the run is marked ``run_diverged`` (left out of the final statistics)."""
+    metrics_path = os.path.join(path, "metrics.csv")
+    if not os.path.isdir(path):
+        raise PlotError(f"{path}: no such directory")
+    if not os.path.exists(metrics_path):
+        raise PlotError(f"{path}: no metrics.csv (not a pbrl train or sweep directory, or no "
+                        "evaluation written yet)")
+    df = pd.read_csv(metrics_path)
+    if df.empty or "env_steps" not in df:
+        raise PlotError(f"{metrics_path}: no evaluation rows")
+    if "diverged" in df:  # a run's rows from the chunk it turned non-finite on; its curve ends before
+        flagged = df["diverged"].fillna(0).astype(bool)
+        df = df.assign(run_diverged=df.groupby("run" if "run" in df else "seed")["diverged"]
+                       .transform(lambda d: bool(d.fillna(0).astype(bool).any())))[~flagged]
+    grid_path = os.path.join(path, "grid.json")
+    if "run" in df and os.path.exists(grid_path):  # a sweep: a curve per grid point
+        with open(grid_path) as f:
+            grid = list(json.load(f))
+        missing = [c for c in grid if c not in df]
+        if missing:
+            raise PlotError(f"{metrics_path}: grid columns {missing} of grid.json are missing")
+        if grid:
+            keys = df[grid].itertuples(index=False, name=None)
+            names = [f"{label}: {plog.grid_label(k, grid)}" for k in keys]
+        else:
+            names = [label] * len(df)
+        return df.assign(**{CURVE: names, "unit": df["run"]})
+    if "seed" not in df:
+        raise PlotError(f"{metrics_path}: neither a seed column (pbrl train) nor a run column with "
+                        "grid.json beside it (pbrl sweep)")
+    return df.assign(**{CURVE: label, "unit": df["seed"]})
+
+
+def join(sources: Sequence[tuple[str, str]]) -> pd.DataFrame:
+    """The metrics of every source, one table; labels must name distinct curves."""
+    if not sources:
+        raise PlotError("no run directory given")
+    tables = [load_curves(path, label) for path, label in sources]
+    seen: dict[str, str] = {}
+    for (path, _), t in zip(sources, tables, strict=True):
+        for name in t[CURVE].unique():
+            if name in seen:
+                raise PlotError(f"two curves are named {name!r} ({seen[name]} and {path}): label them "
+                                "DIR=LABEL")
+            seen[name] = path
+    return pd.concat(tables, ignore_index=True, sort=False)
+
+
+def check_metrics(df: pd.DataFrame, metrics: Sequence[str]) -> list[str]:
+    """``metrics`` as column names (``success`` → ``eval_success``), each present in ``df``."""
+    if not metrics:
+        raise PlotError("no metric to plot")
+    out = []
+    for m in metrics:
+        col = m if m in df else prows.EVAL_PREFIX + m
+        if col not in df or not df[col].notna().any():
+            have = [c for c in df.columns if pd.api.types.is_numeric_dtype(df[c])
+                    and c not in (*prows.HEAD, "seed", "unit")]
+            raise PlotError(f"no values of {m!r} in these runs; they have: {', '.join(have)}")
+        out.append(col)
+    return out
+
+
+def _nearest(by_step: pd.Series, step: float) -> tuple[float, float]:
+    """(env steps, value) of the evaluation of a mean curve nearest to ``step`` (the earlier on a tie)."""
+    x = by_step.index.to_numpy(np.float64)
+    i = int(np.argmin(np.abs(x - step)))
+    return float(x[i]), float(by_step.iloc[i])
+
+
+def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
+            baseline: str | None = None) -> pd.DataFrame:
+    """One row per curve, in the order the curves first appear (see the module docstring)."""
+    curves = list(dict.fromkeys(df[CURVE]))
+    if baseline is not None and baseline not in curves:
+        raise PlotError(f"--baseline {baseline!r} is not a curve; the curves are: {', '.join(curves)}")
+    rows = []
+    for name in curves:
+        g = df[df[CURVE] == name]
+        last = g.loc[g.groupby("unit")["env_steps"].idxmax()]  # each run's last evaluation
+        row = {CURVE: name}
+        if "run_diverged" in last:
+            gone = last["run_diverged"].fillna(False).astype(bool)
+            row["diverged"] = int(gone.sum())
+            if gone.any() and (~gone).any():  # statistics over the runs that stayed finite (as sweeps)
+                last = last[~gone]
+        row.update(seeds=len(last), env_steps=float(last["env_steps"].min()))
+        for col in metrics:
+            values = last[col].to_numpy(np.float64)
+            row[f"{col}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
+            row[f"{col}_std"] = prows.sample_std(values[np.isfinite(values)])
+            row[f"{col}_ci95"] = ci95(values[np.isfinite(values)])
+            mean_curve = g.groupby("env_steps")[col].mean().dropna()
+            if len(mean_curve):
+                row[f"{col}_best"] = float(mean_curve.max())
+                row[f"{col}_best_at"] = float(mean_curve.idxmax())
+        first = g.groupby("env_steps")[metrics[0]].mean().dropna()
+        for step in at:
+            row[f"at_{step:g}"] = _nearest(first, step) if len(first) else (math.nan, math.nan)
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    if baseline is not None:  # over the baseline's mean at the same env steps (its nearest evaluation)
+        base = df[df[CURVE] == baseline].groupby("env_steps")[metrics[0]].mean().dropna()
+        refs = [_nearest(base, step)[1] if len(base) else math.nan for step in out["env_steps"]]
+        means = out[f"{metrics[0]}_mean"]
+        out["ratio"] = [m / r if r != 0 else math.nan for m, r in zip(means, refs, strict=True)]
+    return out
+
+
+def _short(col: str) -> str:
+    return col.removeprefix(prows.EVAL_PREFIX).replace("_", " ")
+
+
+def to_markdown(table: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
+                baseline: str | None = None) -> str:
+    """``summary``'s table as markdown: mean ± std [95% CI] per metric, best (at), the first
+    metric at each ``at`` step, the ratio to the baseline."""
+    out = pd.DataFrame({CURVE: table[CURVE], "seeds": table["seeds"].astype(str),
+                        "env steps": table["env_steps"].map(plog.steps_label)})
+    if "diverged" in table and table["diverged"].fillna(0).any():
+        out["diverged"] = table["diverged"].fillna(0).astype(int).astype(str)
+    for col in metrics:
+        m, sd, ci = table[f"{col}_mean"], table[f"{col}_std"], table[f"{col}_ci95"]
+        out[f"{_short(col)} (mean ± std)"] = [_pm(a, b) for a, b in zip(m, sd, strict=True)]
+        out[f"{_short(col)} 95% CI"] = [
+            "–" if math.isnan(c) else f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
+        if f"{col}_best" in table:
+            out[f"best {_short(col)} (at)"] = [
+                "–" if math.isnan(b) else f"{b:.3g} ({plog.steps_label(s)})"
+                for b, s in zip(table[f"{col}_best"], table[f"{col}_best_at"], strict=True)]
+    for step in at:
+        out[f"{_short(metrics[0])} at {plog.steps_label(step)}"] = [
+            "–" if math.isnan(v) else (f"{v:.3g}" if s == step else f"{v:.3g} ({plog.steps_label(s)})")
+            for s, v in table[f"at_{step:g}"]]
+    if baseline is not None:
+        out[f"× {baseline}"] = table["ratio"].map(lambda v: "–" if math.isnan(v) else f"{v:.2f}×")
+    return plog.markdown_table(out)
+
+
+def _pm(mean: float, std: float) -> str:
+    if math.isnan(mean):
+        return "–"
+    return f"{mean:.3g}" if math.isnan(std) else f"{mean:.3g} ± {std:.2g}"
+
+
+def plot_runs(sources: Sequence[tuple[str, str]], out: str, metrics: Sequence[str] = ("success", "gt_return"),
+              at: Sequence[float] = (), baseline: str | None = None,
+              title: str = "") -> tuple[pd.DataFrame, str]:
+    """Join ``sources`` ((directory, label) pairs), plot every metric against env steps (a panel
+    each, a line per curve with a ± std band over seeds) to ``out`` (PNG), write the table beside
+    it (``out`` with ``.md`` and ``.csv``); return (table, markdown)."""
+    if not out.lower().endswith(".png"):
+        raise PlotError(f"--out {out!r}: the figure is a PNG; name it FILE.png")
+    df = join(sources)
+    cols = check_metrics(df, metrics)
+    table = summary(df, cols, at, baseline)
+    markdown = to_markdown(table, cols, at, baseline)
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    seeds = "/".join(sorted({str(s) for s in table["seeds"]}))
+    plog.plot_grid_curves(df, out, [CURVE], columns=cols,
+                          title=title or f"{len(table)} curves, {seeds} seeds each")
+    stem = out[:-4]
+    flat = table.copy()
+    for step in at:  # (env steps, value) pairs as two columns
+        pairs = flat.pop(f"at_{step:g}")
+        flat[f"at_{step:g}_env_steps"] = [p[0] for p in pairs]
+        flat[f"at_{step:g}_{cols[0]}"] = [p[1] for p in pairs]
+    flat.to_csv(stem + ".csv", index=False)
+    with open(stem + ".md", "w") as f:
+        f.write(markdown + "\n")
+    return table, markdown

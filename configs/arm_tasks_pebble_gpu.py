@@ -3,7 +3,7 @@ one more task, ≤ 2,000 oracle labels a seed, ≥ 4 seeds in one program): 4 se
 env steps per seed, 100-step episodes; SAC 256 × 256, batch 512, 16 gradient updates per step of
 the 32 envs (0.5 per transition: 512k updates a seed); 2,000 oracle labels in 40 sessions of 50, one every 40
 iterations (12,800 env steps) after the 10k random and pre-training steps, so all are asked by
-~520k steps; a 3 × 256 reward ensemble. Pick the task with `--set env=arm_button_press`; the GT-SAC
+~520k steps; segments of 50 steps (B-Pref's H; half a 100-step episode); a 3 × 256 reward ensemble. Pick the task with `--set env=arm_button_press`; the GT-SAC
 baseline is `--set reward_source=ground_truth`. `bash benchmarks/gpu_all.sh OUT --full 9` runs both
 on arm_push, `--full 10` on arm_button_press.
 
@@ -17,7 +17,12 @@ Why 16 updates a step, not arm_reach's 4: GT-SAC on arm_push is starved of updat
 (16 envs, SAC 128 × 128) 16 updates a step (1 per transition, as PEBBLE) reached 0.62 success at
 300k steps (2 seeds: 0.91, 0.34; 300k updates) against 0.30 with 4 (4 seeds; 75k updates), and 4
 for 1M steps (250k updates) reached 0.58 (`benchmarks/results/cpu_pebble_manip/`): success tracks
-the number of updates more than the env steps. At 32 envs, 4 would be 128k updates a seed."""
+the number of updates more than the env steps. At 32 envs, 4 would be 128k updates a seed.
+
+Why 50-step segments, not the default 25: on CPU (same scale, 2,000 labels, 16 updates a step, 2
+seeds × 300k steps) PEBBLE reached 0.53 ± 0.13 success on arm_push with H = 50 against 0.33 ± 0.13
+with H = 25 (GT-SAC: 0.62 ± 0.40), with the learned reward tracking the true one as well (Pearson
+0.86 vs 0.87 on SAC's batches): a label on twice the steps, as in B-Pref."""
 
 import os
 
@@ -36,5 +41,6 @@ def get_config():
     c.feedback.budget = 2000
     c.feedback.queries_per_session = 50
     c.feedback.session_every = 40
+    c.feedback.segment_length = 50
     c.lock()
     return c

@@ -1,10 +1,11 @@
 """PEBBLE on a manipulation task for one GPU (issue 13, figure 4: PEBBLE and PrefPPO on arm_push and
 one more task, ≤ 2,000 oracle labels a seed, ≥ 4 seeds in one program): 4 seeds × 32 envs, 1.02M
 env steps per seed, 100-step episodes; SAC 256 × 256, batch 512, 16 gradient updates per step of
-the 32 envs (0.5 per transition: 512k updates a seed); 2,000 oracle labels in 40 sessions of 50, one every 40
-iterations (12,800 env steps) after the 10k random and pre-training steps, so all are asked by
-~520k steps; segments of 50 steps (B-Pref's H; half a 100-step episode); a 3 × 256 reward ensemble. Pick the task with `--set env=arm_button_press`; the GT-SAC
-baseline is `--set reward_source=ground_truth`. `bash benchmarks/gpu_all.sh OUT --full 9` runs both
+the 32 envs (0.5 per transition: 512k updates a seed); 2,000 oracle labels in 40 sessions of 50,
+one every 40 iterations (12,800 env steps) after the 10k random and pre-training steps, so all are
+asked by ~520k steps; segments of 50 steps (B-Pref's H; half a 100-step episode); a 3 × 256 reward
+ensemble. Pick the task with `--set env=arm_button_press`; the GT-SAC baseline is
+`--set reward_source=ground_truth`. `bash benchmarks/gpu_all.sh OUT --full 9` runs both
 on arm_push, `--full 10` on arm_button_press.
 
 Why these sizes: on CPU (1 seed × 16 envs, 500k steps; benchmarks/results/cpu_pebble_manip/) GT-SAC

@@ -5,7 +5,8 @@ A run directory is what ``pbrl train`` writes (``metrics.csv`` with a ``seed`` c
 mean over its seeds) or what ``pbrl sweep`` writes (``metrics.csv`` with ``run`` and the grid's
 columns, ``grid.json``: one curve per grid point). Each curve is labelled by the name given on the
 command line (``DIR=LABEL``, default the directory's name), a sweep's points by that name and the
-point's grid values.
+point's grid values; directories given one label pool their runs into one curve (seeds run in
+batches).
 
 The table, per curve: seeds (finite at the end), the last evaluation's env steps, every metric's
 final mean ± sample std over seeds and the half-width of its 95% Student-t interval, the best
@@ -35,13 +36,16 @@ class PlotError(ValueError):
     """A run directory or an option ``pbrl plot`` cannot use (the CLI prints it and exits 2)."""
 
 
-def parse_source(arg: str) -> tuple[str, str]:
-    """``DIR`` or ``DIR=LABEL`` → (directory, label); the label defaults to the directory's name."""
+def parse_source(arg: str) -> tuple[str, str | None]:
+    """``DIR`` or ``DIR=LABEL`` → (directory, label, or None for the directory's name)."""
     path, sep, label = arg.partition("=")
     if sep and not label:
         raise PlotError(f"{arg!r}: an empty label after '='")
-    path = path.rstrip("/") or path
-    return path, label if sep else (os.path.basename(path) or path)
+    return (path.rstrip("/") or path), (label if sep else None)
+
+
+def default_label(path: str) -> str:
+    return os.path.basename(path.rstrip("/")) or path
 
 
 def load_curves(path: str, label: str) -> pd.DataFrame:
@@ -81,18 +85,26 @@ def load_curves(path: str, label: str) -> pd.DataFrame:
     return df.assign(**{CURVE: label, "unit": df["seed"]})
 
 
-def join(sources: Sequence[tuple[str, str]]) -> pd.DataFrame:
-    """The metrics of every source, one table; labels must name distinct curves."""
+def join(sources: Sequence[tuple[str, str | None]]) -> pd.DataFrame:
+    """The metrics of every source ((directory, label or None), one table. Directories given the
+    same label (``A=PEBBLE B=PEBBLE``) pool their runs into one curve, e.g. seeds run in two
+    batches; a directory's name as its label must be unique, as must each directory."""
     if not sources:
         raise PlotError("no run directory given")
-    tables = [load_curves(path, label) for path, label in sources]
-    seen: dict[str, str] = {}
-    for (path, _), t in zip(sources, tables, strict=True):
+    tables, seen, explicit, paths = [], {}, {}, set()
+    for i, (path, label) in enumerate(sources):
+        real = os.path.realpath(path)
+        if real in paths:
+            raise PlotError(f"{path} is given twice")
+        paths.add(real)
+        t = load_curves(path, label if label is not None else default_label(path))
         for name in t[CURVE].unique():
-            if name in seen:
+            if name in seen and not (label is not None and explicit[name]):
                 raise PlotError(f"two curves are named {name!r} ({seen[name]} and {path}): label them "
-                                "DIR=LABEL")
-            seen[name] = path
+                                "DIR=LABEL (one label on several directories pools their runs)")
+            seen.setdefault(name, path)
+            explicit[name] = label is not None
+        tables.append(t.assign(unit=[f"{i}:{u}" for u in t["unit"]]))  # runs distinct across directories
     return pd.concat(tables, ignore_index=True, sort=False)
 
 
@@ -193,12 +205,12 @@ def _pm(mean: float, std: float) -> str:
     return f"{mean:.3g}" if math.isnan(std) else f"{mean:.3g} ± {std:.2g}"
 
 
-def plot_runs(sources: Sequence[tuple[str, str]], out: str, metrics: Sequence[str] = ("success", "gt_return"),
-              at: Sequence[float] = (), baseline: str | None = None,
-              title: str = "") -> tuple[pd.DataFrame, str]:
-    """Join ``sources`` ((directory, label) pairs), plot every metric against env steps (a panel
-    each, a line per curve with a ± std band over seeds) to ``out`` (PNG), write the table beside
-    it (``out`` with ``.md`` and ``.csv``); return (table, markdown)."""
+def plot_runs(sources: Sequence[tuple[str, str | None]], out: str,
+              metrics: Sequence[str] = ("success", "gt_return"), at: Sequence[float] = (),
+              baseline: str | None = None, title: str = "") -> tuple[pd.DataFrame, str]:
+    """Join ``sources`` ((directory, label or None) pairs: ``join``), plot every metric against
+    env steps (a panel each, a line per curve with a ± std band over seeds) to ``out`` (PNG),
+    write the table beside it (``out`` with ``.md`` and ``.csv``); return (table, markdown)."""
     if not out.lower().endswith(".png"):
         raise PlotError(f"--out {out!r}: the figure is a PNG; name it FILE.png")
     df = join(sources)

@@ -80,6 +80,21 @@ def test_a_sweep_gives_a_curve_per_grid_point_and_diverged_runs_leave_the_final_
     assert table.iloc[1]["diverged"] == 0
 
 
+def test_directories_given_one_label_pool_their_seeds_into_one_curve(tmp_path):
+    a = _train_dir(tmp_path / "batch0", [[0.0, 0.2], [0.0, 0.4]], [0, 10])
+    b = _train_dir(tmp_path / "batch1", [[0.0, 0.6], [0.0, 1.0]], [0, 10])  # its seeds are 0, 1 too
+    table = plot_runs.summary(plot_runs.join([(a, "GT"), (b, "GT")]), ["eval_success"]).iloc[0]
+    assert table["curve"] == "GT" and table["seeds"] == 4
+    assert table["eval_success_mean"] == pytest.approx(0.55)
+    assert table["eval_success_std"] == pytest.approx(np.std([0.2, 0.4, 0.6, 1.0], ddof=1))
+    with pytest.raises(plot_runs.PlotError, match="given twice"):
+        plot_runs.join([(a, "GT"), (a + "/", "GT")])
+    # a default label (the directory's name) that repeats is refused, not pooled
+    c = _train_dir(tmp_path / "other" / "batch0", [[0.0, 0.5]], [0, 10])
+    with pytest.raises(plot_runs.PlotError, match="two curves are named 'batch0'"):
+        plot_runs.join([(a, None), (c, None)])
+
+
 def test_the_cli_writes_the_figure_and_tables_and_refuses_bad_input_with_a_message(tmp_path, capsys):
     a = _train_dir(tmp_path / "a", [[0.0, 1.0]], [0, 10])
     b = _train_dir(tmp_path / "b", [[0.0, 0.5]], [0, 10])

@@ -37,6 +37,7 @@ import os
 import sys
 import time
 
+from pbrl_jax import plot_runs
 from pbrl_jax.config import ConfigError, apply_overrides, default_config, teacher_config
 
 
@@ -199,23 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     cmp.add_argument("--print-config", action="store_true", help="print the resolved spec and exit")
     cmp.add_argument("--no-compile-cache", action="store_true", help="do not use the persistent "
                                                                      "compilation cache")
-    pl = sub.add_parser("plot", help="learning curves of several run (train or sweep) directories on one "
-                                     "figure, and a table of where each ends")
-    pl.add_argument("runs", nargs="+", metavar="DIR[=LABEL]", help="run directories, each optionally "
-                                                                   "labelled (default: its name)")
-    pl.add_argument("--out", required=True, metavar="FILE.png",
-                    help="the figure; the table goes beside it as FILE.md and FILE.csv")
-    pl.add_argument("--metrics", default="success,gt_return",
-                    help="comma-separated metrics, a panel each (eval_ may be left off; default "
-                         "success,gt_return; e.g. success,batch_reward_corr)")
-    pl.add_argument("--at", default="", metavar="STEPS[,STEPS]",
-                    help="also tabulate the first metric at these env steps (the nearest evaluation)")
-    pl.add_argument("--baseline", metavar="LABEL", help="a curve's label: the table gives every curve's "
-                                                        "final first metric over this one's")
-    pl.add_argument("--title", default="", help="figure title")
+    plot_runs.add_parser(sub)
     args = parser.parse_args(argv)
     if args.command == "plot":
-        return _plot(args)
+        return plot_runs.cli_main(args)
     if args.command == "compare":
         return _compare(args)
     if args.command == "render":
@@ -257,26 +245,6 @@ def main(argv: list[str] | None = None) -> int:
           f"vs random policy {s['random_gt_return']:.2f} (margin {margin:+.2f}); "
           f"success {s['final_success']:.2f}; {s['labels_used']:.0f} labels; "
           f"{s['wall_s']:.0f} s → {result.out_dir}")
-    return 0
-
-
-def _plot(args) -> int:
-    from pbrl_jax import plot_runs
-
-    try:
-        at = [float(v) for v in args.at.split(",") if v.strip()]
-    except ValueError:
-        print(f"pbrl: --at {args.at!r}: env steps must be numbers, e.g. --at 100000,300000", file=sys.stderr)
-        return 2
-    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
-    try:
-        sources = [plot_runs.parse_source(a) for a in args.runs]
-        _, markdown = plot_runs.plot_runs(sources, args.out, metrics, at, args.baseline, args.title)
-    except plot_runs.PlotError as e:
-        print(f"pbrl: {e}", file=sys.stderr)
-        return 2
-    print(markdown)
-    print(f"→ {args.out} (table: {args.out[:-4]}.md, .csv)")
     return 0
 
 

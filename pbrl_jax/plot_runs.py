@@ -17,9 +17,11 @@ GT-reward learner's success" on the same budget)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
+import sys
 from collections.abc import Sequence
 
 import numpy as np
@@ -231,3 +233,41 @@ def plot_runs(sources: Sequence[tuple[str, str | None]], out: str,
     with open(stem + ".md", "w") as f:
         f.write(markdown + "\n")
     return table, markdown
+
+
+def add_parser(sub) -> None:
+    """``pbrl plot``'s arguments (``sub``: the CLI's subparsers)."""
+    pl = sub.add_parser("plot", help="learning curves of several run (train or sweep) directories on one "
+                                     "figure, and a table of where each ends")
+    pl.add_argument("runs", nargs="+", metavar="DIR[=LABEL]", help="run directories, each optionally "
+                                                                   "labelled (default: its name; one "
+                                                                   "label on several pools their runs)")
+    pl.add_argument("--out", required=True, metavar="FILE.png",
+                    help="the figure; the table goes beside it as FILE.md and FILE.csv")
+    pl.add_argument("--metrics", default="success,gt_return",
+                    help="comma-separated metrics, a panel each (eval_ may be left off; default "
+                         "success,gt_return; e.g. success,batch_reward_corr)")
+    pl.add_argument("--at", default="", metavar="STEPS[,STEPS]",
+                    help="also tabulate the first metric at these env steps (the nearest evaluation)")
+    pl.add_argument("--baseline", metavar="LABEL", help="a curve's label: the table gives every curve's "
+                                                        "final first metric over this one's")
+    pl.add_argument("--title", default="", help="figure title")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """``pbrl plot``: the figure and tables, the table printed; 2 with a message on bad input."""
+    try:
+        at = [float(v) for v in args.at.split(",") if v.strip()]
+    except ValueError:
+        print(f"pbrl: --at {args.at!r}: env steps must be numbers, e.g. --at 100000,300000", file=sys.stderr)
+        return 2
+    metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    try:
+        sources = [parse_source(a) for a in args.runs]
+        _, markdown = plot_runs(sources, args.out, metrics, at, args.baseline, args.title)
+    except PlotError as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    print(markdown)
+    print(f"→ {args.out} (table: {args.out[:-4]}.md, .csv)")
+    return 0

@@ -10,6 +10,7 @@
     pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
     pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
     pbrl compare CONFIG [--out DIR] [--tasks T ...] [--set key=value ...]   # RLIF vs RLHF (compare.py)
+    pbrl plot DIR[=LABEL] ... --out FILE.png [--metrics a,b] [--at STEPS] [--baseline LABEL]  # plot_runs.py
 
 ``sweep`` trains ``product(grid) × seeds`` runs in one compiled program and writes the results
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md``, ``curves.png``, ``config.json``,

@@ -66,8 +66,8 @@ def load_curves(path: str, label: str) -> pd.DataFrame:
         raise PlotError(f"{metrics_path}: no evaluation rows")
     if "diverged" in df:  # a run's rows from the chunk it turned non-finite on; its curve ends before
         flagged = df["diverged"].fillna(0).astype(bool)
-        df = df.assign(run_diverged=df.groupby("run" if "run" in df else "seed")["diverged"]
-                       .transform(lambda d: bool(d.fillna(0).astype(bool).any())))[~flagged]
+        run_id = df["run" if "run" in df else "seed"]
+        df = df.assign(run_diverged=flagged.groupby(run_id).transform("any"))[~flagged]
     grid_path = os.path.join(path, "grid.json")
     if "run" in df and os.path.exists(grid_path):  # a sweep: a curve per grid point
         with open(grid_path) as f:
@@ -138,7 +138,7 @@ def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
     curves = list(dict.fromkeys(df[CURVE]))
     if baseline is not None and baseline not in curves:
         raise PlotError(f"--baseline {baseline!r} is not a curve; the curves are: {', '.join(curves)}")
-    rows = []
+    rows, first_curves = [], {}  # first_curves: each curve's mean of the first metric per env steps
     for name in curves:
         g = df[df[CURVE] == name]
         last = g.loc[g.groupby("unit")["env_steps"].idxmax()]  # each run's last evaluation
@@ -151,20 +151,23 @@ def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
         row.update(seeds=len(last), env_steps=float(last["env_steps"].min()))
         for col in metrics:
             values = last[col].to_numpy(np.float64)
-            row[f"{col}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
-            row[f"{col}_std"] = prows.sample_std(values[np.isfinite(values)])
-            row[f"{col}_ci95"] = ci95(values[np.isfinite(values)])
+            values = values[np.isfinite(values)]
+            row[f"{col}_mean"] = float(values.mean()) if len(values) else math.nan
+            row[f"{col}_std"] = prows.sample_std(values)
+            row[f"{col}_ci95"] = ci95(values)
             mean_curve = g.groupby("env_steps")[col].mean().dropna()
             if len(mean_curve):
                 row[f"{col}_best"] = float(mean_curve.max())
                 row[f"{col}_best_at"] = float(mean_curve.idxmax())
-        first = g.groupby("env_steps")[metrics[0]].mean().dropna()
+            if col == metrics[0]:
+                first_curves[name] = mean_curve
+        first = first_curves[name]
         for step in at:
             row[f"at_{step:g}"] = _nearest(first, step) if len(first) else (math.nan, math.nan)
         rows.append(row)
     out = pd.DataFrame(rows)
     if baseline is not None:  # over the baseline's mean at the same env steps (its nearest evaluation)
-        base = df[df[CURVE] == baseline].groupby("env_steps")[metrics[0]].mean().dropna()
+        base = first_curves[baseline]
         refs = [_nearest(base, step)[1] if len(base) else math.nan for step in out["env_steps"]]
         means = out[f"{metrics[0]}_mean"]
         out["ratio"] = [m / r if r != 0 else math.nan for m, r in zip(means, refs, strict=True)]

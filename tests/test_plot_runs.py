@@ -13,7 +13,7 @@ from pbrl_jax import cli, plot_runs
 from pbrl_jax.results import t975
 
 
-def _train_dir(path, success, steps, corr=None, diverged=None):
+def _train_dir(path, success, steps, corr=None):
     """A ``pbrl train`` directory: ``success[seed][i]`` at ``steps[i]``."""
     os.makedirs(path)
     rows = []
@@ -23,8 +23,6 @@ def _train_dir(path, success, steps, corr=None, diverged=None):
                    "labels_used": 5 * i, "eval_gt_return": 100 * v, "eval_success": v}
             if corr is not None:
                 row["batch_reward_corr"] = corr if i else math.nan
-            if diverged is not None:
-                row["diverged"] = float(diverged[seed] is not None and i >= diverged[seed])
             rows.append(row)
     pd.DataFrame(rows).to_csv(os.path.join(path, "metrics.csv"), index=False)
     return str(path)

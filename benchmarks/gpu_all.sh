@@ -13,6 +13,9 @@
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
 #                                                    OUT/steps.jsonl): to redo a cut one, or to fit
 #                                                    a short device budget
+#   ... --limit S                                  # every step's timeout is S seconds instead of its
+#                                                    own: a step alone in a 10-minute call can have
+#                                                    most of it (--full 9 --only pebble_arm_push --limit 540)
 #
 # Each step runs under its own `timeout`; a step that fails or times out is logged in
 # OUT/steps.jsonl and the next one starts. Every result (JSON/CSV/PNG, small files only) is written
@@ -55,11 +58,13 @@
 # Every step's results so far are collected (and packed) every GPU_ALL_KEEP_S = 30 s while it runs,
 # so a call cut mid-step still returns them.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1..10 | --toy] [--tar FILE] [--only NAME[,NAME]]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..10 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S]}
 shift
 part=default
 tar_to=""
 only=""
+limit_all=""
+limit_given=""
 ran=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -67,6 +72,7 @@ while [ $# -gt 0 ]; do
     --toy) part=toy; shift ;;
     --tar) tar_to="$2"; shift 2 ;;
     --only) only="$2"; shift 2 ;;
+    --limit) limit_all="${2-}"; limit_given=1; shift $(($# > 1 ? 2 : 1)) ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -74,6 +80,10 @@ case "$part" in
   default | toy | full[1-9] | full10) ;;
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
 esac
+if [ -n "$limit_given" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
+  echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
+  exit 2
+fi
 keep_s=${GPU_ALL_KEEP_S:-30}
 if ! [[ "$keep_s" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: GPU_ALL_KEEP_S must be a whole number of seconds ≥ 1" >&2
@@ -98,10 +108,10 @@ collect() {
   done
 }
 
-# step NAME TIMEOUT_S CMD...: run one step, record its status and wall time, collect and pack the
-# results (also every $keep_s s while it runs).
+# step NAME TIMEOUT_S CMD...: run one step under its timeout (--limit's, if given), record its
+# status and wall time, collect and pack the results (also every $keep_s s while it runs).
 step() {
-  local name=$1 limit=$2
+  local name=$1 limit=${limit_all:-$2}
   shift 2
   if [ -n "$only" ] && [[ ",$only," != *",$name,"* ]]; then
     return 0

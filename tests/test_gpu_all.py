@@ -47,6 +47,23 @@ def test_only_runs_the_named_steps_and_refuses_an_unknown_name(tmp_path):
     assert proc.returncode == 2 and "no step named no_such_step" in proc.stderr
 
 
+def test_limit_replaces_every_step_s_own_timeout_and_refuses_a_bad_value(tmp_path):
+    out = tmp_path / "res"
+    env = {**os.environ, "PYTHON": sys.executable}
+    args = ["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--only", "over_limit", "--limit", "1"]
+    proc = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (step,) = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
+    # over_limit's own limit is 3 s; under --limit 1 it is cut at 1 s (its sleep is 30 s)
+    assert (step["step"], step["rc"], step["limit_s"]) == ("over_limit", 124, 1)
+    assert step["wall_s"] < 3
+    for bad in ("0", "5s", ""):
+        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(tmp_path / "bad"), "--toy", "--limit", bad],
+                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and "--limit takes a whole number" in proc.stderr
+        assert not (tmp_path / "bad").exists()
+
+
 def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
     """A device call cut mid-step (the whole script killed, not the step's own timeout) still
     returns what the step wrote: the keeper collects and packs every GPU_ALL_KEEP_S seconds."""

@@ -68,11 +68,15 @@ limit_given=""
 ran=""
 while [ $# -gt 0 ]; do
   case "$1" in
+    --full | --tar | --only | --limit)
+      [ $# -ge 2 ] || { echo "gpu_all.sh: $1 needs a value" >&2; exit 2; } ;;
+  esac
+  case "$1" in
     --full) part="full$2"; shift 2 ;;
     --toy) part=toy; shift ;;
     --tar) tar_to="$2"; shift 2 ;;
     --only) only="$2"; shift 2 ;;
-    --limit) limit_all="${2-}"; limit_given=1; shift $(($# > 1 ? 2 : 1)) ;;
+    --limit) limit_all="$2"; limit_given=1; shift 2 ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done

@@ -57,10 +57,11 @@ def test_limit_replaces_every_step_s_own_timeout_and_refuses_a_bad_value(tmp_pat
     # over_limit's own limit is 3 s; under --limit 1 it is cut at 1 s (its sleep is 30 s)
     assert (step["step"], step["rc"], step["limit_s"]) == ("over_limit", 124, 1)
     assert step["wall_s"] < 3
-    for bad in ("0", "5s", ""):
-        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(tmp_path / "bad"), "--toy", "--limit", bad],
+    for bad, says in [(["0"], "--limit takes a whole number"), (["5s"], "--limit takes a whole number"),
+                      ([""], "--limit takes a whole number"), ([], "--limit needs a value")]:
+        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(tmp_path / "bad"), "--toy", "--limit", *bad],
                               cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and "--limit takes a whole number" in proc.stderr
+        assert proc.returncode == 2 and says in proc.stderr, (bad, proc.stderr)
         assert not (tmp_path / "bad").exists()
 
 

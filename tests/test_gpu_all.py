@@ -59,8 +59,8 @@ def test_limit_replaces_every_step_s_own_timeout_and_refuses_a_bad_value(tmp_pat
     assert step["wall_s"] < 3
     for bad, says in [(["0"], "--limit takes a whole number"), (["5s"], "--limit takes a whole number"),
                       ([""], "--limit takes a whole number"), ([], "--limit needs a value")]:
-        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(tmp_path / "bad"), "--toy", "--limit", *bad],
-                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+        args = ["bash", "benchmarks/gpu_all.sh", str(tmp_path / "bad"), "--toy", "--limit", *bad]
+        proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and says in proc.stderr, (bad, proc.stderr)
         assert not (tmp_path / "bad").exists()
 

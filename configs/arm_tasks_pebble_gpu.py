@@ -20,10 +20,11 @@ Why 16 updates a step, not arm_reach's 4: GT-SAC on arm_push is starved of updat
 for 1M steps (250k updates) reached 0.58 (`benchmarks/results/cpu_pebble_manip/`): success tracks
 the number of updates more than the env steps. At 32 envs, 4 would be 128k updates a seed.
 
-Why 50-step segments, not the default 25: on CPU (same scale, 2,000 labels, 16 updates a step,
-300k steps) PEBBLE reached 0.52 ± 0.23 success on arm_push with H = 50 (4 seeds) against 0.33 ±
-0.13 with H = 25 (2 seeds); GT-SAC 0.72 ± 0.26 (4 seeds). A lean, not a finding, at these seed
-counts; H = 50 is also B-Pref's segment length."""
+Why 50-step segments, not the default 25: H = 50 is B-Pref's segment length, so the figure is
+at the published setting. It did not measure better on CPU (same scale, 2,000 labels, 16 updates
+a step, 300k steps): PEBBLE reached 0.44 ± 0.23 success on arm_push with H = 50 (6 seeds) against
+0.33 ± 0.13 with H = 25 (2 seeds), intervals that overlap almost entirely; GT-SAC 0.67 ± 0.21 (6
+seeds)."""
 
 import os
 

@@ -63,8 +63,6 @@ shift
 part=default
 tar_to=""
 only=""
-limit_all=""
-limit_given=""
 ran=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -76,7 +74,7 @@ while [ $# -gt 0 ]; do
     --toy) part=toy; shift ;;
     --tar) tar_to="$2"; shift 2 ;;
     --only) only="$2"; shift 2 ;;
-    --limit) limit_all="$2"; limit_given=1; shift 2 ;;
+    --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -84,7 +82,7 @@ case "$part" in
   default | toy | full[1-9] | full10) ;;
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
 esac
-if [ -n "$limit_given" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
+if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
   exit 2
 fi

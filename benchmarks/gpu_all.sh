@@ -8,6 +8,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table)
 #   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
 #   bash benchmarks/gpu_all.sh OUT --full 9        # PEBBLE and GT-SAC on arm_push (10: arm_button_press)
+#   bash benchmarks/gpu_all.sh OUT --full 11       # figure 1 with a bf16 reward model, float32 beside it
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
@@ -51,6 +52,10 @@
 #           1.02M env steps, 16 SAC updates a step (configs/arm_tasks_pebble_gpu.py), on arm_push (9)
 #           and arm_button_press (10): figure 4's SAC half. Each run's limit is 285 s; a cut one
 #           keeps its curve so far.
+# --full 11: figure 1 on arm_reach with the reward model in mixed precision
+#           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
+#           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
+#           vs GT-PPO steps/s at 4096 and 16384 envs.
 #
 # On a device that returns only files at most 2 folders below its output folder, add --tar
 # OUT/part.tar: run folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings
@@ -58,7 +63,7 @@
 # Every step's results so far are collected (and packed) every GPU_ALL_KEEP_S = 30 s while it runs,
 # so a call cut mid-step still returns them.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1..10 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..11 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S]}
 shift
 part=default
 tar_to=""
@@ -79,8 +84,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full10) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 10)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[01]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 11)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -260,6 +265,17 @@ case "$part" in
       --set env=$task"
     step "gt_sac_$task" 285 bash -c "train_copy pbrl/gt_sac_$task --config configs/arm_tasks_pebble_gpu.py \
       --set env=$task reward_source=ground_truth"
+    ;;
+  full11)
+    for dt in float32 bfloat16; do
+      step "session_cost_$dt" 100 $py benchmarks/session_cost.py --config configs/arm_reach_prefppo_gpu.py \
+        --num-seeds 1 --repeats 3 --matmul-n 8192 --no-phases --label "$dt" \
+        --set reward_model.compute_dtype=$dt --out "$out/session_cost_${dt}_gpu.json"
+    done
+    for dt in float32 bfloat16; do
+      step "steps_per_sec_$dt" 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
+        --num-envs 4096 16384 --set reward_model.compute_dtype=$dt --out "$out/steps_per_sec_${dt}_gpu.json"
+    done
     ;;
 esac
 rm -rf "$scratch"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -14,7 +15,9 @@ _HIDDEN_INIT = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")
 class MLP(nn.Module):
     """Plain MLP: ``hidden`` layers with ``activation``, then a linear head of ``out_dim``.
 
-    ``final_scale`` scales the head's initialisation (small for policy means). Kernels use
+    ``final_scale`` scales the head's initialisation (small for policy means); ``dtype`` is the
+    compute dtype of every layer (None: that of the inputs and params; parameters are always
+    float32, so ``jnp.bfloat16`` is mixed precision, not bf16 training). Kernels use
     variance-scaling initialisers, not orthogonal ones: the QR decompositions those need hang
     XLA's CPU runtime when several run concurrently in one program (seen with jax 0.10.2).
     """
@@ -23,13 +26,14 @@ class MLP(nn.Module):
     out_dim: int
     activation: Callable[[jax.Array], jax.Array] = nn.tanh
     final_scale: float = 1.0
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = self.activation(nn.Dense(width, kernel_init=_HIDDEN_INIT)(x))
+            x = self.activation(nn.Dense(width, kernel_init=_HIDDEN_INIT, dtype=self.dtype)(x))
         head_init = nn.initializers.variance_scaling(self.final_scale**2, "fan_in", "uniform")
-        return nn.Dense(self.out_dim, kernel_init=head_init)(x)
+        return nn.Dense(self.out_dim, kernel_init=head_init, dtype=self.dtype)(x)
 
 
 ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu, "leaky_relu": nn.leaky_relu, "elu": nn.elu}

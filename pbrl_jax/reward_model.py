@@ -23,6 +23,10 @@ neither blow up nor silently change the learned reward:)
   that r̂ is unchanged by the re-fit alone, ``preserve_function``) or ``freeze`` (the first
   session's statistics are kept). The README's "Methods" section has the measured trade-off.
 
+``compute_dtype`` "bfloat16" runs every member's matmuls and activations in bf16 (parameters,
+optimiser state, inputs' standardisation, segment sums and the loss stay float32): mixed
+precision for the GPU, where the fit's small sequential Adam steps dominate a PrefPPO session.
+
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).
 Loss = cross-entropy against a soft label y ∈ [0, 1] (y = 1: σ¹ preferred, 0.5: equal).
 """
@@ -43,6 +47,7 @@ from pbrl_jax.networks import ACTIVATIONS, MLP, with_learning_rate
 
 STD_FLOOR = 1e-2  # features with a smaller std (in their own units) are centred, not scaled
 INPUT_CLIP = 10.0  # standardised inputs are clipped to ± this
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}  # reward_model.compute_dtype
 
 
 def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -70,27 +75,36 @@ class RewardModelState(NamedTuple):
 class RewardModel:
     """Pure-function ensemble: ``init``, ``apply``, ``predict``, ``loss``, ``update``.
 
-    Static: ensemble size, widths, activation, batch size, std floor, input clip. Traced: the
+    Static: ensemble size, widths, activation, batch size, std floor, input clip, compute dtype
+    (``COMPUTE_DTYPES``; every member's output is float32 whatever it is). Traced: the
     learning rate (``update`` takes it as an argument; the optimiser state carries it via
     ``optax.inject_hyperparams``).
     """
 
     def __init__(self, input_dim: int, ensemble_size: int = 3, hidden: tuple[int, ...] = (256, 256, 256),
                  activation: str = "leaky_relu", batch_size: int = 128, std_floor: float = STD_FLOOR,
-                 input_clip: float = INPUT_CLIP):
+                 input_clip: float = INPUT_CLIP, compute_dtype: str = "float32"):
         self.input_dim = input_dim
         self.ensemble_size = ensemble_size
         self.batch_size = batch_size
         self.std_floor, self.input_clip = std_floor, input_clip
-        self.net = nn.Sequential([MLP(hidden=tuple(hidden), out_dim=1, activation=ACTIVATIONS[activation]),
-                                  nn.tanh])
+        if compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, got {compute_dtype!r}")
+        self.compute_dtype = compute_dtype
+        self.net = nn.Sequential([MLP(hidden=tuple(hidden), out_dim=1, activation=ACTIVATIONS[activation],
+                                      dtype=COMPUTE_DTYPES[compute_dtype]), nn.tanh])
         self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)
 
     @classmethod
     def from_config(cls, input_dim: int, c) -> RewardModel:
         """The model of a config's ``reward_model`` block."""
         return cls(input_dim, ensemble_size=c.ensemble_size, hidden=tuple(c.hidden), activation=c.activation,
-                   batch_size=c.batch_size, std_floor=c.std_floor, input_clip=c.input_clip)
+                   batch_size=c.batch_size, std_floor=c.std_floor, input_clip=c.input_clip,
+                   compute_dtype=c.compute_dtype)
+
+    def rewards(self, params: Any, x: jax.Array) -> jax.Array:
+        """One member's per-step rewards (float32) of normalised features ``x [N, d]`` → ``[N]``."""
+        return self.net.apply(params, x)[..., 0].astype(jnp.float32)
 
     def init(self, key: jax.Array, learning_rate: jax.Array) -> RewardModelState:
         keys = jax.random.split(key, self.ensemble_size)
@@ -135,7 +149,7 @@ class RewardModel:
     def apply(self, state: RewardModelState, x: jax.Array) -> jax.Array:
         """Per-step rewards of every member. ``x [..., d]`` (raw features) → ``[E, ...]``."""
         flat = self.normalize(state, x.reshape(-1, x.shape[-1]))
-        out = jax.vmap(lambda p: self.net.apply(p, flat)[..., 0])(state.params)
+        out = jax.vmap(lambda p: self.rewards(p, flat))(state.params)
         return out.reshape((self.ensemble_size,) + x.shape[:-1])
 
     def predict(self, state: RewardModelState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -157,7 +171,7 @@ class RewardModel:
         # canonicalises with a transposed copy of every layer's activation gradient per step
         # (~20 % of a CPU fit); the flat rows give the same dots on the same data, bit for bit.
         def returns(p, xe, se=None):
-            r = self.net.apply(p, xe.reshape(-1, xe.shape[-1]))[..., 0].reshape(xe.shape[:-1])
+            r = self.rewards(p, xe.reshape(-1, xe.shape[-1])).reshape(xe.shape[:-1])
             return (r if se is None else r * se).sum(-1)
 
         return jax.vmap(returns)(params, x, steps)  # steps None: an empty pytree, not mapped
@@ -210,7 +224,7 @@ class RewardModel:
     def regression_loss(self, params: Any, x: jax.Array, targets: jax.Array) -> jax.Array:
         """Sum over members of each member's mean squared error onto per-step ``targets [B]``
         on normalised features ``x [B, d]`` (RIME's warm start regresses every member so)."""
-        r = jax.vmap(lambda p: self.net.apply(p, x)[..., 0])(params)  # [E, B]
+        r = jax.vmap(lambda p: self.rewards(p, x))(params)  # [E, B]
         return jnp.mean((r - targets) ** 2, axis=-1).sum()
 
     def regress(self, state: RewardModelState, x: jax.Array, targets: jax.Array):
@@ -259,6 +273,7 @@ def reward_model_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     r.std_floor = 0.01  # input features with a smaller std are centred, not scaled
     r.input_clip = 10.0  # standardised inputs are clipped to ± this
     r.learning_rate = 3e-4  # traced
+    r.compute_dtype = "float32"  # "bfloat16": mixed-precision matmuls (COMPUTE_DTYPES; for GPUs)
     return r
 
 
@@ -268,6 +283,7 @@ def _check(c, v) -> None:
     v.unit("reward_model.stop_accuracy")
     v.choice("reward_model.fit", FIT_MODES)
     v.choice("reward_model.renormalize", RENORMALIZE)
+    v.choice("reward_model.compute_dtype", tuple(COMPUTE_DTYPES))
     v.rule("reward_model.activation", lambda a: a in ACTIVATIONS,
            "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
     # reward_model.fit_hooks names entries of feedback.REWARD_FIT_HOOKS: checked by feedback's rules

@@ -92,6 +92,29 @@ def test_update_learns_a_separable_preference(rm):
     assert np.all(acc > 0.9), acc
 
 
+def test_bfloat16_compute_matches_float32_on_the_same_params(rm):
+    """compute_dtype="bfloat16" is mixed precision: the same float32 params, bf16 matmuls (in the
+    compiled program), float32 rewards within bf16 rounding of the float32 model's, and loss
+    gradients pointing the same way (the fit follows the same path)."""
+    model, state = rm
+    half = RewardModel(input_dim=3, ensemble_size=3, hidden=(8, 8), batch_size=4, compute_dtype="bfloat16")
+    x = jax.random.normal(jax.random.PRNGKey(11), (5, 7, 3))
+    r32, r16 = model.apply(state, x), half.apply(state, x)
+    assert r16.dtype == jnp.float32
+    err = np.abs(np.asarray(r16) - np.asarray(r32))
+    assert 0 < err.max() < 0.03, err.max()  # bf16 keeps 8 bits of mantissa: ~0.4 % per rounding
+    assert "bf16" in jax.jit(half.apply).lower(state, x).as_text()
+    assert "bf16" not in jax.jit(model.apply).lower(state, x).as_text()
+
+    pairs = jax.random.normal(jax.random.PRNGKey(12), (3, 4, 2, 6, 3))
+    labels, weights = jnp.array([[1.0, 0.0, 1.0, 0.0]] * 3), jnp.ones((3, 4))
+    g32, g16 = (jax.grad(lambda p, m=m: m.loss(p, pairs, labels, weights)[0])(state.params) for m in (model, half))
+    a, b = (np.concatenate([np.ravel(v) for v in jax.tree.leaves(g)]) for g in (g32, g16))
+    assert a @ b / (np.linalg.norm(a) * np.linalg.norm(b)) > 0.99
+    with pytest.raises(ValueError, match="compute_dtype"):
+        RewardModel(input_dim=3, compute_dtype="float16")
+
+
 def test_near_constant_features_are_centred_not_scaled(rm):
     """A feature a random policy never moves (std ~1e-5, e.g. a cube's height) must not be
     divided by its tiny std: moving it by 0.05 moves its input by 0.05, not by 10–100 z-scores.

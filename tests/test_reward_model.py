@@ -108,7 +108,8 @@ def test_bfloat16_compute_matches_float32_on_the_same_params(rm):
 
     pairs = jax.random.normal(jax.random.PRNGKey(12), (3, 4, 2, 6, 3))
     labels, weights = jnp.array([[1.0, 0.0, 1.0, 0.0]] * 3), jnp.ones((3, 4))
-    g32, g16 = (jax.grad(lambda p, m=m: m.loss(p, pairs, labels, weights)[0])(state.params) for m in (model, half))
+    g32, g16 = (jax.grad(lambda p, m=m: m.loss(p, pairs, labels, weights)[0])(state.params)
+                for m in (model, half))
     a, b = (np.concatenate([np.ravel(v) for v in jax.tree.leaves(g)]) for g in (g32, g16))
     assert a @ b / (np.linalg.norm(a) * np.linalg.norm(b)) > 0.99
     with pytest.raises(ValueError, match="compute_dtype"):

@@ -6,10 +6,16 @@
 
 (``benchmarks/gpu_all.sh OUT --full 6`` and ``--full 7`` run it, a method per step.) Sizes as
 ``configs/arm_reach_pebble_gpu.py`` (32 envs per run, SAC 256 × 256, batch 512, reference-sized
-ensemble), 512k env steps and 1,000 labels per seed in sessions of 50 (PEBBLE's Meta-World runs
+ensemble), 512k env steps and 500 labels per seed in 20 sessions of 25 (PEBBLE's Meta-World runs
 take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` for those). Each
 method's preset (``pbrl_jax.methods.PRESETS``) is applied on top; QPA's window is one episode of
-every env per session interval. ``--set env=arm_push`` for the other manipulation task."""
+every env per session interval. ``--set env=arm_push`` for the other manipulation task.
+
+Why 500 labels, not the 1,000 of the arm_reach sizes: with 1,000 oracle labels PEBBLE already
+matches GT-SAC on button (CPU, 4 seeds × 16 envs, 300k steps: 0.98 ± 0.04 success against 1.00),
+so the oracle column could not tell the methods apart. With 500 (same CPU sizes, 2 seeds, the same
+keys for every method) they differ: PEBBLE 0.77 ± 0.32, SURF 0.88 ± 0.17, RUNE 0.59 ± 0.57; with
+200, PEBBLE 0.10 (``benchmarks/results/cpu_pebble_manip/``)."""
 
 import os
 
@@ -22,4 +28,6 @@ def get_config():
     c.env = "arm_button_press"
     c.num_seeds = 4
     c.qpa.window = 400  # = feedback.query_window
+    c.feedback.budget = 500
+    c.feedback.queries_per_session = 25  # the same 20 sessions, one every 40 iterations
     return c

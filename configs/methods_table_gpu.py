@@ -14,8 +14,9 @@ every env per session interval. ``--set env=arm_push`` for the other manipulatio
 Why 500 labels, not the 1,000 of the arm_reach sizes: with 1,000 oracle labels PEBBLE already
 matches GT-SAC on button (CPU, 4 seeds × 16 envs, 300k steps: 0.98 ± 0.04 success against 1.00),
 so the oracle column could not tell the methods apart. With 500 (same CPU sizes, 2 seeds, the same
-keys for every method) they differ: PEBBLE 0.77 ± 0.32, SURF 0.88 ± 0.17, RUNE 0.59 ± 0.57; with
-200, PEBBLE 0.10 (``benchmarks/results/cpu_pebble_manip/``)."""
+keys for every method) they differ: PEBBLE 0.77 ± 0.32, SURF 0.88 ± 0.17, RUNE 0.59 ± 0.57, QPA
+0.05 ± 0.07, RIME 0.00 (QPA and RIME rise to 0.41 and 0.34, then fall); with 200, PEBBLE 0.10
+(``benchmarks/results/cpu_pebble_manip/``)."""
 
 import os
 

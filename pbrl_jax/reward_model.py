@@ -90,7 +90,6 @@ class RewardModel:
         self.std_floor, self.input_clip = std_floor, input_clip
         if compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, got {compute_dtype!r}")
-        self.compute_dtype = compute_dtype
         self.net = nn.Sequential([MLP(hidden=tuple(hidden), out_dim=1, activation=ACTIVATIONS[activation],
                                       dtype=COMPUTE_DTYPES[compute_dtype]), nn.tanh])
         self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)

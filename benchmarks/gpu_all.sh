@@ -55,7 +55,8 @@
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
-#           vs GT-PPO steps/s at 4096 and 16384 envs.
+#           vs GT-PPO steps/s at 4096 and 16384 envs (measured: run5_h100_bf16/); last, PrefPPO on
+#           arm_push with the bf16 reward model, part 4's run otherwise (does it learn as well?).
 #
 # On a device that returns only files at most 2 folders below its output folder, add --tar
 # OUT/part.tar: run folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings
@@ -276,6 +277,9 @@ case "$part" in
       step "steps_per_sec_$dt" 200 $py benchmarks/steps_per_sec.py --config configs/arm_reach_prefppo_gpu.py \
         --num-envs 4096 16384 --set reward_model.compute_dtype=$dt --out "$out/steps_per_sec_${dt}_gpu.json"
     done
+    # does PrefPPO learn as well with it? the same run as part 4's (float32: 0.978 on an H200)
+    step prefppo_arm_push_bfloat16 280 bash -c "train_copy pbrl/prefppo_arm_push_bfloat16 \
+      --config configs/arm_tasks_prefppo_gpu.py --set env=arm_push reward_model.compute_dtype=bfloat16"
     ;;
 esac
 rm -rf "$scratch"

@@ -30,6 +30,7 @@ def bad(**changes):
     ({"reward_model__ensemble_size": 0}, "reward_model.ensemble_size must be a positive"),
     ({"teacher__eps_mistake": 1.5}, "teacher.eps_mistake must be in [0, 1]"),
     ({"feedback__query_method": "kcenter"}, "feedback.query_method must be one of"),
+    ({"reward_model__ensemble_size": 1}, "'disagreement' needs reward_model.ensemble_size ≥ 2"),
     ({"reward_source": "gt"}, "reward_source must be one of"),
     ({"feedback__budget": 4000}, "sessions"),
     ({"rollout_length": 150}, "rollout_length (150) is longer than episode_length (100)"),

@@ -1,5 +1,5 @@
 """QPA (Hu et al., 2024): PEBBLE + policy-aligned queries and hybrid replay from the newest 200 env
-steps per env (half of every SAC batch), temporal crop, one reward model.
+steps per env (half of every SAC batch), temporal crop, one reward model, uniform queries.
 
     pbrl train --config configs/methods/qpa.py
     pbrl sweep --config configs/methods/qpa.py --grid teacher=oracle,mistake --seeds 4

@@ -38,7 +38,8 @@ def _rime(c):
 
 def _qpa(c):
     c.qpa.enabled = c.crop.enabled = True  # QPA's data augmentation is the temporal crop
-    c.reward_model.ensemble_size = 1  # QPA: a single reward model
+    c.reward_model.ensemble_size = 1  # QPA: a single reward model …
+    c.feedback.query_method = "uniform"  # … and queries drawn uniformly from the policy-aligned window
     return c
 
 

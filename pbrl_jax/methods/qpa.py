@@ -7,7 +7,8 @@
 - **Hybrid experience replay** (PEBBLE): ``round(hybrid_fraction × batch_size)`` transitions of
   every SAC batch come from the same newest ``window`` rows, the rest uniformly from the buffer.
 - QPA's data augmentation is the temporal crop (``crop``), and the paper uses an ensemble of one
-  reward model: both are set by the preset ``configs/methods/qpa.py``, not by this block.
+  reward model, queried uniformly within the window: all three are set by the preset
+  (``methods.PRESETS["qpa"]``, ``configs/methods/qpa.py``), not by this block.
 """
 
 from __future__ import annotations

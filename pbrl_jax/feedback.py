@@ -384,17 +384,13 @@ def _check(c, v) -> None:
     fb = c.feedback
     v.positive(*(f"feedback.{n}" for n in ("budget", "queries_per_session", "session_every",
                                              "segment_length", "candidates_factor")))
-    v.choice("feedback.query_method", queries.METHODS)
+    queries.check(c, v)
     v.choice("feedback.source", tuple(FEEDBACK_SOURCES) + tuple(HOST_SOURCES))  # the registries now
     v.rule("reward_model.fit_hooks", lambda hooks: all(h in REWARD_FIT_HOOKS for h in hooks),
            "{name} names unknown hooks {v!r}; registered: " + repr(sorted(REWARD_FIT_HOOKS)))
     v.rel(("feedback.budget", "feedback.queries_per_session"), lambda: fb.budget < fb.queries_per_session,
           lambda: f"feedback.budget ({fb.budget}) is smaller than feedback.queries_per_session "
                   f"({fb.queries_per_session})")
-    v.rel(("feedback.query_method", "reward_model.ensemble_size"),
-          lambda: fb.query_method == "disagreement" and c.reward_model.ensemble_size < 2,
-          lambda: "feedback.query_method 'disagreement' needs reward_model.ensemble_size ≥ 2 (one member "
-                  "never disagrees with itself: every query would tie); use 'uniform' or 'entropy'")
     v.rel(("feedback.segment_length", "episode_length"), lambda: fb.segment_length > c.episode_length,
           lambda: f"feedback.segment_length ({fb.segment_length}) is longer than episode_length "
                   f"({c.episode_length})")

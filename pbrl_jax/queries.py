@@ -54,3 +54,12 @@ def select(method: str, key: jax.Array, logits: jax.Array, valid: jax.Array, num
     s = jnp.where(valid, s, -jnp.inf)
     _, idx = jax.lax.top_k(s, num_queries)
     return idx, valid[idx]
+
+
+def check(c, v) -> None:
+    """Config checks of ``feedback.query_method`` (run by the feedback block's check)."""
+    v.choice("feedback.query_method", METHODS)
+    v.rel(("feedback.query_method", "reward_model.ensemble_size"),
+          lambda: c.feedback.query_method == "disagreement" and c.reward_model.ensemble_size < 2,
+          lambda: "feedback.query_method 'disagreement' needs reward_model.ensemble_size ≥ 2 (one member "
+                  "never disagrees with itself: every query would tie); use 'uniform' or 'entropy'")

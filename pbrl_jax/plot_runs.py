@@ -6,7 +6,9 @@ mean over its seeds) or what ``pbrl sweep`` writes (``metrics.csv`` with ``run``
 columns, ``grid.json``: one curve per grid point). Each curve is labelled by the name given on the
 command line (``DIR=LABEL``, default the directory's name), a sweep's points by that name and the
 point's grid values; directories given one label pool their runs into one curve (seeds run in
-batches).
+batches). ``--where KEY=VALUE`` keeps only the sweeps' points whose grid column KEY has VALUE
+(``--where method=qpa`` of a ``--grid method=qpa,rime`` sweep), named without that column, so
+they pool with a train directory given the same label.
 
 The table, per curve: seeds (finite at the end), the last evaluation's env steps, every metric's
 final mean ± sample std over seeds and the half-width of its 95% Student-t interval, the best
@@ -50,11 +52,24 @@ def default_label(path: str) -> str:
     return os.path.basename(path.rstrip("/")) or path
 
 
-def load_curves(path: str, label: str) -> pd.DataFrame:
+def parse_where(arg: str) -> dict[str, str]:
+    """``KEY=VALUE[,KEY=VALUE]`` → {key: value} (``--where``)."""
+    where = {}
+    for part in filter(None, (p.strip() for p in arg.split(","))):
+        key, sep, value = part.partition("=")
+        if not (sep and key and value):
+            raise PlotError(f"--where {arg!r}: give KEY=VALUE pairs, e.g. --where method=qpa,teacher=oracle")
+        where[key] = value
+    return where
+
+
+def load_curves(path: str, label: str, where: dict[str, str] | None = None) -> pd.DataFrame:
     """One directory's metrics rows with a ``curve`` column (``label``, or ``label: grid point``
     for a sweep) and a ``unit`` column (the seed of a train directory, the run id of a sweep) that
     identifies a run within its curve. Rows of a run that turned non-finite are dropped from the
-    chunk it did on, and the run is marked ``run_diverged`` (left out of the final statistics)."""
+    chunk it did on, and the run is marked ``run_diverged`` (left out of the final statistics).
+    ``where``: a sweep keeps the points whose grid columns have those values (as text), and its
+    curves are named by the other grid columns."""
     metrics_path = os.path.join(path, "metrics.csv")
     if not os.path.isdir(path):
         raise PlotError(f"{path}: no such directory")
@@ -75,6 +90,13 @@ def load_curves(path: str, label: str) -> pd.DataFrame:
         missing = [c for c in grid if c not in df]
         if missing:
             raise PlotError(f"{metrics_path}: grid columns {missing} of grid.json are missing")
+        for key, value in (where or {}).items():
+            if key in grid:
+                df = df[df[key].astype(str) == value]
+                grid.remove(key)
+        if df.empty:
+            raise PlotError(f"{path}: no point of the sweep has " +
+                            ", ".join(f"{k}={v}" for k, v in where.items()))
         if grid:
             keys = df[grid].itertuples(index=False, name=None)
             names = [f"{label}: {plog.grid_label(k, grid)}" for k in keys]
@@ -87,10 +109,11 @@ def load_curves(path: str, label: str) -> pd.DataFrame:
     return df.assign(**{CURVE: label, "unit": df["seed"]})
 
 
-def join(sources: Sequence[tuple[str, str | None]]) -> pd.DataFrame:
+def join(sources: Sequence[tuple[str, str | None]], where: dict[str, str] | None = None) -> pd.DataFrame:
     """The metrics of every source ((directory, label or None), one table. Directories given the
     same label (``A=PEBBLE B=PEBBLE``) pool their runs into one curve, e.g. seeds run in two
-    batches; a directory's name as its label must be unique, as must each directory."""
+    batches; a directory's name as its label must be unique, as must each directory. ``where``:
+    ``load_curves``; each of its keys must be a grid column of some sweep given."""
     if not sources:
         raise PlotError("no run directory given")
     tables, seen, explicit, paths = [], {}, {}, set()
@@ -99,7 +122,7 @@ def join(sources: Sequence[tuple[str, str | None]]) -> pd.DataFrame:
         if real in paths:
             raise PlotError(f"{path} is given twice")
         paths.add(real)
-        t = load_curves(path, label if label is not None else default_label(path))
+        t = load_curves(path, label if label is not None else default_label(path), where)
         for name in t[CURVE].unique():
             if name in seen and not (label is not None and explicit[name]):
                 raise PlotError(f"two curves are named {name!r} ({seen[name]} and {path}): label them "
@@ -107,7 +130,11 @@ def join(sources: Sequence[tuple[str, str | None]]) -> pd.DataFrame:
             seen.setdefault(name, path)
             explicit[name] = label is not None
         tables.append(t.assign(unit=[f"{i}:{u}" for u in t["unit"]]))  # runs distinct across directories
-    return pd.concat(tables, ignore_index=True, sort=False)
+    df = pd.concat(tables, ignore_index=True, sort=False)
+    unused = [k for k in where or {} if k not in df]
+    if unused:
+        raise PlotError(f"--where {', '.join(unused)}: no sweep directory given has such a grid column")
+    return df
 
 
 def check_metrics(df: pd.DataFrame, metrics: Sequence[str]) -> list[str]:
@@ -212,13 +239,14 @@ def _pm(mean: float, std: float) -> str:
 
 def plot_runs(sources: Sequence[tuple[str, str | None]], out: str,
               metrics: Sequence[str] = ("success", "gt_return"), at: Sequence[float] = (),
-              baseline: str | None = None, title: str = "") -> tuple[pd.DataFrame, str]:
+              baseline: str | None = None, title: str = "",
+              where: dict[str, str] | None = None) -> tuple[pd.DataFrame, str]:
     """Join ``sources`` ((directory, label or None) pairs: ``join``), plot every metric against
     env steps (a panel each, a line per curve with a ± std band over seeds) to ``out`` (PNG),
     write the table beside it (``out`` with ``.md`` and ``.csv``); return (table, markdown)."""
     if not out.lower().endswith(".png"):
         raise PlotError(f"--out {out!r}: the figure is a PNG; name it FILE.png")
-    df = join(sources)
+    df = join(sources, where)
     cols = check_metrics(df, metrics)
     table = summary(df, cols, at, baseline)
     markdown = to_markdown(table, cols, at, baseline)
@@ -255,6 +283,9 @@ def add_parser(sub) -> None:
     pl.add_argument("--baseline", metavar="LABEL", help="a curve's label: the table gives every curve's "
                                                         "final first metric over this one's")
     pl.add_argument("--title", default="", help="figure title")
+    pl.add_argument("--where", default="", metavar="KEY=VALUE[,KEY=VALUE]",
+                    help="keep only the sweeps' points with these grid values (e.g. method=qpa), named "
+                         "without those columns")
 
 
 def cli_main(args: argparse.Namespace) -> int:
@@ -267,7 +298,8 @@ def cli_main(args: argparse.Namespace) -> int:
     metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
     try:
         sources = [parse_source(a) for a in args.runs]
-        _, markdown = plot_runs(sources, args.out, metrics, at, args.baseline, args.title)
+        _, markdown = plot_runs(sources, args.out, metrics, at, args.baseline, args.title,
+                                parse_where(args.where))
     except PlotError as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2

@@ -93,6 +93,30 @@ def test_directories_given_one_label_pool_their_seeds_into_one_curve(tmp_path):
         plot_runs.join([(a, None), (c, None)])
 
 
+def test_where_keeps_a_sweeps_points_and_they_pool_with_a_train_directory(tmp_path):
+    sweep = tmp_path / "methods"
+    os.makedirs(sweep)
+    rows = [{"run": run, "method": method, "seed": run % 2, "chunk": chunk, "env_steps": 10 * chunk,
+             "eval_success": final * chunk}
+            for run, (method, final) in enumerate([("qpa", 0.2), ("qpa", 0.4), ("rime", 0.9), ("rime", 0.7)])
+            for chunk in (0, 1)]
+    pd.DataFrame(rows).to_csv(sweep / "metrics.csv", index=False)
+    (sweep / "grid.json").write_text(json.dumps({"method": ["qpa", "rime"]}))
+    more = _train_dir(tmp_path / "qpa_seed1", [[0.0, 0.6], [0.0, 1.0]], [0, 10])  # 2 more QPA seeds
+    df = plot_runs.join([(str(sweep), "QPA"), (more, "QPA")], where={"method": "qpa"})
+    table = plot_runs.summary(df, ["eval_success"]).set_index("curve")
+    assert list(table.index) == ["QPA"]  # rime's points are gone, and the column from the name
+    assert table.loc["QPA", "seeds"] == 4
+    assert table.loc["QPA", "eval_success_mean"] == pytest.approx((0.2 + 0.4 + 0.6 + 1.0) / 4)
+    with pytest.raises(plot_runs.PlotError, match="no point of the sweep has method=surf"):
+        plot_runs.join([(str(sweep), "QPA")], where={"method": "surf"})
+    with pytest.raises(plot_runs.PlotError, match="--where teacher: no sweep directory"):
+        plot_runs.join([(str(sweep), "QPA"), (more, "x")], where={"teacher": "oracle"})
+    assert plot_runs.parse_where("method=qpa, teacher=oracle") == {"method": "qpa", "teacher": "oracle"}
+    with pytest.raises(plot_runs.PlotError, match="give KEY=VALUE pairs"):
+        plot_runs.parse_where("method")
+
+
 def test_the_cli_writes_the_figure_and_tables_and_refuses_bad_input_with_a_message(tmp_path, capsys):
     a = _train_dir(tmp_path / "a", [[0.0, 1.0]], [0, 10])
     b = _train_dir(tmp_path / "b", [[0.0, 0.5]], [0, 10])

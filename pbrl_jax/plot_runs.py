@@ -64,12 +64,17 @@ def parse_where(arg: str) -> dict[str, str]:
 
 
 def load_curves(path: str, label: str, where: dict[str, str] | None = None) -> pd.DataFrame:
+    return _load_curves(path, label, where)[0]
+
+
+def _load_curves(path: str, label: str, where: dict[str, str] | None) -> tuple[pd.DataFrame, list[str]]:
     """One directory's metrics rows with a ``curve`` column (``label``, or ``label: grid point``
     for a sweep) and a ``unit`` column (the seed of a train directory, the run id of a sweep) that
     identifies a run within its curve. Rows of a run that turned non-finite are dropped from the
     chunk it did on, and the run is marked ``run_diverged`` (left out of the final statistics).
     ``where``: a sweep keeps the points whose grid columns have those values (as text), and its
-    curves are named by the other grid columns."""
+    curves are named by the other grid columns. (``_load_curves`` also returns the sweep's grid
+    columns, none for a train directory.)"""
     metrics_path = os.path.join(path, "metrics.csv")
     if not os.path.isdir(path):
         raise PlotError(f"{path}: no such directory")
@@ -90,23 +95,23 @@ def load_curves(path: str, label: str, where: dict[str, str] | None = None) -> p
         missing = [c for c in grid if c not in df]
         if missing:
             raise PlotError(f"{metrics_path}: grid columns {missing} of grid.json are missing")
-        for key, value in (where or {}).items():
-            if key in grid:
-                df = df[df[key].astype(str) == value]
-                grid.remove(key)
-        if df.empty:
+        applied = {k: v for k, v in (where or {}).items() if k in grid}
+        for key, value in applied.items():
+            df = df[df[key].astype(str) == value]
+        if applied and df.empty:
             raise PlotError(f"{path}: no point of the sweep has " +
-                            ", ".join(f"{k}={v}" for k, v in where.items()))
-        if grid:
-            keys = df[grid].itertuples(index=False, name=None)
-            names = [f"{label}: {plog.grid_label(k, grid)}" for k in keys]
+                            ", ".join(f"{k}={v}" for k, v in applied.items()))
+        named = [c for c in grid if c not in applied]
+        if named:
+            keys = df[named].itertuples(index=False, name=None)
+            names = [f"{label}: {plog.grid_label(k, named)}" for k in keys]
         else:
             names = [label] * len(df)
-        return df.assign(**{CURVE: names, "unit": df["run"]})
+        return df.assign(**{CURVE: names, "unit": df["run"]}), grid
     if "seed" not in df:
         raise PlotError(f"{metrics_path}: neither a seed column (pbrl train) nor a run column with "
                         "grid.json beside it (pbrl sweep)")
-    return df.assign(**{CURVE: label, "unit": df["seed"]})
+    return df.assign(**{CURVE: label, "unit": df["seed"]}), []
 
 
 def join(sources: Sequence[tuple[str, str | None]], where: dict[str, str] | None = None) -> pd.DataFrame:
@@ -116,13 +121,14 @@ def join(sources: Sequence[tuple[str, str | None]], where: dict[str, str] | None
     ``load_curves``; each of its keys must be a grid column of some sweep given."""
     if not sources:
         raise PlotError("no run directory given")
-    tables, seen, explicit, paths = [], {}, {}, set()
+    tables, seen, explicit, paths, grid_columns = [], {}, {}, set(), set()
     for i, (path, label) in enumerate(sources):
         real = os.path.realpath(path)
         if real in paths:
             raise PlotError(f"{path} is given twice")
         paths.add(real)
-        t = load_curves(path, label if label is not None else default_label(path), where)
+        t, grid = _load_curves(path, label if label is not None else default_label(path), where)
+        grid_columns.update(grid)
         for name in t[CURVE].unique():
             if name in seen and not (label is not None and explicit[name]):
                 raise PlotError(f"two curves are named {name!r} ({seen[name]} and {path}): label them "
@@ -130,11 +136,10 @@ def join(sources: Sequence[tuple[str, str | None]], where: dict[str, str] | None
             seen.setdefault(name, path)
             explicit[name] = label is not None
         tables.append(t.assign(unit=[f"{i}:{u}" for u in t["unit"]]))  # runs distinct across directories
-    df = pd.concat(tables, ignore_index=True, sort=False)
-    unused = [k for k in where or {} if k not in df]
+    unused = [k for k in where or {} if k not in grid_columns]
     if unused:
         raise PlotError(f"--where {', '.join(unused)}: no sweep directory given has such a grid column")
-    return df
+    return pd.concat(tables, ignore_index=True, sort=False)
 
 
 def check_metrics(df: pd.DataFrame, metrics: Sequence[str]) -> list[str]:

@@ -112,6 +112,9 @@ def test_where_keeps_a_sweeps_points_and_they_pool_with_a_train_directory(tmp_pa
         plot_runs.join([(str(sweep), "QPA")], where={"method": "surf"})
     with pytest.raises(plot_runs.PlotError, match="--where teacher: no sweep directory"):
         plot_runs.join([(str(sweep), "QPA"), (more, "x")], where={"teacher": "oracle"})
+    # seed is a column of the sweep's rows but not of its grid: refused, not silently ignored
+    with pytest.raises(plot_runs.PlotError, match="--where seed: no sweep directory"):
+        plot_runs.join([(str(sweep), "QPA")], where={"seed": "0"})
     assert plot_runs.parse_where("method=qpa, teacher=oracle") == {"method": "qpa", "teacher": "oracle"}
     with pytest.raises(plot_runs.PlotError, match="give KEY=VALUE pairs"):
         plot_runs.parse_where("method")

@@ -39,7 +39,7 @@
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
-#           B-Pref six-teacher × 8-seed table.
+#           B-Pref six-teacher × 8-seed table (limits add to 860 s: split it with --only).
 # --full 6, --full 7: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (6) and
 #           QPA, RIME (7) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
 # --full 8: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
@@ -56,7 +56,7 @@
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
 #           vs GT-PPO steps/s at 4096 and 16384 envs (measured: run5_h100_bf16/); last, PrefPPO on
-#           arm_push with the bf16 reward model, part 4's run otherwise (does it learn as well?).
+#           arm_push with the bf16 reward model, part 4's run otherwise (run 6: 0.966 against 0.978).
 #
 # On a device that returns only files at most 2 folders below its output folder, add --tar
 # OUT/part.tar: run folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings
@@ -244,8 +244,10 @@ case "$part" in
     step pebble_16 200 bash -c "train_copy pebble_gpu --config configs/arm_reach_pebble_gpu.py"
     step gt_sac_16 120 bash -c "train_copy gt_sac_gpu --config configs/arm_reach_pebble_gpu.py \
       --set reward_source=ground_truth"
-    step pebble_scaling 120 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
-      --num-seeds 1 4 16 --iters 40 --repeats 1 --out "$out/pebble_steps_per_sec_gpu.json"
+    # PEBBLE's rows first: 6 programs compile for ~16 s each (run 6 cut GT-SAC's at 120 s)
+    step pebble_scaling 300 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
+      --num-seeds 1 4 16 --iters 40 --repeats 1 --reward-sources learned ground_truth \
+      --out "$out/pebble_steps_per_sec_gpu.json"
     step bpref_table 240 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
     ;;
   full6 | full7)

@@ -297,11 +297,16 @@ def test_rollout_is_deterministic_given_the_key(task):
     assert not np.allclose(np.asarray(other_s0.obs), task.run0[0].obs)
 
 
-def test_brax_training_wrappers_trace(task):
-    """brax's Vmap/Episode/AutoReset/Eval wrappers trace (eval_shape: no compile)."""
-    env = task.env
+@pytest.mark.parametrize("name", ["arm_pick_place", "arm_door_open"])
+def test_brax_training_wrappers_trace(name):
+    """brax's Vmap/Episode/AutoReset/Eval wrappers trace (eval_shape: no compile). One task of each
+    family (a free object: push, pick-place; a fixture: button, and its handled kin drawer, door):
+    the wrappers treat the State's fields and metrics generically, and within a family tasks
+    differ only in their reward terms, which the rollout tests above check for every task; each
+    trace of MJX's step costs ~4 s."""
+    env = envs.make(name)
     wrapped = EvalWrapper(training_wrap(env, episode_length=10, action_repeat=1))
-    state = jax.eval_shape(wrapped.reset, task.keys(0)[:, 0])
+    state = jax.eval_shape(wrapped.reset, jax.random.split(jax.random.PRNGKey(0), BATCH))
     actions = jax.ShapeDtypeStruct((BATCH, env.action_size), jnp.float32)
     nstate = jax.eval_shape(wrapped.step, state, actions)
     assert jax.tree.structure(nstate) == jax.tree.structure(state)

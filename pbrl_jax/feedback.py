@@ -141,7 +141,7 @@ class Feedback:
         self.stored_length = None if self.horizon is None else self.horizon + 2 * self.context
         self.fit_mode = reward_config.fit
         self.renormalize = reward_config.get("renormalize", "refit")
-        self.max_epochs = reward_config.max_epochs
+        self.max_epochs, self.min_epochs = reward_config.max_epochs, reward_config.get("min_epochs", 0)
         self.updates_per_session = reward_config.updates_per_session
         self.num_candidates = feedback_config.candidates_factor * feedback_config.queries_per_session
 
@@ -167,16 +167,14 @@ class Feedback:
         state and metrics."""
         key_cand, key_sel, key_teach, key_fit = jax.random.split(key, 4)
         q = self.select(st, segs, (key_cand, key_sel), session)
-        labels = self.source.label(key_teach, hp, q)
-        st = self.record(st, q, labels)
+        st = self.record(st, q, self.source.label(key_teach, hp, q))
         return self.fit(st, segs, hp, key_fit, session)
 
     def select(self, st: FeedbackState, segs: Segments, keys, session: jax.Array) -> Queries:
         """The session's queries: ``candidates_factor × Q`` random pairs of distinct segments,
         the Q best by the query method (scored on the core steps), those the budget still allows
         marked ``asked``. ``keys``: (candidate key, selection key)."""
-        fb = self.fb
-        num_q = fb.queries_per_session
+        fb, num_q = self.fb, self.fb.queries_per_session
         key_cand, key_sel = keys
         cand = queries.sample_candidates(key_cand, segs.count, self.num_candidates)  # [M, 2]
         cand_valid = segs.valid[cand].all(-1)
@@ -226,10 +224,10 @@ class Feedback:
 
         - ``epochs`` (B-Pref/PEBBLE): up to ``max_epochs`` passes over the labelled pairs, each
           member through its own random order in minibatches of ``batch_size`` (the last one
-          partial), stopping after the first epoch whose training accuracy — the pre-update
-          predictions of that epoch's batches, pooled over members and hard labels — exceeds
-          ``stop_accuracy``. Loop lengths are traced (``lax.while_loop``), bounded statically by
-          ``max_epochs × ⌈capacity / batch_size⌉`` steps.
+          partial), stopping after the first epoch — the ``min_epochs``-th or later — whose training
+          accuracy (the pre-update predictions of that epoch's batches, pooled over members and
+          hard labels) exceeds ``stop_accuracy``. Loop lengths are traced (``lax.while_loop``),
+          bounded statically by ``max_epochs × ⌈capacity / batch_size⌉`` steps.
         - ``steps``: exactly ``updates_per_session`` Adam steps on uniformly drawn minibatches.
 
         Every pass starts with the hooks' ``prepare`` and every minibatch step goes through their
@@ -243,23 +241,26 @@ class Feedback:
     def _fit(self, state, prefs, key, lr, stop_accuracy, hp, segs, hook_states):
         state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
         if self.fit_mode == "steps":
-            return self._fit_steps(state, prefs, key, hp, segs, hook_states)
-        return self._fit_epochs(state, prefs, key, stop_accuracy, hp, segs, hook_states)
+            return self._fit_steps(state, prefs, key, lr, hp, segs, hook_states)
+        return self._fit_epochs(state, prefs, key, lr, stop_accuracy, hp, segs, hook_states)
 
     def _context(self, state: RewardModelState, segs, prefs) -> FitContext:
         return FitContext(rm=self.rm, state=state, segs=segs, prefs=prefs, core=self.context,
                           horizon=self.horizon)
 
-    def _prepare(self, state, prefs, key, hp, segs, hook_states):
-        """The hooks' ``prepare`` on the whole buffer: (labels ``[P]``, weights ``[P]``, states)."""
+    def _prepare(self, state, prefs, key, lr, hp, segs, hook_states):
+        """The hooks' ``prepare`` on the whole buffer, at the pass's learning rate (``lr`` × each
+        hook's ``lr_scale``): (state, labels ``[P]``, weights ``[P]``, hook states)."""
         labels, weights = prefs.label, prefs.mask.astype(jnp.float32)
         if not self.hooks:
-            return labels, weights, hook_states
+            return state, labels, weights, hook_states
         ctx, new_states = self._context(state, segs, prefs), []
         for hook, k, hs in zip(self.hooks, jax.random.split(key, len(self.hooks)), hook_states, strict=True):
+            lr = lr * hook.lr_scale(hp, hs)
             labels, weights, hs = hook.prepare(k, hp, ctx, labels, weights, hs)
             new_states.append(hs)
-        return labels, weights, tuple(new_states)
+        state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
+        return state, labels, weights, tuple(new_states)
 
     def _update(self, st: RewardModelState, key: jax.Array, pairs, labels, weights, hp, segs, prefs):
         """One Adam step on a minibatch ``[E, B, 2, S, d]``, through the fit hooks."""
@@ -276,11 +277,11 @@ class Feedback:
                   for hook, k in zip(self.hooks, keys[1::2], strict=True)]
         return self.rm.update(st, mb.pairs, mb.labels, mb.weights, extra_losses=losses, steps=mb.steps)
 
-    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, hp, segs, hook_states):
+    def _fit_steps(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr, hp, segs, hook_states):
         rm = self.rm
         e, b = rm.ensemble_size, rm.batch_size
         key, key_prep = jax.random.split(key) if self.hooks else (key, None)  # no split without hooks
-        labels, weights, hook_states = self._prepare(state, prefs, key_prep, hp, segs, hook_states)
+        state, labels, weights, hook_states = self._prepare(state, prefs, key_prep, lr, hp, segs, hook_states)
 
         def step(st, k):
             # The hooks get a key of their own (split only when there are hooks, so the plain
@@ -295,11 +296,9 @@ class Feedback:
         return state, {"reward_loss": metrics["reward_loss"][-1],
                        "reward_epochs": epochs.astype(jnp.float32)}, hook_states
 
-    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, stop_accuracy, hp, segs,
+    def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr, stop_accuracy, hp, segs,
                     hook_states):
-        rm = self.rm
-        e, b = rm.ensemble_size, rm.batch_size
-        capacity = prefs.mask.shape[0]
+        e, b, capacity = self.rm.ensemble_size, self.rm.batch_size, prefs.mask.shape[0]
         num_labelled = prefs.mask.sum().astype(jnp.int32)
         num_batches = (num_labelled + b - 1) // b
         padded = math.ceil(capacity / b) * b
@@ -308,7 +307,7 @@ class Feedback:
             st, k, ep, _, _, hs = carry
             if self.hooks:
                 k, k_order, k_hooks, k_prep = jax.random.split(k, 4)
-                labels, weights, hs = self._prepare(st, prefs, k_prep, hp, segs, hs)
+                st, labels, weights, hs = self._prepare(st, prefs, k_prep, lr, hp, segs, hs)
             else:
                 k, k_order, k_hooks = jax.random.split(k, 3)
                 labels, weights = prefs.label, None
@@ -333,8 +332,8 @@ class Feedback:
             return st, k, ep + 1, correct / jnp.maximum(hard, 1.0), loss, hs
 
         def more(carry):
-            _, _, ep, acc, _, _ = carry
-            return (ep < self.max_epochs) & (acc <= stop_accuracy) & (num_labelled > 0)
+            ep, unmet = carry[2], (carry[3] <= stop_accuracy) | (carry[2] < self.min_epochs)
+            return (ep < self.max_epochs) & unmet & (num_labelled > 0)
 
         no_acc = jnp.full((), -jnp.inf, jnp.float32)  # before the first epoch: always run one
         init = (state, key, jnp.zeros((), jnp.int32), no_acc, jnp.zeros((), jnp.float32), hook_states)

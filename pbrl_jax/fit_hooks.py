@@ -56,6 +56,8 @@ class RewardFitHook:
     - ``prepare(key, hp, ctx, labels, weights, state)``: before each pass over the labels (each
       epoch in ``epochs`` mode, once per session in ``steps`` mode) with the whole buffer's
       labels ``[P]`` and weights ``[P]`` (1 = labelled); returns (labels, weights, state).
+    - ``lr_scale(hp, state)``: the factor on the reward learning rate for the pass about to
+      start, from the hook's state before its ``prepare`` (e.g. RIME's warm-up); 1 by default.
     - ``batch(key, hp, ctx, mb)``: transforms one step's ``Minibatch``.
     - ``loss(key, hp, ctx, params, mb)``: an extra loss term of the member params being trained,
       (scalar, metrics).
@@ -77,6 +79,9 @@ class RewardFitHook:
 
     def prepare(self, key, hp, ctx: FitContext, labels, weights, state):
         return labels, weights, state
+
+    def lr_scale(self, hp, state):
+        return 1.0
 
     def batch(self, key, hp, ctx: FitContext, mb: Minibatch) -> Minibatch:
         return mb

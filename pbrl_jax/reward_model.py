@@ -264,7 +264,8 @@ def reward_model_config(learner: str = "ppo") -> ml_collections.ConfigDict:
     r.fit = "steps"
     r.max_epochs = 50  # epochs mode: at most this many passes over all labels per session
     #                    (B-Pref's reward_update: 50 in its PrefPPO scripts, 10–200 for PEBBLE)
-    r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this
+    r.stop_accuracy = 0.97  # traced: epochs mode stops once training accuracy exceeds this …
+    r.min_epochs = 0  # … after at least this many passes (RIME's least_reward_update + 2; B-Pref: 0)
     r.updates_per_session = 100  # steps mode: gradient steps after each feedback session
     r.fit_hooks = ()  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order
     r.renormalize = "refit"  # each session's input statistics: "refit" | "preserve" | "freeze"
@@ -280,6 +281,11 @@ def _check(c, v) -> None:
     v.positive(*(f"reward_model.{f}" for f in ("ensemble_size", "batch_size", "updates_per_session",
                                                  "learning_rate", "max_epochs", "std_floor", "input_clip")))
     v.unit("reward_model.stop_accuracy")
+    v.non_negative("reward_model.min_epochs")
+    v.rel(("reward_model.min_epochs", "reward_model.max_epochs"),
+          lambda: c.reward_model.min_epochs > c.reward_model.max_epochs,
+          lambda: f"reward_model.min_epochs ({c.reward_model.min_epochs}) exceeds reward_model.max_epochs "
+                  f"({c.reward_model.max_epochs})")
     v.choice("reward_model.fit", FIT_MODES)
     v.choice("reward_model.renormalize", RENORMALIZE)
     v.choice("reward_model.compute_dtype", tuple(COMPUTE_DTYPES))

@@ -78,7 +78,7 @@ def test_surf_loss_matches_a_numpy_reference():
 # --- RIME ---------------------------------------------------------------------------------------
 def _rime_hp(**kw):
     f = {"alpha": 0.5, "beta_init": 3.0, "beta_min": 1.0, "decay_passes": 30.0, "tau": 0.001,
-         "warm_start_lr": 3e-4, **kw}
+         "warm_start_lr": 3e-4, "lr_warmup_passes": 0.0, **kw}
     return rime.RIMEHParams(**{k: jnp.float32(v) for k, v in f.items()})
 
 
@@ -149,6 +149,50 @@ def test_rime_prepare_drops_and_flips_pairs_of_a_noisy_buffer():
     np.testing.assert_array_equal(np.asarray(labels), np.where(flipped, 1 - noisy, noisy))
     assert float(st.passes) == 1.0 and float(st.flipped) == pytest.approx(2 / p)
     assert float(st.trusted) == pytest.approx(trusted.mean())
+
+
+def test_rime_warms_the_learning_rate_up_over_its_first_passes():
+    """``rime.lr_warmup_passes`` W = 4 (RIME's constant schedule with warm-up, stepped once a
+    pass): pass i trains at min(1, i / W) of the rate. Pass 0 leaves the parameters as they were;
+    pass 2 gives the bits of a fit at half the rate without warm-up; from pass 4 on the full rate."""
+    from pbrl_jax.buffers import PreferenceBuffer
+
+    d, h, p = 3, 4, 10
+    cfg = ml_collections.ConfigDict({
+        "feedback": dict(candidates_factor=1, queries_per_session=1, segment_length=h),
+        "reward_model": dict(fit="steps", max_epochs=1, updates_per_session=3, fit_hooks=()),
+        "rime": dict(enabled=True, stats_rate=0.1)})
+    rm = RewardModel(d, ensemble_size=2, hidden=(8,), batch_size=4)
+    fb = Feedback(rm, cfg.feedback, cfg.reward_model, config=cfg)
+    pairs = jax.random.normal(jax.random.PRNGKey(1), (p, 2, h, d))
+    label = (pairs[:, 1, :, 0].sum(-1) > pairs[:, 0, :, 0].sum(-1)).astype(jnp.float32)
+    prefs = PreferenceBuffer(pairs=pairs, label=label, mask=jnp.ones(p, bool), size=jnp.int32(p))
+    state = rm.init(jax.random.PRNGKey(0), jnp.float32(1e-2))
+
+    @jax.jit
+    def fit(passes, warmup, lr):
+        hp = type("HP", (), {"extra": {"rime": _rime_hp(lr_warmup_passes=warmup)}})()
+        hs = (rime.RIMEState.create().replace(passes=passes),)
+        return fb._fit(state, prefs, jax.random.PRNGKey(2), lr, 0.97, hp, None, hs)[0].params
+
+    f32 = jnp.float32
+    same = lambda a, b: jax.tree.all(jax.tree.map(lambda x, y: bool(np.array_equal(x, y)), a, b))
+    assert same(fit(f32(0), f32(4), f32(1e-2)), state.params)  # pass 0: rate 0
+    assert not same(fit(f32(0), f32(0), f32(1e-2)), state.params)  # no warm-up: it trains
+    assert same(fit(f32(2), f32(4), f32(1e-2)), fit(f32(2), f32(0), f32(5e-3)))
+    assert same(fit(f32(7), f32(4), f32(1e-2)), fit(f32(7), f32(0), f32(1e-2)))
+
+
+def test_rime_preset_takes_rimes_reward_schedule():
+    """RIME's Meta-World scripts: reward_update 10, least_reward_update 5 (stop above 0.98 once
+    epoch > 5, i.e. from the 7th pass), warm-up int(max_feedback / reward_batch × 5 / 3 + 0.5)."""
+    c = tiny_pebble_config()  # 390 labels, 80 a session
+    r = methods.apply(c, "rime")
+    assert (r.reward_model.fit, r.reward_model.max_epochs, r.reward_model.min_epochs) == ("epochs", 10, 7)
+    assert r.reward_model.stop_accuracy == 0.98
+    assert r.rime.lr_warmup_passes == float(int(390 / 80 * 5 / 3 + 0.5)) == 8.0
+    assert c.reward_model.fit == "steps" and c.rime.lr_warmup_passes == 0.0  # the input is untouched
+    pbrl_jax.validate(r)
 
 
 # --- RIME's warm start ---------------------------------------------------------------------------

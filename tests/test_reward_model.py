@@ -157,7 +157,7 @@ def test_renormalising_preserves_the_learned_reward(rm):
 E_FIT, B_FIT, H_FIT, D_FIT, CAP_FIT = 2, 4, 3, 2, 12
 
 
-def _fit_setup(fit="epochs", max_epochs=5, updates=7):
+def _fit_setup(fit="epochs", max_epochs=5, updates=7, min_epochs=0):
     import ml_collections
 
     from pbrl_jax.buffers import PreferenceBuffer
@@ -165,7 +165,7 @@ def _fit_setup(fit="epochs", max_epochs=5, updates=7):
 
     model = RewardModel(D_FIT, ensemble_size=E_FIT, hidden=(8,), batch_size=B_FIT)
     fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
-                  ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs,
+                  ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs, min_epochs=min_epochs,
                                                  updates_per_session=updates)))
     key_x, key_y = jax.random.split(jax.random.PRNGKey(3))
     pairs = jax.random.normal(key_x, (CAP_FIT, 2, H_FIT, D_FIT))
@@ -196,6 +196,18 @@ def test_fit_runs_whole_epochs_of_ceil_labels_over_batch(fit_epochs):
     first = jnp.float32(-1.0)  # any accuracy exceeds it: stop after the first epoch
     st, m = fit(state, prefs, jnp.float32(1e-3), first)
     assert int(m["reward_epochs"]) == 1 and _adam_steps(st) == 3
+
+
+def test_min_epochs_delays_the_early_stop_and_max_epochs_still_bounds():
+    """``min_epochs`` 3 (RIME's least_reward_update + 2): an accuracy that stops B-Pref's fit after
+    one epoch stops this one after three; one that never stops it still ends at max_epochs (5)."""
+    model, fb, prefs = _fit_setup(min_epochs=3)
+    fit = jax.jit(lambda st, stop: fb.fit_reward(st, prefs, jax.random.PRNGKey(0), jnp.float32(1e-3), stop))
+    state = model.init(jax.random.PRNGKey(1), 1e-3)
+    st, m = fit(state, jnp.float32(-1.0))
+    assert int(m["reward_epochs"]) == 3 and _adam_steps(st) == 3 * 3
+    st, m = fit(state, jnp.float32(2.0))
+    assert int(m["reward_epochs"]) == 5 and _adam_steps(st) == 5 * 3
 
 
 def test_fit_early_stop_uses_pooled_training_accuracy(fit_epochs):

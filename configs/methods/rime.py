@@ -1,6 +1,8 @@
 """RIME (Cheng et al., 2024): PEBBLE + the denoising discriminator (α = 0.5, β 3 → 1 over 600 passes,
-τ = 0.001), with B-Pref's epoch fit (RIME re-selects before every epoch), and RIME's warm start
-of the reward model from the pre-training bonus (5 MSE steps per pre-training SAC update).
+τ = 0.001), with RIME's reward schedule (epoch fit re-selecting before every epoch, 7–10 epochs a
+session, stop above 0.98, the learning rate warmed up over the first third of its passes), and
+RIME's warm start of the reward model from the pre-training bonus (5 MSE steps per pre-training
+SAC update). All of it is the ``rime`` preset (``pbrl_jax.methods``).
 
     pbrl train --config configs/methods/rime.py
     pbrl sweep --config configs/methods/rime.py --grid teacher=oracle,mistake --seeds 4
@@ -16,6 +18,4 @@ from pbrl_jax.config import default_config
 
 
 def get_config():
-    c = methods.apply(default_config("sac"), "rime")
-    c.reward_model.fit = "epochs"  # RIME selects before every epoch of the B-Pref fit
-    return c
+    return methods.apply(default_config("sac"), "rime")

@@ -30,9 +30,19 @@ def _rune(c):
     return c
 
 
+RIME_LEAST_REWARD_UPDATE = 5  # RIME's Meta-World scripts (reward_update 10, early stop at acc > 0.98)
+
+
 def _rime(c):
     c.rime.enabled = True
     c.rime.warm_start = c.learner == "sac"  # RIME's warm start needs PEBBLE's pre-training
+    # RIME's reward schedule (Meta-World): ≤ 10 passes a session, re-selecting before each, the
+    # early stop at accuracy > 0.98 only once `epoch > least` (epochs counted from 0), i.e. from
+    # the (least + 2)-th pass on; the learning rate warms up over its
+    # int(max_feedback / reward_batch × least / 3 + 0.5) passes.
+    r, least = c.reward_model, RIME_LEAST_REWARD_UPDATE
+    r.fit, r.max_epochs, r.min_epochs, r.stop_accuracy = "epochs", 10, least + 2, 0.98
+    c.rime.lr_warmup_passes = float(int(c.feedback.budget / c.feedback.queries_per_session * least / 3 + 0.5))
     return c
 
 

@@ -13,7 +13,9 @@ Var their running variance:
 - every other labelled pair is left out of this pass.
 
 The statistics then absorb the trusted losses. The state (statistics and pass count) persists
-across sessions.
+across sessions. With ``lr_warmup_passes`` W > 0 the reward learning rate of pass i (counted from
+the run's first, 0) is scaled by min(1, i / W): RIME's ``get_constant_schedule_with_warmup``,
+created at the first session and stepped once per ``train_reward``, so its first pass is at rate 0.
 
 **Warm start** (``rime.warm_start``, PEBBLE only): during PEBBLE's unsupervised pre-training,
 after each iteration's SAC updates on the k-NN state-entropy bonus, the reward ensemble takes
@@ -55,6 +57,7 @@ class RIMEHParams:
     decay_passes: jax.Array
     tau: jax.Array
     warm_start_lr: jax.Array  # read only with rime.warm_start
+    lr_warmup_passes: jax.Array
 
 
 @struct.dataclass
@@ -165,6 +168,10 @@ class RIME(RewardFitHook):
     def init_state(self) -> RIMEState:
         return RIMEState.create()
 
+    def lr_scale(self, hp, state: RIMEState):
+        w = hp.extra["rime"].lr_warmup_passes
+        return jnp.where(w > 0, jnp.minimum(1.0, state.passes / jnp.maximum(w, 1e-6)), 1.0)
+
     def summary(self, state: RIMEState) -> dict[str, jax.Array]:
         return {"rime_trusted": state.trusted, "rime_flipped": state.flipped}
 
@@ -190,6 +197,9 @@ def _defaults(learner: str) -> ml_collections.ConfigDict:
     c.decay_passes = 600.0  # traced: passes the decay takes (RIME's k: 600 on Meta-World, 60 on DMC)
     c.tau = 0.001  # traced: flip pairs whose loss exceeds −ln τ (RIME: 0.001)
     c.stats_rate = 0.1  # static: rate of the running mean / max of trusted losses (RIME: 0.1)
+    # traced: passes over which the reward learning rate rises linearly from 0 (0 = off; RIME:
+    # round(sessions × least_reward_update / 3), the preset's; see pbrl_jax.methods)
+    c.lr_warmup_passes = 0.0
     # warm start (PEBBLE only): regress the ensemble onto the normalised pre-training bonus
     c.warm_start = False  # static (RIME does it; off keeps the learner as before it existed)
     c.warm_start_steps = 5  # static: MSE steps per pre-training SAC update (RIME: 5 per step)
@@ -198,7 +208,7 @@ def _defaults(learner: str) -> ml_collections.ConfigDict:
 
 
 def _check(c, v) -> None:
-    v.non_negative("rime.alpha", "rime.beta_init", "rime.beta_min")
+    v.non_negative("rime.alpha", "rime.beta_init", "rime.beta_min", "rime.lr_warmup_passes")
     v.positive("rime.decay_passes", "rime.tau", "rime.warm_start_steps", "rime.warm_start_lr")
     v.unit("rime.tau", "rime.stats_rate")
     if "rime.warm_start" in v.bad or not warm_starts(c) or c.get("reward_source") != "learned":
@@ -212,7 +222,7 @@ def _check(c, v) -> None:
           lambda: "rime.warm_start needs PEBBLE's unsupervised pre-training, but pebble.pretrain_steps is 0")
 
 
-_TRACED = ("alpha", "beta_init", "beta_min", "decay_passes", "tau", "warm_start_lr")
+_TRACED = ("alpha", "beta_init", "beta_min", "decay_passes", "tau", "warm_start_lr", "lr_warmup_passes")
 
 register_component(Component(
     name="rime", defaults=_defaults, learners=("ppo", "sac"), order=72,

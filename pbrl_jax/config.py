@@ -329,7 +329,8 @@ def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_co
 
 def config_from_dict(d: dict) -> ml_collections.ConfigDict:
     """A config from ``config.to_dict()`` or its JSON (lists back to tuples where the learner's
-    default has a tuple; unknown keys are kept, for ``validate`` to report)."""
+    default has a tuple; unknown keys are kept, for ``validate`` to report; fields added since it
+    was written take their defaults, which keep a run as it was, so older runs still load)."""
     reference = default_config(d.get("learner", "ppo")) if d.get("learner", "ppo") in learners() else None
 
     def convert(node: dict, ref):
@@ -344,6 +345,10 @@ def config_from_dict(d: dict) -> ml_collections.ConfigDict:
                 out[k] = float(v)
             else:
                 out[k] = v
+        if isinstance(ref, ml_collections.ConfigDict):
+            for k in ref.keys() - node.keys():
+                r = ref[k]
+                out[k] = r.to_dict() if isinstance(r, ml_collections.ConfigDict) else r
         return out
 
     return ml_collections.ConfigDict(convert(d, reference))

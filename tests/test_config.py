@@ -166,6 +166,9 @@ BAD = [
     ("sac", {"sac__target_update_every": 2.0}, "sac.target_update_every must be an integer, got float 2.0"),
     ("sac", {"pebble__reset_update": -1}, "pebble.reset_update must be an integer ≥ 0"),
     ("sac", {"pebble__ground_truth_pretrain": 0}, "pebble.ground_truth_pretrain must be a bool, got int 0"),
+    ("sac", {"reward_model__min_epochs": 60},
+     "reward_model.min_epochs (60) exceeds reward_model.max_epochs (50)"),
+    ("sac", {"rime__lr_warmup_passes": -1.0}, "rime.lr_warmup_passes must be ≥ 0"),
 ]
 
 
@@ -190,6 +193,21 @@ def test_relations_are_checked_alongside_basic_problems():
     del c.feedback["query_method"]
     with pytest.raises(ConfigError, match="config key 'feedback.query_method' is missing"):
         validate(c)
+
+
+def test_a_config_written_before_a_field_existed_loads_with_its_default():
+    """``config_from_dict`` of a run's saved config that lacks fields added since (here RIME's
+    warm-up and the fit's minimum epochs): they take their defaults, the rest is kept."""
+    from pbrl_jax.config import config_from_dict, hparams_from_config
+
+    d = pbrl_jax.methods.apply(pbrl_jax.default_config("sac"), "rime").to_dict()
+    del d["rime"]["lr_warmup_passes"], d["reward_model"]["min_epochs"]
+    d["rime"]["alpha"], d["sac"]["hidden"] = 0.7, [32, 32]  # as JSON writes it: a list
+    c = config_from_dict(d)
+    assert c.rime.lr_warmup_passes == 0.0 and c.reward_model.min_epochs == 0  # the defaults
+    assert c.rime.alpha == 0.7 and c.sac.hidden == (32, 32) and c.reward_model.max_epochs == 10
+    validate(c)
+    assert float(hparams_from_config(c).extra["rime"].lr_warmup_passes) == 0.0
 
 
 def test_every_shipped_config_validates():

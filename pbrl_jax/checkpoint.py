@@ -196,6 +196,16 @@ def restore(out_dir: str, targets: dict[str, Any], step: int) -> dict[str, Any]:
         flat_targets = {name: _target(t) for name, t in targets.items()}
         flat = manager.restore(step, args=ocp.args.Composite(
             arrays=ocp.args.StandardRestore(flat_targets)))["arrays"]
+    except ValueError as e:
+        if "Structure mismatch" not in str(e):
+            raise
+        from pbrl_jax.config import ConfigError
+
+        raise ConfigError(
+            f"checkpoint {step} in {out_dir!r} holds other arrays than this program's "
+            f"({str(e).split(' Expected')[0]}): it was written by another version of pbrl_jax (one "
+            "from before a config field or a part of the train state was added) or for another "
+            "config. Resume it with the version that wrote it, or start the run again.") from None
     finally:
         manager.close()
     return {name: unflatten(t, flat[name]) for name, t in targets.items()}

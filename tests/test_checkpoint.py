@@ -226,3 +226,20 @@ def test_a_cut_compare_arm_resumes_from_its_checkpoint(reference, tmp_path):
     assert json.loads((out / compare.ARM_STARTED_FILE).read_text()) == record
     pd.testing.assert_frame_equal(drop(fresh.metrics), drop(full.metrics), check_dtype=False,
                                   check_exact=True)
+
+
+def test_a_checkpoint_of_other_arrays_is_refused_with_a_clear_error(tmp_path):
+    """A checkpoint whose arrays differ from the program's (here one array fewer in ``hp``, as
+    a version before a traced field was added writes them) is refused with a ConfigError that
+    says why, not orbax's structure error; the matching target restores the saved values."""
+    out = str(tmp_path / "run")
+    saver = checkpoint.Checkpointer(out, every=1, keep=1, num_chunks=1)
+    saved = {"hp": [np.float32(1.5), np.float32(2.5)], "keys": np.arange(4, dtype=np.uint32)}
+    saver.save(0, saved, {"kind": "train"})
+    saver.close()
+    back = checkpoint.restore(out, saved, 0)
+    assert [float(x) for x in back["hp"]] == [1.5, 2.5]
+    np.testing.assert_array_equal(back["keys"], saved["keys"])
+    newer = {"hp": [np.float32(0.0)] * 3, "keys": saved["keys"]}
+    with pytest.raises(ConfigError, match="another version of pbrl_jax"):
+        checkpoint.restore(out, newer, 0)

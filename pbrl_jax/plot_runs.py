@@ -63,18 +63,14 @@ def parse_where(arg: str) -> dict[str, str]:
     return where
 
 
-def load_curves(path: str, label: str, where: dict[str, str] | None = None) -> pd.DataFrame:
-    return _load_curves(path, label, where)[0]
-
-
-def _load_curves(path: str, label: str, where: dict[str, str] | None) -> tuple[pd.DataFrame, list[str]]:
-    """One directory's metrics rows with a ``curve`` column (``label``, or ``label: grid point``
-    for a sweep) and a ``unit`` column (the seed of a train directory, the run id of a sweep) that
-    identifies a run within its curve. Rows of a run that turned non-finite are dropped from the
-    chunk it did on, and the run is marked ``run_diverged`` (left out of the final statistics).
-    ``where``: a sweep keeps the points whose grid columns have those values (as text), and its
-    curves are named by the other grid columns. (``_load_curves`` also returns the sweep's grid
-    columns, none for a train directory.)"""
+def load_curves(path: str, label: str, where: dict[str, str] | None = None) -> tuple[pd.DataFrame, list[str]]:
+    """(rows, the sweep's grid columns: none for a train directory). The rows: one directory's
+    metrics with a ``curve`` column (``label``, or ``label: grid point`` for a sweep) and a ``unit``
+    column (the seed of a train directory, the run id of a sweep) that identifies a run within its
+    curve. Rows of a run that turned non-finite are dropped from the chunk it did on, and the run
+    is marked ``run_diverged`` (left out of the final statistics). ``where``: a sweep keeps the
+    points whose grid columns have those values (as text), and its curves are named by the other
+    grid columns."""
     metrics_path = os.path.join(path, "metrics.csv")
     if not os.path.isdir(path):
         raise PlotError(f"{path}: no such directory")
@@ -127,7 +123,7 @@ def join(sources: Sequence[tuple[str, str | None]], where: dict[str, str] | None
         if real in paths:
             raise PlotError(f"{path} is given twice")
         paths.add(real)
-        t, grid = _load_curves(path, label if label is not None else default_label(path), where)
+        t, grid = load_curves(path, label if label is not None else default_label(path), where)
         grid_columns.update(grid)
         for name in t[CURVE].unique():
             if name in seen and not (label is not None and explicit[name]):

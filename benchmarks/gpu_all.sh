@@ -2,15 +2,17 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 10 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 13 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
-#   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table)
+#   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
 #   bash benchmarks/gpu_all.sh OUT --full 8        # RLIF vs RLHF (pbrl compare), rerun to continue a cut one
 #   bash benchmarks/gpu_all.sh OUT --full 9        # PEBBLE and GT-SAC on arm_push (10: arm_button_press)
 #   bash benchmarks/gpu_all.sh OUT --full 11       # figure 1 with a bf16 reward model, float32 beside it
+#   bash benchmarks/gpu_all.sh OUT --full 13       # PEBBLE and GT-SAC seed scaling 1 → 16 on arm_reach
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
-#   ... --tar FILE.tgz                             # also pack OUT into FILE after every step
+#   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
+#                                                    OUT/results.tgz: see below)
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
 #                                                    OUT/steps.jsonl): to redo a cut one, or to fit
 #                                                    a short device budget
@@ -38,10 +40,12 @@
 #           session_cost_4seeds; a cut step still leaves its results so far).
 # --full 2: the same calibration of push and button; --full 3: of drawer and door.
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
-# --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it, seed scaling 1 → 16, and the
-#           B-Pref six-teacher × 8-seed table (limits add to 860 s: split it with --only).
-# --full 6, --full 7: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF, RUNE (6) and
-#           QPA, RIME (7) × teachers {oracle, mistake} × 4 seeds on arm_button_press, one sweep each.
+# --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it and the B-Pref six-teacher ×
+#           8-seed table (H100, session 34: 145 s).
+# --full 6, --full 7, --full 12: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF (6),
+#           RUNE, QPA (7) and RIME (12) × teachers {oracle, mistake} × 4 seeds on arm_button_press,
+#           one sweep each: ~200 s a method on an H100, 65–70 s of it compiling (session 34, where a
+#           180 s limit cut all three of the old part 6).
 # --full 8: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
 #           then arm_button_press — a GT-SAC expert per task graded at 0.5 and 1.0 of its success,
 #           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
@@ -52,22 +56,28 @@
 #           1.02M env steps, 16 SAC updates a step (configs/arm_tasks_pebble_gpu.py), on arm_push (9)
 #           and arm_button_press (10): figure 4's SAC half. Each run's limit is 285 s; a cut one
 #           keeps its curve so far.
+# --full 13: PEBBLE's and GT-SAC's seed scaling on arm_reach (1, 4, 16 seeds × 32 envs), with the
+#           matmul FLOP rate the learning reaches at each seed count (steps_per_sec.py's
+#           model_tflops_per_s); six programs of ~40 s (PEBBLE) and ~22 s (GT-SAC) to compile on an
+#           H100 (session 34: a 300 s limit stopped it before GT-SAC's 16 seeds).
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
 #           vs GT-PPO steps/s at 4096 and 16384 envs (measured: run5_h100_bf16/); last, PrefPPO on
 #           arm_push with the bf16 reward model, part 4's run otherwise (run 6: 0.966 against 0.978).
 #
-# On a device that returns only files at most 2 folders below its output folder, add --tar
-# OUT/part.tar: run folders sit 3 deep in some parts (OUT/calibration/TASK/...), and the tar brings
-# them back; or make OUT the output folder itself (files 2 deep there: OUT/pbrl/RUN/metrics.csv).
+# OUT/results.tgz (every result under OUT, packed after every step unless --tar names another
+# file) is what to fetch from a device that returns few files or only shallow ones (the lent
+# devices return 8 files at most, none over 2 folders down): a sweep's per-method folders sit 3
+# deep (OUT/methods_table/method-pebble/method-pebble/...). Session 34 lost the curves of part 6's
+# first call and the B-Pref table's metrics.csv that way, before the tar was the default.
 # Every step's results so far are collected (and packed) every GPU_ALL_KEEP_S = 30 s while it runs,
 # so a call cut mid-step still returns them.
 set -uo pipefail
 out=${1:?usage: gpu_all.sh OUT [--full 1..11 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S]}
 shift
 part=default
-tar_to=""
+tar_to="$out/results.tgz"
 only=""
 ran=""
 while [ $# -gt 0 ]; do
@@ -85,8 +95,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[01]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 11)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-3]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 13)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -103,7 +113,10 @@ py=${PYTHON:-python3}
 
 pack() {
   [ -n "$tar_to" ] || return 0
-  tar -czf "$tar_to.tmp" -C "$(dirname "$out")" "$(basename "$out")" && mv "$tar_to.tmp" "$tar_to"
+  local name
+  name=$(basename "$tar_to")
+  tar -czf "$tar_to.tmp" --exclude="$name" --exclude="$name.tmp" -C "$(dirname "$out")" "$(basename "$out")" \
+    && mv "$tar_to.tmp" "$tar_to"
 }
 
 # collect: the small result files (json, csv, md, png; checkpoints excluded) of every run directory
@@ -244,16 +257,18 @@ case "$part" in
     step pebble_16 200 bash -c "train_copy pebble_gpu --config configs/arm_reach_pebble_gpu.py"
     step gt_sac_16 120 bash -c "train_copy gt_sac_gpu --config configs/arm_reach_pebble_gpu.py \
       --set reward_source=ground_truth"
-    # PEBBLE's rows first: 6 programs compile for ~16 s each (run 6 cut GT-SAC's at 120 s)
-    step pebble_scaling 300 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
-      --num-seeds 1 4 16 --iters 40 --repeats 1 --reward-sources learned ground_truth \
-      --out "$out/pebble_steps_per_sec_gpu.json"
     step bpref_table 240 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
     ;;
-  full6 | full7)
-    methods=$([ "$part" = full6 ] && echo "pebble surf rune" || echo "qpa rime")
+  full13)
+    # PEBBLE's rows first (each of its programs compiles for ~40 s on an H100)
+    step pebble_scaling 540 $py benchmarks/steps_per_sec.py --config configs/arm_reach_pebble_gpu.py \
+      --num-seeds 1 4 16 --iters 40 --repeats 1 --reward-sources learned ground_truth \
+      --out "$out/pebble_steps_per_sec_gpu.json"
+    ;;
+  full6 | full7 | full12)
+    case "$part" in full6) methods="pebble surf" ;; full7) methods="rune qpa" ;; *) methods=rime ;; esac
     for m in $methods; do
-      step "methods_$m" 180 bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
+      step "methods_$m" 270 bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
         --grid method=$m teacher=oracle,mistake --seeds 4"
     done
     ;;

@@ -9,7 +9,10 @@ For a SAC config (``learner = "sac"``): ``gt_sac`` and ``pebble`` iterations aft
 (SAC updates at the configured UTD, feedback sessions at the configured rate) for every
 ``--num-seeds`` in one vmapped program each: aggregate env steps/s, gradient updates/s, the
 scaling efficiency rate(n) / (n × rate(1)), the device memory of one seed's state (buffers +
-params + optimiser states) and the largest seed count that fits the device.
+params + optimiser states), the largest seed count that fits the device, and the matmul FLOPs the
+window's learning does (``sac_window_flops``: SAC updates, PEBBLE's reward inference and fits)
+with the rate they were done at (``model_tflops_per_s``) — where that rate stops rising with seeds,
+the program is bound by the device's arithmetic, not by launching kernels.
 
 For each batch size: ``raw`` = ``jax.vmap(env.step)`` under ``lax.scan`` with random actions
 (with several ``--num-seeds``, also at their whole batch, seeds × envs: the fair baseline where
@@ -32,8 +35,11 @@ import jax.numpy as jnp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from session_cost import mlp_flops, xla_flops  # noqa: E402
+
 import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
+from pbrl_jax.agents.sac import Batch  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
@@ -108,6 +114,37 @@ def tree_bytes(tree) -> int:
     return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
 
 
+def sac_window_flops(program, config, hp, it0: int, iters: int) -> dict:
+    """One seed's matmul FLOPs in ``iters`` iterations from ``it0``: the SAC updates (XLA's count
+    of one update at the config's batch, times the window's updates — PEBBLE's extra updates after
+    the critic reset included), PEBBLE's reward inference on every SAC batch (the ensemble's
+    forward pass) and its reward fits (forward + backward of every Adam step, counted as
+    ``session_cost.py`` does; a fit by epochs has a data-dependent length, so none is counted and
+    the total is left out). Physics, query selection and the k-NN bonus are not counted."""
+    updates = sum(int(program.num_updates(jnp.int32(it))) for it in range(it0, it0 + iters))
+    B, o, a = config.sac.batch_size, program.obs_dim, program.act_dim
+    batch = Batch(obs=jnp.zeros((B, o)), action=jnp.zeros((B, a)), reward=jnp.zeros((B,)),
+                  next_obs=jnp.zeros((B, o)), discount=jnp.ones((B,)))
+    key = jax.random.PRNGKey(0)
+    agent = program.agent.init(key, hp.sac)
+    update = jax.jit(lambda s, b, k: program.agent.update(s, hp.sac, b, k))
+    update_flops = xla_flops(update, agent, batch, key)
+    rec = {"grad_updates_in_window": updates, "sac_update_gflop": update_flops / 1e9}
+    total = updates * update_flops
+    if config.reward_source == "learned":
+        rm, fb = config.reward_model, config.feedback
+        due = lambda it: program.fb.due(it, program.pretrain_end, fb.session_every, program.num_sessions)[0]
+        sessions = sum(int(due(it)) for it in range(it0, it0 + iters))
+        infer, _ = mlp_flops(o + a, tuple(rm.hidden), rm.ensemble_size * B)
+        _, step = mlp_flops(o + a, tuple(rm.hidden), rm.ensemble_size * rm.batch_size * 2 * fb.segment_length)
+        fit = rm.updates_per_session * step if rm.fit == "steps" else None
+        rec.update(feedback_sessions_in_window=sessions, reward_inference_gflop_per_update=infer / 1e9,
+                   reward_fit_tflop_per_session=None if fit is None else fit / 1e12)
+        total = None if fit is None else total + updates * infer + sessions * fit
+    rec["model_tflop_per_seed"] = None if total is None else total / 1e12
+    return rec
+
+
 def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
     """Iterations from the end of pre-training (the first session included) for num_seeds."""
     program, state, hp, run = iterations_program(config, num_seeds, iters, "critic_loss")
@@ -120,9 +157,13 @@ def bench_sac(config, num_seeds: int, iters: int, repeats: int) -> dict:
     rec = {"mode": "pebble" if config.reward_source == "learned" else "gt_sac",
            "env_steps": num_seeds * iters * program.env_steps_per_iter, "wall_s": best,
            "compile_s": compile_s, "iterations": iters,
-           "grad_updates": num_seeds * iters * program.updates_per_iter,
            "utd": config.sac.utd, "batch_size": config.sac.batch_size,
            "buffer_capacity": config.sac.buffer_capacity, "state_bytes_per_seed": per_seed}
+    one_seed_hp = jax.tree.map(lambda x: x[0], hp)
+    rec.update(sac_window_flops(program, config, one_seed_hp, int(it0), iters))
+    rec["grad_updates"] = num_seeds * rec.pop("grad_updates_in_window")
+    if rec["model_tflop_per_seed"] is not None:
+        rec["model_tflops_per_s"] = num_seeds * rec["model_tflop_per_seed"] / best
     try:
         mem = compiled.memory_analysis()
         rec["temp_bytes"] = int(mem.temp_size_in_bytes)
@@ -163,7 +204,8 @@ def main_sac(base, args, command: str, out: str) -> list[dict]:
                       f"{r['grad_updates_per_s']:10,.0f} updates/s  scaling "
                       f"{r.get('scaling_efficiency', float('nan')):.2f}  state/seed "
                       f"{r['state_bytes_per_seed'] / 2**20:.1f} MiB  max seeds "
-                      f"{r.get('max_seeds_that_fit', '?')}  compile {r['compile_s']:.1f} s", flush=True)
+                      f"{r.get('max_seeds_that_fit', '?')}  compile {r['compile_s']:.1f} s  "
+                      f"{r.get('model_tflops_per_s', float('nan')):.1f} model TFLOP/s", flush=True)
     return records
 
 

@@ -67,10 +67,12 @@ def test_limit_replaces_every_step_s_own_timeout_and_refuses_a_bad_value(tmp_pat
 
 def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
     """A device call cut mid-step (the whole script killed, not the step's own timeout) still
-    returns what the step wrote: the keeper collects and packs every GPU_ALL_KEEP_S seconds."""
-    out, tar = tmp_path / "res", tmp_path / "res.tgz"
+    returns what the step wrote: the keeper collects and packs every GPU_ALL_KEEP_S seconds — by
+    default into OUT/results.tgz, which holds everything under OUT but itself."""
+    out = tmp_path / "res"
+    tar = out / "results.tgz"
     env = {**os.environ, "PYTHON": sys.executable, "GPU_ALL_KEEP_S": "1"}
-    args = ["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--only", "over_limit", "--tar", str(tar)]
+    args = ["bash", "benchmarks/gpu_all.sh", str(out), "--toy", "--only", "over_limit"]
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     try:
@@ -86,13 +88,14 @@ def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
     assert (out / "over_limit" / "metrics.csv").read_text() == "partial\n"
     with tarfile.open(tar) as t:
         assert "res/over_limit/metrics.csv" in t.getnames()
+        assert not [n for n in t.getnames() if "results.tgz" in n]
 
 
 def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):
     out = tmp_path / "res"
-    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "12"], cwd=ROOT,
+    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "14"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "no part 12" in proc.stderr
+    assert proc.returncode == 2 and "no part 14" in proc.stderr
     assert not out.exists()  # nothing ran, nothing was written
     env = {**os.environ, "GPU_ALL_KEEP_S": "0"}
     proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--toy"], cwd=ROOT, env=env,

@@ -327,3 +327,45 @@ def test_bad_pebble_configs_fail_before_compiling(changes, message):
     with pytest.raises(ConfigError) as err:
         pbrl_jax.make_train(c)
     assert message in str(err.value)
+
+
+def test_steps_per_sec_counts_a_pebble_windows_flops_by_hand():
+    """benchmarks/steps_per_sec.py's FLOP count of a window (what `model_tflops_per_s` divides):
+    41 iterations of the tiny PEBBLE config from the end of pre-training hold sessions at its
+    iterations 0, 20 and 40 and the critic reset's extra updates at 0; the reward model's FLOPs by
+    hand (2 × rows × fan-in × fan-out a layer; backward = weight gradients + input gradients of
+    every layer but the first); GT-SAC counts the SAC updates alone."""
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                    "benchmarks"))
+    try:
+        import steps_per_sec
+    finally:
+        sys.path.pop(0)
+    c = tiny_pebble_config()
+    program = pbrl_jax.make_train(c)
+    hp = hparams_from_config(c)
+    it0 = program.pretrain_end
+    r = steps_per_sec.sac_window_flops(program, c, hp, it0, 41)
+    per_iter = round(c.sac.utd * c.rollout_length)
+    assert r["grad_updates_in_window"] == 41 * per_iter + c.pebble.reset_update
+    assert r["feedback_sessions_in_window"] == 3
+    d = program.obs_dim + program.act_dim
+    E, B, h = c.reward_model.ensemble_size, c.sac.batch_size, 64
+    fwd_row = 2 * (d * h + h * h + h * h + h * 1)
+    assert r["reward_inference_gflop_per_update"] * 1e9 == pytest.approx(E * B * fwd_row)
+    rows = E * c.reward_model.batch_size * 2 * c.feedback.segment_length
+    step = rows * (2 * fwd_row + 2 * (h * h + h * h + h * 1))
+    fit = c.reward_model.updates_per_session * step
+    assert r["reward_fit_tflop_per_session"] * 1e12 == pytest.approx(fit)
+    assert r["sac_update_gflop"] > 0
+    updates, sac = r["grad_updates_in_window"], r["sac_update_gflop"] * 1e9
+    assert r["model_tflop_per_seed"] * 1e12 == pytest.approx(
+        updates * sac + updates * E * B * fwd_row + 3 * fit)
+    c.reward_source = "ground_truth"
+    gt = steps_per_sec.sac_window_flops(pbrl_jax.make_train(c), c, hp, it0, 41)
+    assert gt["grad_updates_in_window"] == 41 * per_iter and "feedback_sessions_in_window" not in gt
+    assert gt["model_tflop_per_seed"] * 1e12 == pytest.approx(41 * per_iter * sac)
+    c.reward_source, c.reward_model.fit = "learned", "epochs"  # a data-dependent fit length: no total
+    assert steps_per_sec.sac_window_flops(program, c, hp, it0, 41)["model_tflop_per_seed"] is None

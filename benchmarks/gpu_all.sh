@@ -2,7 +2,7 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 13 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 14 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
@@ -10,6 +10,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 9        # PEBBLE and GT-SAC on arm_push (10: arm_button_press)
 #   bash benchmarks/gpu_all.sh OUT --full 11       # figure 1 with a bf16 reward model, float32 beside it
 #   bash benchmarks/gpu_all.sh OUT --full 13       # PEBBLE and GT-SAC seed scaling 1 → 16 on arm_reach
+#   bash benchmarks/gpu_all.sh OUT --full 14       # figure 1 with XLA's command buffers for loops, default beside it
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
 #                                                    OUT/results.tgz: see below)
@@ -60,6 +61,10 @@
 #           matmul FLOP rate the learning reaches at each seed count (steps_per_sec.py's
 #           model_tflops_per_s); six programs of ~40 s (PEBBLE) and ~22 s (GT-SAC) to compile on an
 #           H100 (session 34: a 300 s limit stopped it before GT-SAC's 16 seeds).
+# --full 14: figure 1's session cost and PrefPPO/GT-PPO/raw steps/s at 4096 envs (arm_reach, 1 seed)
+#           with XLA's default flags, then with while loops and conditionals captured in command
+#           buffers (CUDA graphs: one launch for a whole loop instead of a launch per kernel and a
+#           host round trip per trip); each JSON records its XLA_FLAGS. ~500 s.
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -95,8 +100,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[0-3]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 13)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-4]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 14)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -258,6 +263,21 @@ case "$part" in
     step gt_sac_16 120 bash -c "train_copy gt_sac_gpu --config configs/arm_reach_pebble_gpu.py \
       --set reward_source=ground_truth"
     step bpref_table 240 bash -c "sweep_copy bpref_teachers_gpu --config configs/bpref_teachers.py"
+    ;;
+  full14)
+    # XLA's command buffers (CUDA graphs) also for while loops and conditionals: the fit's 200 Adam
+    # steps and PPO's 128 minibatch steps are loops of small kernels that wait on launches at one
+    # seed (a session runs at 5–7× a large matmul's time per FLOP). Default flags first, then the
+    # same programs with WHILE and CONDITIONAL added to XLA's default command types.
+    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+    for mode in default graphs; do
+      flags=$([ "$mode" = graphs ] && echo "$cb" || echo "")
+      step "session_cost_$mode" 100 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/session_cost.py \
+        --config configs/arm_reach_prefppo_gpu.py --num-seeds 1 --repeats 3 --matmul-n 8192 --no-phases \
+        --label "$mode" --out "$out/session_cost_${mode}_gpu.json"
+      step "steps_per_sec_$mode" 150 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+        --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
+    done
     ;;
   full13)
     # PEBBLE's rows first (each of its programs compiles for ~40 s on an H100)

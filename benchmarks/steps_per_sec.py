@@ -186,6 +186,7 @@ def main_sac(base, args, command: str, out: str) -> list[dict]:
         cfg.total_env_steps = base.total_env_steps * n // base.num_envs  # same iterations, same sessions
         iters = args.iters or 2 * cfg.feedback.session_every
         common = {"device": device.device_kind, "platform": device.platform, "jax_version": jax.__version__,
+                  "xla_flags": os.environ.get("XLA_FLAGS", ""),
                   "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length, "command": command}
         for source in args.reward_sources:
             cfg.reward_source = source
@@ -249,6 +250,7 @@ def main(argv=None) -> int:
         iters = args.iters or 2 * cfg.feedback.session_every
         env = envs.make(cfg.env)
         common = {"device": device_name, "platform": device.platform, "jax_version": jax.__version__,
+                  "xla_flags": os.environ.get("XLA_FLAGS", ""),
                   "env": cfg.env, "num_envs": n, "rollout_length": cfg.rollout_length}
         raw = {**common, "num_seeds": 1, **bench_raw(env, n, iters * cfg.rollout_length, args.repeats)}
         # With several seeds, raw physics also at their whole batch (seeds × n envs): the device

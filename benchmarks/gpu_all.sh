@@ -2,7 +2,7 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 14 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 15 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
@@ -11,6 +11,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 11       # figure 1 with a bf16 reward model, float32 beside it
 #   bash benchmarks/gpu_all.sh OUT --full 13       # PEBBLE and GT-SAC seed scaling 1 → 16 on arm_reach
 #   bash benchmarks/gpu_all.sh OUT --full 14       # figure 1 with XLA's command buffers for loops, default beside it
+#   bash benchmarks/gpu_all.sh OUT --full 15       # compile and run time with XLA's autotuning off, default beside it
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
 #   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
 #                                                    OUT/results.tgz: see below)
@@ -65,6 +66,8 @@
 #           with XLA's default flags, then with while loops and conditionals captured in command
 #           buffers (CUDA graphs: one launch for a whole loop instead of a launch per kernel and a
 #           host round trip per trip); each JSON records its XLA_FLAGS. ~500 s.
+# --full 15: compile seconds and steps/s of PrefPPO (arm_reach, 4096 envs) and PEBBLE (4 seeds ×
+#           32 envs) with XLA's autotuning (--xla_gpu_autotune_level) at its default and off. ~500 s.
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -100,8 +103,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[0-4]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 14)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-5]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 15)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -277,6 +280,18 @@ case "$part" in
         --label "$mode" --out "$out/session_cost_${mode}_gpu.json"
       step "steps_per_sec_$mode" 150 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
+    done
+    ;;
+  full15)
+    # compile time against run time with XLA's GEMM/fusion autotuning off (autotune level 0; the
+    # default is 4): the methods table's sweeps spend a third of their ~200 s compiling
+    for mode in default noautotune; do
+      flags=$([ "$mode" = noautotune ] && echo "--xla_gpu_autotune_level=0" || echo "")
+      step "steps_per_sec_$mode" 150 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+        --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
+      step "pebble_steps_per_sec_$mode" 120 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+        --config configs/arm_reach_pebble_gpu.py --num-seeds 4 --iters 40 --repeats 2 \
+        --reward-sources learned --out "$out/pebble_steps_per_sec_${mode}_gpu.json"
     done
     ;;
   full13)

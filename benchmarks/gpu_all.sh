@@ -18,6 +18,9 @@
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
 #                                                    OUT/steps.jsonl): to redo a cut one, or to fit
 #                                                    a short device budget
+#   ... --plan                                     # print the part's steps and limits (and their
+#                                                    sum, the most device time it can take); run
+#                                                    nothing, write nothing
 #   ... --limit S                                  # every step's timeout is S seconds instead of its
 #                                                    own: a step alone in a 10-minute call can have
 #                                                    most of it (--full 9 --only pebble_arm_push --limit 540)
@@ -82,12 +85,14 @@
 # Every step's results so far are collected (and packed) every GPU_ALL_KEEP_S = 30 s while it runs,
 # so a call cut mid-step still returns them.
 set -uo pipefail
-out=${1:?usage: gpu_all.sh OUT [--full 1..11 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S]}
+out=${1:?usage: gpu_all.sh OUT [--full 1..15 | --toy] [--tar FILE] [--only NAME[,NAME]] [--limit S] [--plan]}
 shift
 part=default
 tar_to="$out/results.tgz"
 only=""
 ran=""
+plan=""
+planned_s=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --full | --tar | --only | --limit)
@@ -99,6 +104,7 @@ while [ $# -gt 0 ]; do
     --tar) tar_to="$2"; shift 2 ;;
     --only) only="$2"; shift 2 ;;
     --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
+    --plan) plan=1; shift ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
@@ -115,8 +121,10 @@ if ! [[ "$keep_s" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: GPU_ALL_KEEP_S must be a whole number of seconds ≥ 1" >&2
   exit 2
 fi
-mkdir -p "$out"
-scratch=$(mktemp -d)
+if [ -z "$plan" ]; then
+  mkdir -p "$out"
+  scratch=$(mktemp -d)
+fi
 py=${PYTHON:-python3}
 
 pack() {
@@ -146,6 +154,11 @@ step() {
     return 0
   fi
   ran="$ran,$name"
+  if [ -n "$plan" ]; then
+    planned_s=$((planned_s + limit))
+    printf '%-34s %4d s  %s\n' "$name" "$limit" "$*"
+    return 0
+  fi
   echo "=== $name (limit ${limit}s): $*"
   local t0 rc keeper
   t0=$(date +%s.%N)
@@ -194,7 +207,7 @@ compare_copy() {
 export -f run_copy train_copy sweep_copy compare_copy
 export out scratch py cmp_work
 
-$py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax.__version__)" \
+[ -n "$plan" ] || $py -c "import jax; d = jax.devices()[0]; print(d.device_kind, d.platform, jax.__version__)" \
   | tee "$out/device.txt"
 
 case "$part" in
@@ -337,12 +350,16 @@ case "$part" in
       --config configs/arm_tasks_prefppo_gpu.py --set env=arm_push reward_model.compute_dtype=bfloat16"
     ;;
 esac
-rm -rf "$scratch"
-pack
+if [ -n "$plan" ]; then
+  echo "part $part: at most $planned_s s of steps (plus the machine's start and the installs)"
+else
+  rm -rf "$scratch"
+  pack
+fi
 for name in ${only//,/ }; do  # a name no step of this part has: say so, not a silent no-op
   if [[ "$ran," != *",$name,"* ]]; then
     echo "gpu_all.sh: part $part has no step named $name (see the steps it runs above)" >&2
     exit 2
   fi
 done
-echo "done: $out"
+[ -n "$plan" ] || echo "done: $out"

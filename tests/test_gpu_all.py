@@ -102,3 +102,23 @@ def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "GPU_ALL_KEEP_S" in proc.stderr
     assert not out.exists()
+
+
+def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
+    """--plan prints each step with its limit and their sum (the most device time the part can
+    take), as --only and --limit would shape them, and creates nothing."""
+    out = tmp_path / "res"
+
+    def plan(*args):
+        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), *args, "--plan"], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout.splitlines()
+
+    lines = plan("--full", "6")
+    assert [ln.split()[:2] for ln in lines[:2]] == [["methods_pebble", "230"], ["methods_surf", "340"]]
+    assert lines[-1].startswith("part full6: at most 570 s of steps")
+    assert plan("--full", "6", "--only", "methods_surf", "--limit", "100")[-1].startswith(
+        "part full6: at most 100 s of steps")
+    assert len(plan("--full", "8")) == 3  # a step per task, then the sum
+    assert not out.exists()

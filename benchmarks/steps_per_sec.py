@@ -119,8 +119,9 @@ def sac_window_flops(program, config, hp, it0: int, iters: int) -> dict:
     of one update at the config's batch, times the window's updates — PEBBLE's extra updates after
     the critic reset included), PEBBLE's reward inference on every SAC batch (the ensemble's
     forward pass) and its reward fits (forward + backward of every Adam step, counted as
-    ``session_cost.py`` does; a fit by epochs has a data-dependent length, so none is counted and
-    the total is left out). Physics, query selection and the k-NN bonus are not counted."""
+    ``session_cost.py`` does; a fit by epochs has a data-dependent length, and SURF's fit more
+    work than that, so for those no fit is counted and the total is left out). Physics, query
+    selection and the k-NN bonus are not counted."""
     updates = sum(int(program.num_updates(jnp.int32(it))) for it in range(it0, it0 + iters))
     B, o, a = config.sac.batch_size, program.obs_dim, program.act_dim
     batch = Batch(obs=jnp.zeros((B, o)), action=jnp.zeros((B, a)), reward=jnp.zeros((B,)),
@@ -137,7 +138,9 @@ def sac_window_flops(program, config, hp, it0: int, iters: int) -> dict:
         sessions = sum(int(due(it)) for it in range(it0, it0 + iters))
         infer, _ = mlp_flops(o + a, tuple(rm.hidden), rm.ensemble_size * B)
         _, step = mlp_flops(o + a, tuple(rm.hidden), rm.ensemble_size * rm.batch_size * 2 * fb.segment_length)
-        fit = rm.updates_per_session * step if rm.fit == "steps" else None
+        # the plain fit only: SURF's unlabelled pairs and temporal crop change its work
+        plain = rm.fit == "steps" and not config.surf.enabled and not config.crop.enabled
+        fit = rm.updates_per_session * step if plain else None
         rec.update(feedback_sessions_in_window=sessions, reward_inference_gflop_per_update=infer / 1e9,
                    reward_fit_tflop_per_session=None if fit is None else fit / 1e12)
         total = None if fit is None else total + updates * infer + sessions * fit

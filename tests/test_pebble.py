@@ -369,3 +369,5 @@ def test_steps_per_sec_counts_a_pebble_windows_flops_by_hand():
     assert gt["model_tflop_per_seed"] * 1e12 == pytest.approx(41 * per_iter * sac)
     c.reward_source, c.reward_model.fit = "learned", "epochs"  # a data-dependent fit length: no total
     assert steps_per_sec.sac_window_flops(program, c, hp, it0, 41)["model_tflop_per_seed"] is None
+    c.reward_model.fit, c.surf.enabled = "steps", True  # SURF's fit does more work: no total either
+    assert steps_per_sec.sac_window_flops(program, c, hp, it0, 41)["model_tflop_per_seed"] is None

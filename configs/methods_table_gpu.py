@@ -4,7 +4,9 @@
     pbrl sweep --config configs/methods_table_gpu.py \\
         --grid method=pebble,surf,rune,qpa,rime teacher=oracle,mistake --seeds 4 --out runs/methods_table
 
-(``benchmarks/gpu_all.sh OUT --full 6`` and ``--full 7`` run it, a method per step.) Sizes as
+(``benchmarks/gpu_all.sh OUT --full 6``, ``--full 7`` and ``--full 12`` run it, a method per step:
+~200 s for PEBBLE or RUNE on an H100, 65–70 s of it compiling, ~300 s for SURF;
+``benchmarks/results/gpu/run7_h100_session34/``.) Sizes as
 ``configs/arm_reach_pebble_gpu.py`` (32 envs per run, SAC 256 × 256, batch 512, reference-sized
 ensemble), 512k env steps and 500 labels per seed in 20 sessions of 25 (PEBBLE's Meta-World runs
 take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` for those). Each

@@ -217,8 +217,7 @@ def to_markdown(table: pd.DataFrame, metrics: Sequence[str], at: Sequence[float]
     for col in metrics:
         m, sd, ci = table[f"{col}_mean"], table[f"{col}_std"], table[f"{col}_ci95"]
         out[f"{_short(col)} (mean ± std)"] = [_pm(a, b) for a, b in zip(m, sd, strict=True)]
-        out[f"{_short(col)} 95% CI"] = [
-            "–" if math.isnan(c) else f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
+        out[f"{_short(col)} 95% CI"] = [prows.interval_text(a, c, col) for a, c in zip(m, ci, strict=True)]
         if f"{col}_best" in table:
             out[f"best {_short(col)} (at)"] = [
                 "–" if math.isnan(b) else f"{b:.3g} ({plog.steps_label(s)})"

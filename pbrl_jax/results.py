@@ -134,7 +134,7 @@ class Results:
             m, sd, ci = s[f"{name}_mean"], s[f"{name}_std"], s[f"{name}_ci95"]
             label = name.replace("_", " ")
             table[f"{label} (mean ± std)"] = [f"{a:.3g} ± {b:.2g}" for a, b in zip(m, sd, strict=True)]
-            table[f"{label} 95% CI"] = [f"[{a - c:.3g}, {a + c:.3g}]" for a, c in zip(m, ci, strict=True)]
+            table[f"{label} 95% CI"] = [prows.interval_text(a, c, name) for a, c in zip(m, ci, strict=True)]
         table["labels"] = s["labels_used"].map(lambda v: f"{v:.0f}")
         if "effort" in s:
             unit = self.info.get("effort_unit", "labels")

@@ -67,6 +67,29 @@ def curve_columns(table: pd.DataFrame, learned: bool) -> list[str]:
     return cols
 
 
+def metric_range(name: str) -> tuple[float, float]:
+    """The values a metric can take (with or without the ``eval_`` prefix): success rates and the
+    reward model's accuracy lie in [0, 1], the reward correlations in [-1, 1]; the rest (returns,
+    losses, …) are unbounded."""
+    name = name.removeprefix(EVAL_PREFIX)
+    if "success" in name or name == "reward_acc":
+        return 0.0, 1.0
+    if name in REWARD_CORR:
+        return -1.0, 1.0
+    return -math.inf, math.inf
+
+
+def interval_text(mean: float, half: float, name: str) -> str:
+    """``mean ± half`` as the text "[lo, hi]", cut to the values metric ``name`` can take
+    (``metric_range``); "–" without a half-width (one seed). The true mean lies in that range,
+    so the cut interval covers it whenever the uncut one does: same confidence, no success rate
+    of 1.38."""
+    if math.isnan(half) or math.isnan(mean):
+        return "–"
+    lo, hi = metric_range(name)
+    return f"[{max(mean - half, lo):.3g}, {min(mean + half, hi):.3g}]"
+
+
 def sample_std(values) -> float:
     """The sample standard deviation (ddof=1) over seeds; NaN for fewer than two values. The one
     definition of "std over seeds" in summary.json and ``Results.summary``."""

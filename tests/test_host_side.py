@@ -173,6 +173,23 @@ def test_sweep_summary_carries_every_eval_metric_with_hand_computed_statistics()
                    "success at end 95% CI", "random return", "random success", "random success at end"):
         assert f"| {header} " in table, header
     assert "| a       | 3     | 2 ± 1 " in table
+    # a's intervals: return 2 ± 2.48 stays as it is (returns are unbounded); success 0.5 ± 1.24 is
+    # cut to the rates a success can have
+    row_a = next(line for line in table.splitlines() if line.startswith("| a "))
+    assert "[-0.484, 4.48]" in row_a and "| [0, 1] " in row_a and "1.74" not in row_a
+
+
+def test_intervals_are_cut_to_the_values_a_metric_can_take():
+    from pbrl_jax.rows import interval_text, metric_range
+    assert metric_range("eval_success") == metric_range("success_at_end") == (0.0, 1.0)
+    assert metric_range("batch_reward_corr") == (-1.0, 1.0) and metric_range("reward_acc") == (0.0, 1.0)
+    assert metric_range("eval_gt_return") == (-math.inf, math.inf)
+    assert interval_text(0.824, 0.56, "eval_success") == "[0.264, 1]"
+    assert interval_text(0.2, 0.45, "success_at_end") == "[0, 0.65]"
+    assert interval_text(0.9, 0.3, "train_reward_corr") == "[0.6, 1]"
+    assert interval_text(-0.9, 0.3, "batch_reward_corr") == "[-1, -0.6]"
+    assert interval_text(583.0, 450.0, "gt_return") == "[133, 1.03e+03]"
+    assert interval_text(0.5, math.nan, "success") == "–"
 
 
 def test_plots_have_a_panel_per_eval_metric(tmp_path):

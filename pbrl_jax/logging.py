@@ -11,6 +11,8 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from pbrl_jax.rows import metric_range
+
 
 def to_jsonable(obj):
     """``obj`` as strict JSON: dicts, lists (tuples and arrays as lists), numpy scalars as
@@ -70,6 +72,13 @@ def steps_label(x: float, _pos=None) -> str:
     return f"{x:.0f}"
 
 
+def _band(mean: pd.Series, std: pd.Series, col: str) -> tuple[np.ndarray, np.ndarray]:
+    """The mean ± std band of ``col``, cut to the values it can take (``rows.metric_range``: no
+    success rate above 1 or below 0 in a figure)."""
+    lo, hi = metric_range(col)
+    return (np.maximum((mean - std).to_numpy(), lo), np.minimum((mean + std).to_numpy(), hi))
+
+
 def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
                 title: str = "", columns: Sequence[str] = DEFAULT_COLUMNS,
                 baselines: dict[str, float] | None = None) -> None:
@@ -88,7 +97,7 @@ def plot_curves(df: pd.DataFrame, path: str, random_return: float | None = None,
         mean, std = g[col].mean(), g[col].std().fillna(0.0)
         x = mean.index.to_numpy()
         ax.plot(x, mean.to_numpy(), label=f"policy (mean of {df['seed'].nunique()} seeds)")
-        ax.fill_between(x, (mean - std).to_numpy(), (mean + std).to_numpy(), alpha=0.25, label="± std")
+        ax.fill_between(x, *_band(mean, std, col), alpha=0.25, label="± std")
         if col in baselines:
             ax.axhline(baselines[col], color="gray", ls="--", label="random policy")
         _steps_axis(ax)
@@ -135,8 +144,7 @@ def plot_grid_curves(df: pd.DataFrame, path: str, group_columns: Sequence[str],
             mean, std = by_step[col].mean(), by_step[col].std().fillna(0.0)
             x = mean.index.to_numpy()
             ax.plot(x, mean.to_numpy(), color=colors(i % colors.N), label=grid_label(key, group_columns))
-            ax.fill_between(x, (mean - std).to_numpy(), (mean + std).to_numpy(),
-                            color=colors(i % colors.N), alpha=0.15)
+            ax.fill_between(x, *_band(mean, std, col), color=colors(i % colors.N), alpha=0.15)
     for ax, col in zip(axes, columns, strict=True):
         if col in baselines:
             ax.axhline(baselines[col], color="gray", ls="--", label="random policy")

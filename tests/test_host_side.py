@@ -190,6 +190,12 @@ def test_intervals_are_cut_to_the_values_a_metric_can_take():
     assert interval_text(-0.9, 0.3, "batch_reward_corr") == "[-1, -0.6]"
     assert interval_text(583.0, 450.0, "gt_return") == "[133, 1.03e+03]"
     assert interval_text(0.5, math.nan, "success") == "–"
+    from pbrl_jax.logging import _band  # the figures' ± std bands are cut the same way
+    mean, std = pd.Series([0.1, 0.9]), pd.Series([0.3, 0.3])
+    lo, hi = _band(mean, std, "eval_success")
+    assert lo.tolist() == [0.0, pytest.approx(0.6)] and hi.tolist() == [pytest.approx(0.4), 1.0]
+    lo, hi = _band(mean, std, "eval_gt_return")
+    assert lo.tolist() == pytest.approx([-0.2, 0.6]) and hi.tolist() == pytest.approx([0.4, 1.2])
 
 
 def test_plots_have_a_panel_per_eval_metric(tmp_path):

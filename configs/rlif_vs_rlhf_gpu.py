@@ -11,7 +11,11 @@ arm, 256k env steps per run, SAC 256 × 256 with batch 512 and 4 updates per env
     pbrl compare configs/rlif_vs_rlhf_gpu.py --out runs/rlif_vs_rlhf_gpu --tasks arm_push   # a task at a time
     bash benchmarks/gpu_all.sh OUT --full 8        # the same, a task per step, cut-proof
 
-Not yet run on a GPU: the sizes are estimates (no GPU figure of SAC on these tasks exists yet)."""
+Not yet run on a GPU: the sizes are estimates. For scale, SAC on these tasks on an H100 (run 6,
+``benchmarks/results/gpu/run6_h100_session33/``, 4 seeds × 32 envs, 16 updates a step, not this
+config's 4): GT-SAC on arm_push at 0.55 success after 0.14M env steps and 0.84 after 0.40M; PEBBLE
+with 2,000 labels on arm_button_press at 0.28 and 0.88. So at this config's 256k steps and 4 updates
+a step the arms are not expected to have converged: the table compares them at a fixed budget."""
 
 from pbrl_jax.compare import default_spec
 

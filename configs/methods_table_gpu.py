@@ -13,6 +13,15 @@ take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` 
 method's preset (``pbrl_jax.methods.PRESETS``) is applied on top; QPA's window is one episode of
 every env per session interval. ``--set env=arm_push`` for the other manipulation task.
 
+One reward-fit schedule for all but RIME: PEBBLE, SURF, RUNE and QPA fit by the config's steps
+(200 Adam steps a session), since their papers' schedules are tuned per task (PEBBLE's and SURF's
+Meta-World scripts ≤ 10 and ≤ 20 epochs, QPA's 200 to 2,000 updates) and none is theirs on these
+tasks. RIME's preset brings RIME's own schedule (≤ 10 epochs with its learning-rate warm-up and
+least-epochs rule, part of the method), so its row is RIME as published; on CPU that schedule alone
+took PEBBLE from 0.77 to 0.31 success here (``benchmarks/results/cpu_pebble_manip/``). RIME's
+switches on the shared fit instead: ``--grid method=pebble --set rime.enabled=true
+rime.warm_start=true``.
+
 Why 500 labels, not the 1,000 of the arm_reach sizes: with 1,000 oracle labels PEBBLE already
 matches GT-SAC on button (CPU, 4 seeds × 16 envs, 300k steps: 0.98 ± 0.04 success against 1.00),
 so the oracle column could not tell the methods apart. With 500 (same CPU sizes, 2 seeds, the same

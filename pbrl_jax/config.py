@@ -287,7 +287,8 @@ def validate_on_device(c: ml_collections.ConfigDict) -> None:
 def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_collections.ConfigDict:
     """Return a copy of ``c`` with ``key=value`` overrides (dotted keys) applied.
 
-    Values are parsed as Python literals and must match the field's type; an unknown key raises
+    Values are parsed as Python literals (a boolean also as ``true`` / ``false``, any case) and
+    must match the field's type; an unknown key raises
     ``ConfigError`` with the closest valid keys.
     """
     import ast
@@ -313,6 +314,8 @@ def apply_overrides(c: ml_collections.ConfigDict, overrides: list[str]) -> ml_co
             value = raw  # a bare string
         if raw in ("inf", "-inf"):
             value = float(raw)
+        if isinstance(old, bool) and raw.strip().lower() in ("true", "false"):  # as YAML/Hydra write them
+            value = raw.strip().lower() == "true"
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if isinstance(old, tuple) and isinstance(value, (list, int, str)):

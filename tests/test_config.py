@@ -68,6 +68,14 @@ def test_unknown_override_key_suggests_the_right_one():
                                                     "ppo.hidden=(32,32)", "env=point_mass"])
     assert c.ppo.learning_rate == 1e-3 and c.teacher.beta == float("inf")
     assert c.ppo.hidden == (32, 32) and c.env == "point_mass"
+    # booleans as Python writes them or as YAML/Hydra do; nothing else passes for one
+    c = apply_overrides(pbrl_jax.default_config(), ["surf.enabled=true", "crop.enabled=True"])
+    assert c.surf.enabled is True and c.crop.enabled is True
+    assert apply_overrides(c, ["surf.enabled=FALSE"]).surf.enabled is False
+    with pytest.raises(ConfigError, match="surf.enabled expects bool, got 'yes'"):
+        apply_overrides(c, ["surf.enabled=yes"])
+    with pytest.raises(ConfigError, match="num_envs expects int, got 'true'"):
+        apply_overrides(c, ["num_envs=true"])
 
 
 def test_cli_reports_bad_input_with_exit_code_2(capsys):

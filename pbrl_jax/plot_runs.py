@@ -15,7 +15,10 @@ final mean ± sample std over seeds and the half-width of its 95% Student-t inte
 mean over evaluations and where it was, the first metric's mean at the ``--at`` env steps (the
 evaluation nearest to each), and with ``--baseline LABEL`` the first metric's final mean over that
 curve's mean at the same env steps (its evaluation nearest to them; figure 4's "≥ 0.8× the
-GT-reward learner's success" on the same budget)."""
+GT-reward learner's success" on the same budget) and the probability of improvement over it
+(``prob_improvement``: how often a seed of this curve ends above a seed of the baseline at those
+env steps, ties counting half — the Mann–Whitney statistic over seed pairs that rliable reports;
+0.5 = no difference, and with few seeds a ratio alone can hide that)."""
 
 from __future__ import annotations
 
@@ -160,6 +163,23 @@ def _nearest(by_step: pd.Series, step: float) -> tuple[float, float]:
     return float(x[i]), float(by_step.iloc[i])
 
 
+def prob_improvement(x: Sequence[float], y: Sequence[float]) -> float:
+    """P(X > Y) + ½ P(X = Y) over all pairs of a value of ``x`` and one of ``y`` (NaN if either is
+    empty): the probability that a run of X ends above a run of Y."""
+    x, y = np.asarray(x, np.float64)[:, None], np.asarray(y, np.float64)[None, :]
+    if not x.size or not y.size:
+        return math.nan
+    return float(np.mean((x > y) + 0.5 * (x == y)))
+
+
+def _seed_values_at(g: pd.DataFrame, col: str, step: float) -> np.ndarray:
+    """Each run's finite value of ``col`` at its evaluation nearest to ``step`` (the earlier on a tie)."""
+    g = g[np.isfinite(g[col].to_numpy(np.float64))]
+    dist = (g["env_steps"] - step).abs()
+    nearest = g.assign(_d=dist).sort_values(["_d", "env_steps"]).groupby("unit").head(1)
+    return nearest[col].to_numpy(np.float64)
+
+
 def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
             baseline: str | None = None) -> pd.DataFrame:
     """One row per curve, in the order the curves first appear (see the module docstring)."""
@@ -167,6 +187,7 @@ def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
     if baseline is not None and baseline not in curves:
         raise PlotError(f"--baseline {baseline!r} is not a curve; the curves are: {', '.join(curves)}")
     rows, first_curves = [], {}  # first_curves: each curve's mean of the first metric per env steps
+    finals, kept = {}, {}  # each curve's final values of the first metric, and the runs they are of
     for name in curves:
         g = df[df[CURVE] == name]
         last = g.loc[g.groupby("unit")["env_steps"].idxmax()]  # each run's last evaluation
@@ -188,7 +209,7 @@ def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
                 row[f"{col}_best"] = float(mean_curve.max())
                 row[f"{col}_best_at"] = float(mean_curve.idxmax())
             if col == metrics[0]:
-                first_curves[name] = mean_curve
+                first_curves[name], finals[name], kept[name] = mean_curve, values, set(last["unit"])
         first = first_curves[name]
         for step in at:
             row[f"at_{step:g}"] = _nearest(first, step) if len(first) else (math.nan, math.nan)
@@ -199,6 +220,12 @@ def summary(df: pd.DataFrame, metrics: Sequence[str], at: Sequence[float] = (),
         refs = [_nearest(base, step)[1] if len(base) else math.nan for step in out["env_steps"]]
         means = out[f"{metrics[0]}_mean"]
         out["ratio"] = [m / r if r != 0 else math.nan for m, r in zip(means, refs, strict=True)]
+        # over the baseline's runs at the same env steps, each curve's runs at their last evaluation
+        # (the runs whose statistics the table gives: finite, not diverged)
+        base_g = df[(df[CURVE] == baseline) & df["unit"].isin(kept[baseline])]
+        out["prob_improvement"] = [
+            prob_improvement(finals[name], _seed_values_at(base_g, metrics[0], step))
+            for name, step in zip(out[CURVE], out["env_steps"], strict=True)]
     return out
 
 
@@ -228,6 +255,8 @@ def to_markdown(table: pd.DataFrame, metrics: Sequence[str], at: Sequence[float]
             for s, v in table[f"at_{step:g}"]]
     if baseline is not None:
         out[f"× {baseline}"] = table["ratio"].map(lambda v: "–" if math.isnan(v) else f"{v:.2f}×")
+        out[f"P(> {baseline})"] = table["prob_improvement"].map(
+            lambda v: "–" if math.isnan(v) else f"{v:.2f}")
     return plog.markdown_table(out)
 
 

@@ -49,8 +49,26 @@ def test_final_best_at_and_ratio_match_hand_computed_numbers(tmp_path):
     assert g["ratio"] == pytest.approx(1.0)
     assert p["ratio"] == pytest.approx(0.3 / 0.6)  # GT's mean at 200 is (0.8 + 0.4) / 2
     assert p["batch_reward_corr_mean"] == pytest.approx(0.5)
+    # P(a PB seed ends above a GT seed), GT's seeds at PB's last env steps (200: 0.8, 0.4): 0.3 beats
+    # neither; GT against itself at 300 (0.6, 1.0): 1 win, 2 ties of 4 pairs
+    assert p["prob_improvement"] == 0.0 and g["prob_improvement"] == 0.5
     md = plot_runs.to_markdown(table.reset_index(), cols, at=[120, 300], baseline="GT")
     assert "0.8 ± 0.28" in md and "0.50×" in md and "0.3 (100)" in md and "0.3 (200)" in md
+    lines = md.splitlines()
+    assert lines[0].split("|")[-2].strip() == "P(> GT)"
+    assert [ln.split("|")[-2].strip() for ln in lines[2:]] == ["0.50", "0.00"]
+
+
+def test_probability_of_improvement_counts_seed_pairs_by_hand(tmp_path):
+    from pbrl_jax.plot_runs import prob_improvement
+    assert prob_improvement([1.0, 0.5], [0.5, 0.2]) == 0.875  # 1 + 1 + ½ (tie) + 1 of 4 pairs
+    assert prob_improvement([0.0], [0.0, 1.0]) == 0.25 and math.isnan(prob_improvement([], [1.0]))
+    steps = [0, 100, 200]
+    gt = _train_dir(tmp_path / "gt", [[0.0, 0.4, 0.8], [0.0, 0.2, 0.4]], steps)
+    pb = _train_dir(tmp_path / "pb", [[0.0, 0.1, 0.5], [0.0, 0.3, 0.9]], steps)
+    table = plot_runs.summary(plot_runs.join([(gt, "GT"), (pb, "PB")]), ["eval_success"], baseline="GT")
+    # PB's 0.5 beats GT's 0.4, its 0.9 beats both: 3 of 4 pairs, though PB's mean is 1.17× GT's
+    assert table.set_index("curve").loc["PB", "prob_improvement"] == 0.75
 
 
 def test_a_sweep_gives_a_curve_per_grid_point_and_diverged_runs_leave_the_final_numbers(tmp_path):

@@ -67,7 +67,7 @@ def test_probability_of_improvement_counts_seed_pairs_by_hand(tmp_path):
     gt = _train_dir(tmp_path / "gt", [[0.0, 0.4, 0.8], [0.0, 0.2, 0.4]], steps)
     pb = _train_dir(tmp_path / "pb", [[0.0, 0.1, 0.5], [0.0, 0.3, 0.9]], steps)
     table = plot_runs.summary(plot_runs.join([(gt, "GT"), (pb, "PB")]), ["eval_success"], baseline="GT")
-    # PB's 0.5 beats GT's 0.4, its 0.9 beats both: 3 of 4 pairs, though PB's mean is 1.17× GT's
+    # PB's 0.5 beats GT's 0.4 and its 0.9 beats both: 3 of 4 pairs (its mean is 1.17× GT's)
     assert table.set_index("curve").loc["PB", "prob_improvement"] == 0.75
 
 

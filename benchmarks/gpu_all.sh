@@ -284,8 +284,9 @@ case "$part" in
     # XLA's command buffers (CUDA graphs) also for while loops and conditionals: the fit's 200 Adam
     # steps and PPO's 128 minibatch steps are loops of small kernels that wait on launches at one
     # seed (a session runs at 5–7× a large matmul's time per FLOP). Default flags first, then the
-    # same programs with WHILE and CONDITIONAL added to XLA's default command types.
-    cb="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+    # same programs with WHILE and CONDITIONAL added to XLA's default command types ("+": added to
+    # the defaults, whatever they are in this XLA; an unknown type stops XLA at start).
+    cb="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
     for mode in default graphs; do
       flags=$([ "$mode" = graphs ] && echo "$cb" || echo "")
       step "session_cost_$mode" 100 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/session_cost.py \

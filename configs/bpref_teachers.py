@@ -14,10 +14,12 @@ Base: configs/arm_reach_prefppo_gpu.py (reference-sized reward ensemble 3 × 256
   of PPO on the k-NN state-entropy bonus, then the first session (iteration 1) and a value-head
   reset.
 
-Expected cost (an estimate, not yet measured): 1–2 min compile, then ~2–4 min if the 48 runs
-together step ≥ 1M env steps/s. Memory: the segment pools (8,192 × 25 steps per run) dominate the
-state, 1.4 GB for all 48 runs (eval_shape); the sweep's memory guard checks the compiled programs against the
-device limit before anything runs. If the machine is slower than expected, shrink with
+Measured on an H100 (``benchmarks/results/gpu/run7_h100_session34/``): 136 s for the 48 runs,
+55 s of it compiling and 71 s training (2.77M env steps/s in all); oracle 0.999 success, mistake
+0.709. Memory: the segment pools (8,192 × 25 steps per run) dominate the state, 1.4 GB for all 48
+runs (eval_shape; 1.67 GB on the device with everything else); the sweep's memory guard checks
+the compiled programs against the device limit before anything runs. If the machine is slower
+than expected, shrink with
 `--set total_env_steps=2048000 feedback.session_every=2` (40 iterations, same 20 sessions).
 
 Teacher fields are traced, so the teacher axis costs no recompile; GRID and SEEDS below are the

@@ -17,7 +17,7 @@ Base: configs/arm_reach_prefppo_gpu.py (reference-sized reward ensemble 3 × 256
 Measured on an H100 (``benchmarks/results/gpu/run7_h100_session34/``): 136 s for the 48 runs,
 55 s of it compiling and 71 s training (2.77M env steps/s in all); oracle 0.999 success, mistake
 0.709. Memory: the segment pools (8,192 × 25 steps per run) dominate the state, 1.4 GB for all 48
-runs (eval_shape; 1.67 GB on the device with everything else); the sweep's memory guard checks
+runs (eval_shape; the H100 run held 1.67 GB of state); the sweep's memory guard checks
 the compiled programs against the device limit before anything runs. If the machine is slower
 than expected, shrink with
 `--set total_env_steps=2048000 feedback.session_every=2` (40 iterations, same 20 sessions).

@@ -129,9 +129,10 @@ def sac_window_flops(program, config, hp, it0: int, iters: int) -> dict:
     key = jax.random.PRNGKey(0)
     agent = program.agent.init(key, hp.sac)
     update = jax.jit(lambda s, b, k: program.agent.update(s, hp.sac, b, k))
-    update_flops = xla_flops(update, agent, batch, key)
-    rec = {"grad_updates_in_window": updates, "sac_update_gflop": update_flops / 1e9}
-    total = updates * update_flops
+    update_flops = xla_flops(update, agent, batch, key)  # None where the backend gives no count
+    rec = {"grad_updates_in_window": updates,
+           "sac_update_gflop": None if update_flops is None else update_flops / 1e9}
+    total = None if update_flops is None else updates * update_flops
     if config.reward_source == "learned":
         rm, fb = config.reward_model, config.feedback
         due = lambda it: program.fb.due(it, program.pretrain_end, fb.session_every, program.num_sessions)[0]
@@ -143,7 +144,7 @@ def sac_window_flops(program, config, hp, it0: int, iters: int) -> dict:
         fit = rm.updates_per_session * step if plain else None
         rec.update(feedback_sessions_in_window=sessions, reward_inference_gflop_per_update=infer / 1e9,
                    reward_fit_tflop_per_session=None if fit is None else fit / 1e12)
-        total = None if fit is None else total + updates * infer + sessions * fit
+        total = None if fit is None or total is None else total + updates * infer + sessions * fit
     rec["model_tflop_per_seed"] = None if total is None else total / 1e12
     return rec
 

@@ -68,7 +68,8 @@
 # --full 14: figure 1's session cost and PrefPPO/GT-PPO/raw steps/s at 4096 envs (arm_reach, 1 seed)
 #           with XLA's default flags, then with while loops and conditionals captured in command
 #           buffers (CUDA graphs: one launch for a whole loop instead of a launch per kernel and a
-#           host round trip per trip); each JSON records its XLA_FLAGS. ~500 s.
+#           host round trip per trip); each JSON records its XLA_FLAGS. ~540 s (session 35, H200:
+#           no gain, PrefPPO 0.66× GT-PPO either way).
 # --full 15: compile seconds and steps/s of PrefPPO (arm_reach, 4096 envs) and PEBBLE (4 seeds ×
 #           32 envs) with XLA's autotuning (--xla_gpu_autotune_level) at its default and off. ~500 s.
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
@@ -190,6 +191,14 @@ run_copy() {
   $py -m pbrl_jax.cli "$command" --no-progress --out "$scratch/$dir" "$@"
 }
 train_copy() { run_copy train "$@"; }
+# xla_env FLAGS: sets the array xenv to env(1)'s arguments for XLA_FLAGS = the caller's XLA_FLAGS
+# and FLAGS joined, or to unset it where both are empty (XLA reads a blank XLA_FLAGS as a file
+# name and stops at start)
+xla_env() {
+  local f
+  f=$(echo ${XLA_FLAGS:-} $1)
+  if [ -n "$f" ]; then xenv=("XLA_FLAGS=$f"); else xenv=(-u XLA_FLAGS); fi
+}
 sweep_copy() { run_copy sweep "$@"; }
 # compare_copy CONFIG ARGS...: `pbrl compare` into a work directory that outlives the run (a rerun
 # reuses its experts and finished arms), then copy the joined results' small files into
@@ -289,10 +298,12 @@ case "$part" in
     cb="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
     for mode in default graphs; do
       flags=$([ "$mode" = graphs ] && echo "$cb" || echo "")
-      step "session_cost_$mode" 100 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/session_cost.py \
+      xla_env "$flags"
+      # 79–104 s on an H100 or H200 (session 35: the default one cut at 100 s, the graphs one 104 s)
+      step "session_cost_$mode" 130 env "${xenv[@]}" $py benchmarks/session_cost.py \
         --config configs/arm_reach_prefppo_gpu.py --num-seeds 1 --repeats 3 --matmul-n 8192 --no-phases \
         --label "$mode" --out "$out/session_cost_${mode}_gpu.json"
-      step "steps_per_sec_$mode" 150 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+      step "steps_per_sec_$mode" 140 env "${xenv[@]}" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
     done
     ;;
@@ -301,9 +312,10 @@ case "$part" in
     # default is 4): the methods table's sweeps spend a third of their ~200 s compiling
     for mode in default noautotune; do
       flags=$([ "$mode" = noautotune ] && echo "--xla_gpu_autotune_level=0" || echo "")
-      step "steps_per_sec_$mode" 150 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+      xla_env "$flags"
+      step "steps_per_sec_$mode" 150 env "${xenv[@]}" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
-      step "pebble_steps_per_sec_$mode" 120 env XLA_FLAGS="${XLA_FLAGS:-} $flags" $py benchmarks/steps_per_sec.py \
+      step "pebble_steps_per_sec_$mode" 120 env "${xenv[@]}" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_pebble_gpu.py --num-seeds 4 --iters 40 --repeats 2 \
         --reward-sources learned --out "$out/pebble_steps_per_sec_${mode}_gpu.json"
     done

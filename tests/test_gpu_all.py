@@ -122,3 +122,28 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
         "part full6: at most 100 s of steps")
     assert len(plan("--full", "8")) == 3  # a step per task, then the sum
     assert not out.exists()
+
+
+def test_flag_parts_unset_a_blank_xla_flags_and_join_the_caller_s(tmp_path):
+    """The default-flags steps of parts 14 and 15 must not pass XLA a blank XLA_FLAGS (XLA reads
+    " " as a file name and stops at start: session 35 lost both default steps so); with the
+    caller's own XLA_FLAGS, every step keeps them and the compared flag is added after them."""
+    def plan(part, **env):
+        cmd = ["bash", "benchmarks/gpu_all.sh", str(tmp_path / "res"), "--full", part, "--plan"]
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60,
+                              env={**{k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, **env})
+        assert proc.returncode == 0, proc.stderr
+        return {ln.split()[0]: ln for ln in proc.stdout.splitlines()[:-1]}
+
+    for part, mode, flag in (("14", "graphs", "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"),
+                             ("15", "noautotune", "--xla_gpu_autotune_level=0")):
+        steps = plan(part)
+        assert len(steps) == 4
+        for name, line in steps.items():
+            if name.endswith("_default"):
+                assert " env -u XLA_FLAGS python3 " in line and "XLA_FLAGS=" not in line
+            else:
+                assert name.endswith(f"_{mode}") and f" env XLA_FLAGS={flag} python3 " in line
+        for name, line in plan(part, XLA_FLAGS="--xla_dump_to=/tmp/x").items():
+            want = "--xla_dump_to=/tmp/x" + (f" {flag}" if name.endswith(f"_{mode}") else "")
+            assert f" env XLA_FLAGS={want} python3 " in line

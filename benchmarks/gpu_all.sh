@@ -49,8 +49,9 @@
 #           8-seed table (H100, session 34: 145 s).
 # --full 6, --full 7, --full 12: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF (6),
 #           RUNE, QPA (7) and RIME (12) × teachers {oracle, mistake} × 4 seeds on arm_button_press,
-#           one sweep each: ~200 s for PEBBLE or RUNE on an H100, 65–70 s of it compiling, ~300 s
-#           for SURF (session 34, where a 180 s limit cut all three of the old part 6).
+#           one sweep each: ~200 s for PEBBLE, RUNE, QPA or RIME on an H100, 65–74 s of it
+#           compiling, 263 s for SURF (sessions 34 and 35; in 34 a 180 s limit cut all three of the
+#           old part 6).
 # --full 8: RLIF vs RLHF (configs/rlif_vs_rlhf_gpu.py, `pbrl compare`), a task per step: arm_push,
 #           then arm_button_press — a GT-SAC expert per task graded at 0.5 and 1.0 of its success,
 #           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
@@ -329,9 +330,9 @@ case "$part" in
   full6 | full7 | full12)
     case "$part" in full6) methods="pebble surf" ;; full7) methods="rune qpa" ;; *) methods=rime ;; esac
     for m in $methods; do
-      # PEBBLE and RUNE took ~200 s on an H100 in session 34, SURF ~300 s (cut at 368k of 512k
-      # steps at 228 s); QPA and RIME are not yet measured
-      case $m in pebble | rune) limit=230 ;; *) limit=340 ;; esac
+      # steps on an H100 (sessions 34, 35): PEBBLE and RUNE ~200 s, QPA 203 s, RIME 199 s,
+      # SURF 263 s
+      case $m in surf) limit=310 ;; *) limit=240 ;; esac
       step "methods_$m" "$limit" bash -c "sweep_copy methods_table/method-$m --config configs/methods_table_gpu.py \
         --grid method=$m teacher=oracle,mistake --seeds 4"
     done

@@ -5,8 +5,9 @@
         --grid method=pebble,surf,rune,qpa,rime teacher=oracle,mistake --seeds 4 --out runs/methods_table
 
 (``benchmarks/gpu_all.sh OUT --full 6``, ``--full 7`` and ``--full 12`` run it, a method per step:
-~200 s for PEBBLE or RUNE on an H100, 65–70 s of it compiling, ~300 s for SURF;
-``benchmarks/results/gpu/run7_h100_session34/``.) Sizes as
+on an H100 190–200 s for PEBBLE, RUNE, QPA or RIME and 254 s for SURF, 65–74 s of it compiling;
+``benchmarks/results/gpu/run7_h100_session34/`` and ``run8_session35/``, whose README has the
+whole table.) Sizes as
 ``configs/arm_reach_pebble_gpu.py`` (32 envs per run, SAC 256 × 256, batch 512, reference-sized
 ensemble), 512k env steps and 500 labels per seed in 20 sessions of 25 (PEBBLE's Meta-World runs
 take 1M steps and 10k labels: scale ``total_env_steps`` and ``feedback.budget`` for those). Each

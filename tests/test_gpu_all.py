@@ -116,8 +116,8 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
         return proc.stdout.splitlines()
 
     lines = plan("--full", "6")
-    assert [ln.split()[:2] for ln in lines[:2]] == [["methods_pebble", "230"], ["methods_surf", "340"]]
-    assert lines[-1].startswith("part full6: at most 570 s of steps")
+    assert [ln.split()[:2] for ln in lines[:2]] == [["methods_pebble", "240"], ["methods_surf", "310"]]
+    assert lines[-1].startswith("part full6: at most 550 s of steps")
     assert plan("--full", "6", "--only", "methods_surf", "--limit", "100")[-1].startswith(
         "part full6: at most 100 s of steps")
     assert len(plan("--full", "8")) == 3  # a step per task, then the sum

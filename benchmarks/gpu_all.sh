@@ -72,7 +72,7 @@
 #           host round trip per trip); each JSON records its XLA_FLAGS. ~540 s (session 35, H200:
 #           no gain, PrefPPO 0.66× GT-PPO either way).
 # --full 15: compile seconds and steps/s of PrefPPO (arm_reach, 4096 envs) and PEBBLE (4 seeds ×
-#           32 envs) with XLA's autotuning (--xla_gpu_autotune_level) at its default and off. ~500 s.
+#           32 envs) with XLA's autotuning (--xla_gpu_autotune_level) at its default and off. ~540 s.
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -192,15 +192,15 @@ run_copy() {
   $py -m pbrl_jax.cli "$command" --no-progress --out "$scratch/$dir" "$@"
 }
 train_copy() { run_copy train "$@"; }
-# xla_env FLAGS: sets the array xenv to env(1)'s arguments for XLA_FLAGS = the caller's XLA_FLAGS
-# and FLAGS joined, or to unset it where both are empty (XLA reads a blank XLA_FLAGS as a file
-# name and stops at start)
-xla_env() {
-  local f
-  f=$(echo ${XLA_FLAGS:-} $1)
-  if [ -n "$f" ]; then xenv=("XLA_FLAGS=$f"); else xenv=(-u XLA_FLAGS); fi
-}
 sweep_copy() { run_copy sweep "$@"; }
+# xla_env FLAGS: sets the array xenv to env(1)'s arguments for XLA_FLAGS = the caller's XLA_FLAGS
+# and FLAGS joined by single spaces, or to unset it where both are blank (XLA reads a blank
+# XLA_FLAGS as a file name and stops at start: session 35 lost a call so)
+xla_env() {
+  local words
+  read -r -a words <<< "${XLA_FLAGS:-} $1"
+  if [ ${#words[@]} -gt 0 ]; then xenv=("XLA_FLAGS=${words[*]}"); else xenv=(-u XLA_FLAGS); fi
+}
 # compare_copy CONFIG ARGS...: `pbrl compare` into a work directory that outlives the run (a rerun
 # reuses its experts and finished arms), then copy the joined results' small files into
 # OUT/rlif_vs_rlhf.

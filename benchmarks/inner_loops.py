@@ -7,18 +7,21 @@ At one seed the three inner loops of a PbRL iteration — PPO's minibatch steps,
 model's fit steps and SAC's updates — are loops of small kernels, and optax's Adam (with PPO's
 global-norm clip) runs its elementwise work once per parameter leaf: 13 leaves for PPO's actor and
 critic, 8 for the stacked reward ensemble, 6 + 6 + 1 for SAC. ``optax.flatten`` runs the same
-arithmetic on one concatenated vector (the same numbers up to the order of the global norm's
-sum). This times each loop with the trainer's optimiser as built (``per_leaf``) and wrapped in
-``optax.flatten`` (``flat``), interleaved, best of ``--repeats``, on the shapes of
-``--ppo-config`` (PPO minibatch steps of one rollout), ``--rm-config`` (one session's fit steps)
-and ``--sac-config`` (a window of SAC updates), and reports the largest parameter difference
-after the loop. For the reward fit and SAC it also gives XLA's count of one step's FLOPs and
-bytes accessed (its cost analysis of the compiled step alone: a loop's body is counted once
-whatever its trip count) and the rates they were done at, against ``--matmul-n``'s matmul FLOP
-rate measured in the same process: a step far below that FLOP rate but near the device's memory
-bandwidth is bound by moving its activations, not by launching kernels. Inputs are random: the
-loops' cost does not depend on their values. Writes a JSON record per loop and layout with the
-device, the JAX version and the command.
+arithmetic on one concatenated vector; XLA compiles the two programs differently (fusions, GEMM
+choices), so their results differ by rounding, which a loop amplifies.
+
+This times each loop with the trainer's optimiser as built (``per_leaf``) and wrapped in
+``optax.flatten`` (``flat``), interleaved in alternating order, best of ``--repeats``, on the
+shapes of ``--ppo-config`` (PPO minibatch steps of one rollout), ``--rm-config`` (one session's
+fit steps) and ``--sac-config`` (a window of SAC updates), and reports the largest parameter
+difference after the loop. For the reward fit and SAC it also gives XLA's count of one step's
+FLOPs and bytes accessed (its cost analysis of the compiled step alone: a loop's body is counted
+once whatever its trip count) and the rates they were done at, beside ``--matmul-n``'s float32
+matmul (default precision: TF32 on a recent GPU) measured in the same process. A step far below
+that FLOP rate but near the device's memory bandwidth is likely bound by moving its activations.
+``first_call_s`` is compile plus one run; the first loop's also holds the process's one-off
+device warm-up. Inputs are random: the loops' cost does not depend on their values. Writes a JSON
+record per loop and layout with the device, the JAX version and the command.
 """
 
 from __future__ import annotations
@@ -125,7 +128,7 @@ def sac_loop(cfg, env, layout: str, updates: int = 160, buffer: int = 16384):
     def run(state, key):
         return jax.lax.scan(step, state, jax.random.split(key, updates))[0]
 
-    return run, (state, jax.random.PRNGKey(2)), lambda s: (s.actor, s.critic), updates, \
+    return run, (state, jax.random.PRNGKey(2)), lambda s: (s.actor, s.critic, s.log_alpha), updates, \
         (jax.jit(step), (state, jax.random.PRNGKey(2)))
 
 
@@ -151,7 +154,8 @@ def step_cost(one_step) -> dict:
 
 
 def matmul_tflops(n: int, repeats: int) -> float:
-    """The device's float32 matmul rate at default precision: an n × n product, best of repeats."""
+    """The device's float32 matmul rate at default precision (TF32 on a recent GPU): an n × n
+    product, best of repeats."""
     a = jax.random.normal(jax.random.PRNGKey(0), (n, n))
     f = jax.jit(lambda x: x @ x)
     jax.block_until_ready(f(a))
@@ -173,8 +177,9 @@ def bench(name, build, cfg, env, repeats: int) -> list[dict]:
         fns[layout] = (run, args)
         costs[layout] = step_cost(one_step)
     best = {k: float("inf") for k in LAYOUTS}
-    for _ in range(repeats):  # interleaved: both layouts see the same device load
-        for layout, (run, args) in fns.items():
+    for i in range(repeats):  # interleaved, in alternating order: both see the same device load
+        for layout in (LAYOUTS if i % 2 == 0 else LAYOUTS[::-1]):
+            run, args = fns[layout]
             t = time.perf_counter()
             jax.block_until_ready(run(*args))
             best[layout] = min(best[layout], time.perf_counter() - t)

@@ -5,7 +5,7 @@
         --grid method=pebble,surf,rune,qpa,rime teacher=oracle,mistake --seeds 4 --out runs/methods_table
 
 (``benchmarks/gpu_all.sh OUT --full 6``, ``--full 7`` and ``--full 12`` run it, a method per step:
-on an H100 190–200 s for PEBBLE, RUNE, QPA or RIME and 254 s for SURF, 65–74 s of it compiling;
+on an H100 189–202 s for PEBBLE, RUNE, QPA or RIME and 254 s for SURF, 65–74 s of it compiling;
 ``benchmarks/results/gpu/run7_h100_session34/`` and ``run8_session35/``, whose README has the
 whole table.) Sizes as
 ``configs/arm_reach_pebble_gpu.py`` (32 envs per run, SAC 256 × 256, batch 512, reference-sized

@@ -141,9 +141,30 @@ def test_flag_parts_unset_a_blank_xla_flags_and_join_the_caller_s(tmp_path):
         assert len(steps) == 4
         for name, line in steps.items():
             if name.endswith("_default"):
-                assert " env -u XLA_FLAGS python3 " in line and "XLA_FLAGS=" not in line
+                assert " env -u XLA_FLAGS " in line and "XLA_FLAGS=" not in line
             else:
-                assert name.endswith(f"_{mode}") and f" env XLA_FLAGS={flag} python3 " in line
+                assert name.endswith(f"_{mode}") and f" env XLA_FLAGS={flag} " in line
         for name, line in plan(part, XLA_FLAGS="--xla_dump_to=/tmp/x").items():
             want = "--xla_dump_to=/tmp/x" + (f" {flag}" if name.endswith(f"_{mode}") else "")
-            assert f" env XLA_FLAGS={want} python3 " in line
+            assert f" env XLA_FLAGS={want} " in line
+
+
+def test_xla_env_gives_env_one_argument_holding_every_flag():
+    """gpu_all.sh's xla_env, run alone: the caller's flags and the step's in ONE argument of
+    env(1), blanks collapsed (a word-split array would hand env the second flag as a command), and
+    `-u XLA_FLAGS` where both are blank."""
+    script = open(os.path.join(ROOT, "benchmarks", "gpu_all.sh")).read()
+    start = script.index("xla_env() {")
+    helper = script[start:script.index("\n}\n", start) + 3]
+
+    def xenv(caller, flags):
+        prog = helper + f'xla_env "{flags}"\nprintf "[%s]" "${{xenv[@]}}"\n'
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        if caller is not None:
+            env["XLA_FLAGS"] = caller
+        return subprocess.run(["bash", "-uc", prog], env=env, capture_output=True, text=True,
+                              check=True).stdout
+
+    assert xenv(" --a   --b ", "--c") == "[XLA_FLAGS=--a --b --c]"
+    assert xenv(None, "--c") == "[XLA_FLAGS=--c]"
+    assert xenv(" ", "") == xenv(None, "") == "[-u][XLA_FLAGS]"

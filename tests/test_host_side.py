@@ -377,9 +377,10 @@ def test_benchmarks_time_the_config_their_set_overrides_make(monkeypatch):
 
 
 def test_inner_loops_compares_the_same_adam_and_counts_a_step_s_flops():
-    """benchmarks/inner_loops.py: a flattened copy of an agent runs the same Adam arithmetic (two
-    SAC loops from the same state end within float rounding of each other, and the original's
-    optimiser is untouched), and one step's XLA count of a matmul is 2·m·n·k."""
+    """benchmarks/inner_loops.py: the flat copy of an agent keeps one Adam state over a single
+    vector of all its parameters (the original keeps its per-leaf one); two SAC loops from the same
+    state, one per layout, end within float rounding of each other; and one step's XLA count of a
+    matmul is 2·m·n·k."""
     import jax
     import jax.numpy as jnp
 
@@ -387,19 +388,25 @@ def test_inner_loops_compares_the_same_adam_and_counts_a_step_s_flops():
     import pbrl_jax
 
     inner_loops = _benchmark_module("inner_loops")
+    sac = inner_loops.SAC(3, 2, hidden=(4,))
+    flat = inner_loops._flat(sac)
+    actor = sac.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 3)))
+    size = sum(x.size for x in jax.tree.leaves(actor))
+    mu_flat = [x.shape for x in jax.tree.leaves(flat.tx.init(actor)) if x.ndim >= 1]
+    mu_leaf = [x.shape for x in jax.tree.leaves(sac.tx.init(actor)) if x.ndim >= 1]
+    assert mu_flat == [(size,), (size,)]  # Adam's two moments, each one vector
+    assert sorted(mu_leaf) == sorted(2 * [x.shape for x in jax.tree.leaves(actor)])
+
     cfg = pbrl_jax.default_config("sac")
     cfg.sac.hidden, cfg.sac.batch_size = (16, 16), 8
-    env = envs.make(cfg.env)
+
     def small(c, e, layout):
         return inner_loops.sac_loop(c, e, layout, updates=4, buffer=32)
 
-    rows = inner_loops.bench("sac", small, cfg, env, repeats=1)
-    assert [r["layout"] for r in rows] == list(inner_loops.LAYOUTS)
-    assert rows[0]["max_rel_param_diff"] < 1e-5 and rows[0]["steps"] == 4
-    assert rows[0]["speedup_vs_per_leaf"] == 1.0 and rows[1]["speedup_vs_per_leaf"] > 0
-    sac = inner_loops.SAC(3, 2)
-    tx = sac.tx
-    assert inner_loops._flat(sac).tx is not tx and sac.tx is tx  # a copy: the original keeps its Adam
+    rows = inner_loops.bench("sac", small, cfg, envs.make(cfg.env), repeats=1)
+    assert [r["layout"] for r in rows] == list(inner_loops.LAYOUTS) and rows[0]["steps"] == 4
+    assert 0 <= rows[0]["max_rel_param_diff"] < 1e-5
+
     matmul = jax.jit(lambda a, b: a @ b)
     cost = inner_loops.step_cost((matmul, (jnp.ones((8, 16)), jnp.ones((16, 4)))))
     assert cost["step_gflop"] * 1e9 == pytest.approx(2 * 8 * 16 * 4)

@@ -2,6 +2,7 @@
 
     python benchmarks/inner_loops.py                      # CPU-sized defaults
     python benchmarks/inner_loops.py --gpu --out inner_loops_gpu.json
+    python benchmarks/inner_loops.py --gpu --loops reward_fit --set reward_model.compute_dtype=bfloat16
 
 At one seed the three inner loops of a PbRL iteration — PPO's minibatch steps, the reward
 model's fit steps and SAC's updates — are loops of small kernels, and optax's Adam (with PPO's
@@ -42,6 +43,7 @@ import pbrl_jax  # noqa: E402
 from pbrl_jax.agents.ppo import PPO, PPOHParams  # noqa: E402
 from pbrl_jax.agents.sac import SAC, Batch, SACHParams  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
+from pbrl_jax.config import apply_overrides  # noqa: E402
 from pbrl_jax.logging import write_json  # noqa: E402
 from pbrl_jax.reward_model import RewardModel, step_features  # noqa: E402
 
@@ -206,6 +208,9 @@ def main(argv=None) -> int:
     p.add_argument("--gpu", action="store_true",
                    help="the GPU configs: arm_reach_prefppo_gpu.py and arm_reach_pebble_gpu.py")
     p.add_argument("--loops", nargs="+", default=["ppo", "reward_fit", "sac"])
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override fields of every config as `pbrl train --set` does, e.g. "
+                        "--set reward_model.compute_dtype=bfloat16 (the fit's bytes halved?)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--matmul-n", type=int, default=1024, help="the reference matmul's size (GPU: 8192)")
     p.add_argument("--out", default=None)
@@ -217,9 +222,10 @@ def main(argv=None) -> int:
     ppo_cfg = load_config(args.ppo_config) if args.ppo_config else pbrl_jax.default_config()
     rm_cfg = load_config(args.rm_config) if args.rm_config else ppo_cfg
     sac_cfg = load_config(args.sac_config) if args.sac_config else pbrl_jax.default_config("sac")
+    ppo_cfg, rm_cfg, sac_cfg = (apply_overrides(c, args.set) for c in (ppo_cfg, rm_cfg, sac_cfg))
     dev = jax.devices()[0]
     common = {"device": dev.device_kind, "platform": dev.platform, "jax_version": jax.__version__,
-              "xla_flags": os.environ.get("XLA_FLAGS", ""),
+              "xla_flags": os.environ.get("XLA_FLAGS", ""), "overrides": list(args.set),
               "command": "python " + " ".join([os.path.relpath(__file__, here)] + (argv or sys.argv[1:]))}
     builds = {"ppo": (ppo_loop, ppo_cfg), "reward_fit": (reward_fit_loop, rm_cfg), "sac": (sac_loop, sac_cfg)}
     common["matmul_tflops_per_s"] = matmul_tflops(args.matmul_n, args.repeats)

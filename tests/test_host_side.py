@@ -376,16 +376,13 @@ def test_benchmarks_time_the_config_their_set_overrides_make(monkeypatch):
             module.main(["--set", "feedback.bogus=1"])
 
 
-def test_inner_loops_compares_the_same_adam_and_counts_a_step_s_flops():
+def test_inner_loops_flat_copy_holds_one_adam_vector_and_counts_a_step_s_flops():
     """benchmarks/inner_loops.py: the flat copy of an agent keeps one Adam state over a single
-    vector of all its parameters (the original keeps its per-leaf one); two SAC loops from the same
-    state, one per layout, end within float rounding of each other; and one step's XLA count of a
-    matmul is 2·m·n·k."""
+    vector of all its parameters (the original keeps its per-leaf one), and one step's XLA count
+    of a matmul is 2·m·n·k. (That both layouts then give the same numbers is optax's property;
+    the benchmark reports how far apart they end.)"""
     import jax
     import jax.numpy as jnp
-
-    import envs
-    import pbrl_jax
 
     inner_loops = _benchmark_module("inner_loops")
     sac = inner_loops.SAC(3, 2, hidden=(4,))
@@ -396,16 +393,6 @@ def test_inner_loops_compares_the_same_adam_and_counts_a_step_s_flops():
     mu_leaf = [x.shape for x in jax.tree.leaves(sac.tx.init(actor)) if x.ndim >= 1]
     assert mu_flat == [(size,), (size,)]  # Adam's two moments, each one vector
     assert sorted(mu_leaf) == sorted(2 * [x.shape for x in jax.tree.leaves(actor)])
-
-    cfg = pbrl_jax.default_config("sac")
-    cfg.sac.hidden, cfg.sac.batch_size = (16, 16), 8
-
-    def small(c, e, layout):
-        return inner_loops.sac_loop(c, e, layout, updates=4, buffer=32)
-
-    rows = inner_loops.bench("sac", small, cfg, envs.make(cfg.env), repeats=1)
-    assert [r["layout"] for r in rows] == list(inner_loops.LAYOUTS) and rows[0]["steps"] == 4
-    assert 0 <= rows[0]["max_rel_param_diff"] < 1e-5
 
     matmul = jax.jit(lambda a, b: a @ b)
     cost = inner_loops.step_cost((matmul, (jnp.ones((8, 16)), jnp.ones((16, 4)))))

@@ -2,7 +2,7 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 15 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 16 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
@@ -12,7 +12,8 @@
 #   bash benchmarks/gpu_all.sh OUT --full 13       # PEBBLE and GT-SAC seed scaling 1 → 16 on arm_reach
 #   bash benchmarks/gpu_all.sh OUT --full 14       # figure 1 with XLA's command buffers for loops, default beside it
 #   bash benchmarks/gpu_all.sh OUT --full 15       # compile and run time with XLA's autotuning off, default beside it
-#   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_benchmarks.py)
+#   bash benchmarks/gpu_all.sh OUT --full 16       # the inner loops' FLOP and byte rates, the fit in bf16 beside
+#   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_gpu_all.py)
 #   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
 #                                                    OUT/results.tgz: see below)
 #   ... --only NAME[,NAME]                         # run only these steps of the part (as named in
@@ -73,6 +74,9 @@
 #           no gain, PrefPPO 0.66× GT-PPO either way).
 # --full 15: compile seconds and steps/s of PrefPPO (arm_reach, 4096 envs) and PEBBLE (4 seeds ×
 #           32 envs) with XLA's autotuning (--xla_gpu_autotune_level) at its default and off. ~540 s.
+# --full 16: benchmarks/inner_loops.py: the PPO update, the reward fit and SAC updates timed with
+#           XLA's FLOP and byte counts of a step (per-leaf and flat Adam), then the fit in bf16.
+#           At most 250 s (the first step took 74 s on an H100 in session 35).
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -111,8 +115,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[0-5]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 15)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-6]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 16)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -222,7 +226,7 @@ export out scratch py cmp_work
 
 case "$part" in
   toy)
-    # The machinery at CPU toy sizes (tests/test_benchmarks.py): a benchmark JSON, a training run
+    # The machinery at CPU toy sizes (tests/test_gpu_all.py): a benchmark JSON, a training run
     # copied out of scratch, a step over its limit recorded as rc 124 while the next one still runs,
     step env_steps 300 $py benchmarks/env_steps_per_sec.py --num-envs 8 --steps 5 --repeats 1 \
       --tasks point_mass --out "$out/env_steps_per_sec.json"
@@ -307,6 +311,16 @@ case "$part" in
       step "steps_per_sec_$mode" 140 env "${xenv[@]}" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
     done
+    ;;
+  full16)
+    # the learners' inner loops with XLA's FLOP and byte counts, then the fit again with the
+    # reward model in bf16: if the float32 fit is bound by moving its activations (session 35:
+    # 0.50 GB a step at half the HBM bandwidth), bf16 should roughly halve both its bytes and its
+    # time
+    step inner_loops 150 $py benchmarks/inner_loops.py --gpu --repeats 10 --matmul-n 8192 \
+      --out "$out/inner_loops_gpu.json"
+    step inner_loops_bf16_fit 100 $py benchmarks/inner_loops.py --gpu --repeats 10 --matmul-n 8192 \
+      --loops reward_fit --set reward_model.compute_dtype=bfloat16 --out "$out/inner_loops_bf16_fit_gpu.json"
     ;;
   full15)
     # compile time against run time with XLA's GEMM/fusion autotuning off (autotune level 0; the

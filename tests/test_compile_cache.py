@@ -23,11 +23,21 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture
 def cache_dir(tmp_path, monkeypatch):
+    """A fresh persistent cache. JAX counts a miss when it writes an entry, and it writes only
+    programs that took at least ``jax_persistent_cache_min_compile_time_secs`` to compile: at
+    pbrl_jax's 0.5 s the tiny evaluation (0.58–0.67 s to compile here) was sometimes left
+    unwritten and uncounted (one CI run's 1 miss where 2 were due). 0.1 s keeps it and the init
+    (1.5–2.2 s) with margin, and still leaves out the helper programs of 10–30 ms, which a second
+    run takes from JAX's in-memory caches rather than from disk."""
     monkeypatch.setenv(compile_cache.ENV_VAR, str(tmp_path / "xla"))
     previous = jax.config.jax_compilation_cache_dir
-    yield compile_cache.enable()
+    previous_min = jax.config.jax_persistent_cache_min_compile_time_secs
+    path = compile_cache.enable()
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    yield path
     monkeypatch.setenv(compile_cache.ENV_VAR, previous or "off")
     compile_cache.enable()
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", previous_min)
 
 
 def _evaluate_compiles(config) -> CacheEvents:

@@ -233,7 +233,8 @@ case "$part" in
     # … and what it wrote before the cut (a run's metrics.csv so far) still reaches OUT
     # (and with GPU_ALL_KEEP_S=1, it reaches OUT while the step runs: tests/test_gpu_all.py)
     step over_limit 3 bash -c 'mkdir -p "$scratch/over_limit" && echo partial > "$scratch/over_limit/metrics.csv" && sleep 30'
-    # tests/test_cli.py's TINY config: in the suite its programs are already in the compile cache
+    # tests/test_cli.py's TINY config: in the suite whichever runs first compiles its programs into
+    # the shared compile cache, and the other loads them
     step train_tiny 300 bash -c "train_copy tiny --set env=point_mass num_seeds=2 num_envs=8 episode_length=20 \
       rollout_length=20 total_env_steps=1280 eval_every=4 num_eval_envs=4 'ppo.hidden=(16,16)' \
       ppo.num_minibatches=2 ppo.epochs=2 'reward_model.hidden=(16,16)' reward_model.batch_size=8 \

@@ -1,8 +1,9 @@
 """benchmarks/gpu_all.sh, the one command for every GPU figure, at CPU toy sizes: each step's
 result is written and packed as soon as it exists, a step over its limit is recorded (rc 124) with
 what it wrote before the cut kept, the next step still runs, and every benchmark JSON names its
-device, JAX version and command. Named to run after tests/test_cli.py, whose tiny programs it finds
-in the suite's compile cache."""
+device, JAX version and command. Its training step uses tests/test_cli.py's TINY config: whichever
+of the two runs first compiles those programs into the suite's shared compile cache, and the other
+loads them (the two files may run on either worker, in either order)."""
 
 import json
 import os

@@ -38,6 +38,8 @@ import optax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from session_cost import xla_cost  # noqa: E402
+
 import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax.agents.ppo import PPO, PPOHParams  # noqa: E402
@@ -145,12 +147,8 @@ def step_cost(one_step) -> dict:
     if one_step is None:
         return {}
     fn, args = one_step
-    try:
-        cost = fn.lower(*args).compile().cost_analysis()
-    except Exception:  # a backend without cost analysis
-        return {}
-    cost = cost[0] if isinstance(cost, list) else cost
-    if not cost or "flops" not in cost:
+    cost = xla_cost(fn, *args)
+    if "flops" not in cost:
         return {}
     return {"step_gflop": cost["flops"] / 1e9, "step_gbytes": cost.get("bytes accessed", float("nan")) / 1e9}
 

@@ -92,13 +92,20 @@ def mlp_flops(d: int, hidden: tuple[int, ...], rows: int) -> tuple[int, int]:
     return fwd, 2 * fwd + input_grads
 
 
-def xla_flops(fn, *args) -> float | None:
+def xla_cost(fn, *args) -> dict:
+    """XLA's cost analysis of ``fn`` compiled for ``args`` ("flops", "bytes accessed", …; a
+    loop's body counted once); empty where the backend gives none."""
     try:
         cost = fn.lower(*args).compile().cost_analysis()
     except Exception:
-        return None
+        return {}
     if isinstance(cost, list):
         cost = cost[0]
+    return dict(cost or {})
+
+
+def xla_flops(fn, *args) -> float | None:
+    cost = xla_cost(fn, *args)
     return float(cost.get("flops", float("nan"))) if cost else None
 
 

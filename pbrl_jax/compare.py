@@ -61,16 +61,29 @@ from pbrl_jax import logging as plog
 from pbrl_jax.compare_arms import (  # noqa: F401  (the arms, re-exported)
     ARM_FILE,
     ARM_STARTED_FILE,
-    THRESHOLDS_FILE,
+    SHARED_DIR,
     _arm_line,
     _arm_record,
+    _job,
+    _jobs,
     _same_arm,
-    _say,
+    arm_config,
     arm_state,
-    graded_experts,
     load_arm,
-    quality_label,
+    program_key,
     run_arm,
+    run_shared,
+    shared_dir,
+    shared_groups,
+    shared_points,
+    shared_state,
+    split_shared,
+)
+from pbrl_jax.compare_experts import (  # noqa: F401  (the experts, re-exported)
+    THRESHOLDS_FILE,
+    _say,
+    graded_experts,
+    quality_label,
     task_experts,
     value_thresholds,
 )
@@ -93,7 +106,7 @@ from pbrl_jax.compare_report import (  # noqa: F401  (the analysis, re-exported)
     summary_line,
     write_outputs,
 )
-from pbrl_jax.config import ConfigError, apply_overrides, teacher_config
+from pbrl_jax.config import ConfigError
 from pbrl_jax.results import Results
 
 BASES = ("rlif", "pebble")
@@ -187,24 +200,6 @@ def check_spec(s: ml_collections.ConfigDict) -> None:
         raise ConfigError("invalid comparison spec:\n  - " + "\n  - ".join(p))
 
 
-def arm_config(spec: ml_collections.ConfigDict, arm: ml_collections.ConfigDict, task: str,
-               expert_path: str | None, threshold: float | None = None) -> ml_collections.ConfigDict:
-    """The run config of one arm on ``task`` (with the graded expert at ``expert_path``; an
-    intervention arm's value threshold ``threshold`` where calibrated, before the arm's own
-    overrides, so that the random teacher's ``threshold=1e9`` still turns the value trigger off)."""
-    c = ml_collections.ConfigDict(spec[arm.base].to_dict())
-    c.env = task
-    if arm.preset:
-        c.teacher = teacher_config(arm.preset)
-    if arm.base == "rlif" and threshold is not None:
-        c.intervention.threshold = float(threshold)
-    c = apply_overrides(c, list(arm.overrides))
-    if arm.base == "rlif":
-        c.intervention.expert = expert_path
-    c.out = ""
-    return c
-
-
 @dataclasses.dataclass
 class Comparison:
     """What ``compare`` returns: the joined table, the graded experts per task, the answer."""
@@ -267,31 +262,13 @@ def compare(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | No
     return Comparison(results=results, experts=experts, answer=answer, out_dir=out_dir)
 
 
-def _jobs(spec, graded: list[dict]) -> list[tuple[str, dict | None]]:
-    """Every arm of a task with its graded expert (None: an arm that uses none), in run order:
-    qualities outer, arms inner (arms of one program family and one expert share its compiled
-    programs), the arms without an expert last."""
-    order = sorted(spec.arms, key=lambda n: (FEEDBACK_ORDER.index(spec.arms[n].feedback), n))
-    uses_expert = [n for n in order if spec.arms[n].base == "rlif"]
-    plain = [n for n in order if spec.arms[n].base != "rlif"]
-    return [(n, g) for g in graded for n in uses_expert] + [(n, None) for n in plain]
-
-
-def _job(spec, task: str, name: str, g: dict | None, out_dir: str):
-    """One job's run config (with its graded expert and calibrated threshold), its directory
-    ``OUT/runs/<task>/<arm>[-q<quality>]`` and its key (qualities that pick one bundle share it)."""
-    config = arm_config(spec, spec.arms[name], task, g["path"] if g else None,
-                        g.get("value_threshold") if g else None)
-    sub_dir = os.path.join(out_dir, "runs", task, name + (f"-q{g['label']}" if g else ""))
-    return config, sub_dir, (name, g["path"] if g else None)
-
-
 def status(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | None = None) -> list[dict]:
     """What a comparison in ``out_dir`` has done and has left, training nothing (``pbrl compare
     --status``): per task a row for its expert (``given``, ``trained``, ``to train``), for its
     value thresholds where ``threshold_rate`` calibrates them and one is missing (``to
     calibrate``), and one per arm and graded expert (``arm_state``: ``done``, ``cut: resumes from
-    chunk N``, ``to train``)."""
+    chunk N``, ``to train``; arms that will train as one program say which, and a cut one
+    program says its chunk: ``shared_state``)."""
     check_spec(spec)
     rows = []
     for task in tasks or spec.tasks:
@@ -303,15 +280,23 @@ def status(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | Non
         graded = graded_experts(expert_dir, spec.qualities)
         if not value_thresholds(spec, task, graded, out_dir, run=False):
             rows.append({"task": task, "part": "value thresholds", "state": "to calibrate"})
-        seen = set()
+        jobs = {}  # key -> (config, sub_dir, state): each run once
         for name, g in _jobs(spec, graded):
             config, sub_dir, key = _job(spec, task, name, g, out_dir)
-            if key in seen:  # a quality that picks a bundle already listed shares its runs
-                continue
-            seen.add(key)
-            uncalibrated = g and spec.threshold_rate and "value_threshold" not in g
-            state = "to train (after calibrating)" if uncalibrated else arm_state(config, spec.seeds, sub_dir)
-            rows.append({"task": task, "part": os.path.basename(sub_dir), "state": state})
+            if key not in jobs:  # a quality that picks a bundle already listed shares its runs
+                uncalibrated = g and spec.threshold_rate and "value_threshold" not in g
+                jobs[key] = (config, sub_dir, "to train (after calibrating)" if uncalibrated
+                             else arm_state(config, spec.seeds, sub_dir))
+        states = {k: state for k, (_, _, state) in jobs.items()}
+        for group in shared_groups({k: jobs[k][0] for k in jobs if states[k] == "to train"}):
+            if len(group) > 1:  # compare trains these as one program (run_shared)
+                configs, dirs = [jobs[k][0] for k in group], [jobs[k][1] for k in group]
+                where = shared_dir(out_dir, task, dirs)
+                state = shared_state(configs, spec.seeds, where, dirs) or "to train"
+                for k in group:
+                    states[k] = f"{state} (one program: {os.path.relpath(where, out_dir)})"
+        rows += [{"task": task, "part": os.path.basename(d), "state": states[k]}
+                 for k, (_, d, _) in jobs.items()]
     return rows
 
 
@@ -326,26 +311,40 @@ def status_markdown(spec: ml_collections.ConfigDict, out_dir: str | None, tasks=
 
 def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
     """The labelled ``Results`` of every arm of ``task`` (run, or loaded when ``run`` is False:
-    None if some arm has no results yet). Qualities outer, arms inner: arms of one program
-    family and one expert share its compiled programs; qualities that select the same bundle
-    share its runs."""
-    parts, done = [], {}
+    None if some arm has no results yet). Qualities that select the same bundle share its runs.
+    The arms still to train that share a compiled program (``program_key``: the same learner,
+    sizes and expert, other values of traced fields — RLIF's value and random teachers, PEBBLE's
+    oracle and mistake teachers) train as one sweep (``run_shared``), the others one by one."""
+    jobs = {}  # key -> (config, sub_dir): each run once
     for name, g in _jobs(spec, graded):
-        arm = spec.arms[name]
         config, sub_dir, key = _job(spec, task, name, g, out_dir)
-        if key not in done:
-            if run:
-                t0, name_dir = time.time(), f"{task}/{os.path.basename(sub_dir)}"
-                done[key] = load_arm(config, spec.seeds, sub_dir)
-                reused = done[key] is not None
-                if not reused:
-                    _say(f"{name_dir}: training {spec.seeds} seeds × {config.total_env_steps} env steps")
-                    done[key] = run_arm(config, spec.seeds, sub_dir, progress, compile_cache)
-                _say(_arm_line(name_dir, done[key], time.time() - t0, "reused" if reused else "trained"))
-            else:
-                done[key] = load_arm(config, spec.seeds, sub_dir)
-                if done[key] is None:
-                    return None
+        jobs.setdefault(key, (config, sub_dir))
+    done = {}
+    for key, (config, sub_dir) in jobs.items():
+        t0 = time.time()
+        done[key] = load_arm(config, spec.seeds, sub_dir)
+        if done[key] is None and not run:
+            return None
+        if done[key] is not None and run:
+            _say(_arm_line(f"{task}/{os.path.basename(sub_dir)}", done[key], time.time() - t0, "reused"))
+    for group in shared_groups({k: jobs[k][0] for k in jobs if done[k] is None}):
+        t0 = time.time()
+        configs, dirs = [jobs[k][0] for k in group], [jobs[k][1] for k in group]
+        names = [f"{task}/{os.path.basename(d)}" for d in dirs]
+        steps = f"{spec.seeds} seeds × {configs[0].total_env_steps} env steps"
+        if len(group) == 1:
+            _say(f"{names[0]}: training {steps}")
+            trained = [run_arm(configs[0], spec.seeds, dirs[0], progress, compile_cache)]
+        else:
+            where = shared_dir(out_dir, task, dirs)
+            _say(f"{' + '.join(names)}: training {steps} each as one program ({where})")
+            trained = run_shared(configs, spec.seeds, where, dirs, progress, compile_cache)
+        for k, name, r in zip(group, names, trained, strict=True):
+            done[k] = r
+            _say(_arm_line(name, r, (time.time() - t0) / len(group), "trained"))
+    parts = []
+    for name, g in _jobs(spec, graded):
+        arm, key = spec.arms[name], _job(spec, task, name, g, out_dir)[2]
         labels = {"task": task, "expert_quality": g["label"] if g else NO_EXPERT, "learner": arm.learner,
                   "teacher": arm.teacher, "arm": name, "feedback": arm.feedback,
                   "effort_unit": EFFORT_UNITS[arm.feedback]}

@@ -1,33 +1,26 @@
-"""The experts and arms of ``pbrl compare`` (``compare.py``): the graded experts of a task (trained
-into OUT or given); each arm run as an ordinary sweep into its own
-directory, or loaded from there when its ``arm.json`` records the same config and seeds (a cut
-arm resumes from its checkpoint); the value teacher's threshold calibrated per task and graded
-expert (``threshold_rate``, kept in ``OUT/thresholds.json``); a line of progress per expert and
-arm. Host code only."""
+"""The arms of ``pbrl compare`` (``compare.py``; its experts: ``compare_experts.py``): each arm's run
+config and directory; each arm run as an ordinary sweep into its own directory, or loaded from
+there when its ``arm.json`` records the same config and seeds (a cut arm resumes from its
+checkpoint); arms that share a compiled program (``program_key``) run as one sweep of explicit
+grid points (``run_shared``) and are split back into their own directories; where each stands
+(``arm_state``, ``shared_state``). Host code only."""
 
 from __future__ import annotations
 
 import json
-import math
 import os
-import sys
-import time
 
 import ml_collections
 
 from pbrl_jax import logging as plog
-from pbrl_jax.config import ConfigError
+from pbrl_jax.compare_experts import _path_key
+from pbrl_jax.compare_report import FEEDBACK_ORDER
+from pbrl_jax.config import apply_overrides, teacher_config
 from pbrl_jax.results import Results
 
 ARM_FILE = "arm.json"  # an arm directory's resolved config and seeds (reuse check)
 ARM_STARTED_FILE = "arm.started.json"  # the same, written when the arm starts (resume check)
-
-
-def _say(message: str) -> None:
-    """One line of progress on stderr, also without progress bars: a comparison trains an expert
-    and many arms, each a program of its own, and a log should show which one it is in and what
-    each cost (a cut GPU call otherwise shows nothing)."""
-    print(f"pbrl compare: {message}", file=sys.stderr, flush=True)
+SHARED_DIR = "shared"  # OUT/runs/<task>/shared/<arm>+<arm>…: the sweeps of arms that share a program
 
 
 def _arm_line(name: str, results: Results, wall_s: float, how: str) -> str:
@@ -43,111 +36,56 @@ def _arm_line(name: str, results: Results, wall_s: float, how: str) -> str:
     return text
 
 
-def quality_label(q: float) -> str:
-    return f"{q:g}"
+# --- the arms' configs -------------------------------------------------------------------------
+def arm_config(spec: ml_collections.ConfigDict, arm: ml_collections.ConfigDict, task: str,
+               expert_path: str | None, threshold: float | None = None) -> ml_collections.ConfigDict:
+    """The run config of one arm on ``task`` (with the graded expert at ``expert_path``; an
+    intervention arm's value threshold ``threshold`` where calibrated, before the arm's own
+    overrides, so that the random teacher's ``threshold=1e9`` still turns the value trigger off)."""
+    c = ml_collections.ConfigDict(spec[arm.base].to_dict())
+    c.env = task
+    if arm.preset:
+        c.teacher = teacher_config(arm.preset)
+    if arm.base == "rlif" and threshold is not None:
+        c.intervention.threshold = float(threshold)
+    c = apply_overrides(c, list(arm.overrides))
+    if arm.base == "rlif":
+        c.intervention.expert = expert_path
+    c.out = ""
+    return c
 
 
-# --- experts -----------------------------------------------------------------------------------
-def graded_experts(run_dir: str, qualities) -> list[dict]:
-    """The bundle of ``run_dir`` for each quality (``expert.select_expert``'s rule), with what
-    ``experts.json`` measured for it: ``quality``, ``label``, ``path`` (absolute), ``chunk``,
-    ``env_steps``, ``success``, ``success_at_end``, ``gt_return``, ``fraction_of_final``."""
-    from pbrl_jax.expert import FINAL_DIR, INDEX, INTERMEDIATE_DIR
-
-    with open(os.path.join(run_dir, INDEX)) as f:
-        entries = json.load(f)
-    top = entries[-1]["success"]
-    out = []
-    for q in qualities:
-        e = next((e for e in entries if e["success"] >= q * top), None)
-        if e is None:
-            raise ConfigError(f"no expert in {run_dir!r} reaches {q} × the final success ({top})")
-        # where the bundle lies follows from its entry (experts.json's paths may be relative)
-        path = (os.path.join(run_dir, FINAL_DIR) if e["final"]
-                else os.path.join(run_dir, INTERMEDIATE_DIR, f"chunk_{e['chunk']:04d}"))
-        out.append({"quality": float(q), "label": quality_label(q), "path": os.path.abspath(path),
-                    **{k: e[k] for k in ("chunk", "env_steps", "success", "success_at_end", "gt_return")},
-                    "fraction_of_final": e["success"] / top if top > 0 else math.nan})
-    return out
+def _jobs(spec, graded: list[dict]) -> list[tuple[str, dict | None]]:
+    """Every arm of a task with its graded expert (None: an arm that uses none), in run order:
+    qualities outer, arms inner (arms of one program family and one expert share its compiled
+    programs), the arms without an expert last."""
+    order = sorted(spec.arms, key=lambda n: (FEEDBACK_ORDER.index(spec.arms[n].feedback), n))
+    uses_expert = [n for n in order if spec.arms[n].base == "rlif"]
+    plain = [n for n in order if spec.arms[n].base != "rlif"]
+    return [(n, g) for g in graded for n in uses_expert] + [(n, None) for n in plain]
 
 
-def task_experts(spec, task: str, out_dir: str, progress: bool, compile_cache: bool) -> str:
-    """The expert run directory of ``task``: ``experts.<task>`` if given, else ``OUT/experts/<task>``
-    (trained there with ``expert.train_expert`` unless it already holds ``experts.json``)."""
-    from pbrl_jax import expert
-
-    if spec.experts[task]:
-        _say(f"{task}: using the expert in {spec.experts[task]}")
-        return spec.experts[task]
-    run_dir = os.path.join(out_dir, "experts", task)
-    if not os.path.isfile(os.path.join(run_dir, expert.INDEX)):
-        c = ml_collections.ConfigDict(spec.expert.to_dict())
-        c.env = task
-        _say(f"{task}: training the expert ({c.num_seeds} seeds × {c.total_env_steps} env steps) "
-             f"into {run_dir}")
-        t0 = time.time()
-        expert.train_expert(c, out_dir=run_dir, checkpoints=spec.expert_checkpoints,
-                            eval_episodes=spec.expert_eval_episodes, progress=progress,
-                            compile_cache=compile_cache)
-        _say(f"{task}: expert trained in {time.time() - t0:.0f} s")
-    else:
-        _say(f"{task}: reusing the expert trained in {run_dir}")
-    return run_dir
+def _job(spec, task: str, name: str, g: dict | None, out_dir: str):
+    """One job's run config (with its graded expert and calibrated threshold), its directory
+    ``OUT/runs/<task>/<arm>[-q<quality>]`` and its key (qualities that pick one bundle share it)."""
+    config = arm_config(spec, spec.arms[name], task, g["path"] if g else None,
+                        g.get("value_threshold") if g else None)
+    sub_dir = os.path.join(out_dir, "runs", task, name + (f"-q{g['label']}" if g else ""))
+    return config, sub_dir, (name, g["path"] if g else None)
 
 
-THRESHOLDS_FILE = "thresholds.json"  # OUT/: calibrated value thresholds per task and bundle
-CALIBRATION_ENVS, CALIBRATION_SEED = 32, 0  # the random-agent rollout a threshold is calibrated on
+def shared_groups(configs: dict) -> list[list]:
+    """The keys of ``configs`` (``{key: arm config}``, in run order) grouped by ``program_key``,
+    in order of each group's first arm: the arms of a group train as one program."""
+    groups = {}
+    for key, config in configs.items():
+        groups.setdefault(program_key(config), []).append(key)
+    return list(groups.values())
 
 
-def _path_key(path: str, root: str) -> str:
-    """``path`` relative to ``root`` where it lies inside it (so that a moved ``root`` keeps its
-    keys), else absolute."""
-    path, root = os.path.abspath(path), os.path.abspath(root)
-    return os.path.relpath(path, root) if os.path.commonpath([path, root]) == root else path
-
-
-def value_thresholds(spec, task: str, graded: list[dict], out_dir: str, run: bool) -> bool:
-    """Set ``g["value_threshold"]`` on every graded expert of ``task`` where ``spec.threshold_rate``
-    calibrates it (``expert.calibrated_threshold`` over one episode of ``CALIBRATION_ENVS``
-    random-agent envs), each computed once and kept in ``OUT/thresholds.json`` (the arms' configs,
-    and so their reuse, depend on it: a recomputation on another device could round differently).
-    An entry is reused only for the same bundle (its path, env steps and measured success), rate,
-    episode length, envs and seed. False where a threshold is missing and ``run`` is False (the
-    task cannot join yet)."""
-    if not spec.threshold_rate:
-        return True
-    from pbrl_jax import expert as pexpert
-
-    path = os.path.join(out_dir, THRESHOLDS_FILE)
-    table = {}
-    if os.path.isfile(path):
-        with open(path) as f:
-            table = json.load(f)
-    for g in graded:
-        bundle = _path_key(g["path"], out_dir)
-        want = {"rate": float(spec.threshold_rate), "episode_length": int(spec.rlif.episode_length),
-                "num_envs": CALIBRATION_ENVS, "seed": CALIBRATION_SEED,
-                "bundle_env_steps": g.get("env_steps"), "bundle_success": g.get("success")}
-        entries = table.setdefault(task, {}).setdefault(bundle, [])
-        found = [e for e in entries if {k: e.get(k) for k in want} == want]
-        if not found:
-            if not run:
-                return False
-            import envs
-
-            threshold = pexpert.calibrated_threshold(
-                pexpert.load_expert(g["path"]), envs.make(task), spec.threshold_rate,
-                spec.rlif.episode_length, num_envs=CALIBRATION_ENVS, seed=CALIBRATION_SEED)
-            found = [{**want, "threshold": threshold}]
-            entries.append(found[0])
-            os.makedirs(out_dir, exist_ok=True)
-            plog.write_json(path, table)  # at once: a later bundle's failure keeps this one
-            _say(f"{task}: the value teacher's threshold for expert q {g['label']} ({bundle}) is "
-                 f"{threshold:.4g}: it takes over at {spec.threshold_rate:g} of a random agent's steps"
-                 + (" (≤ 0: its own Q rates random actions above its own on that many steps; a poor "
-                    "judge)" if threshold <= 0 else ""))
-        g["value_threshold"] = found[0]["threshold"]
-    return True
+def shared_dir(out_dir: str, task: str, arm_dirs: list[str]) -> str:
+    """Where the arms in ``arm_dirs`` train as one program: ``OUT/runs/<task>/shared/<arm>+<arm>…``."""
+    return os.path.join(out_dir, "runs", task, SHARED_DIR, "+".join(os.path.basename(d) for d in arm_dirs))
 
 
 # --- running the arms --------------------------------------------------------------------------
@@ -169,27 +107,125 @@ def run_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str, progres
     latest complete checkpoint, exactly as ``pbrl sweep --resume`` would; otherwise it trains from
     scratch, and what a differently configured run left in ``out_dir/checkpoints`` is removed
     first."""
-    import shutil
-
-    from pbrl_jax import checkpoint
     from pbrl_jax.sweep import sweep
 
     done = load_arm(config, seeds, out_dir)
     if done is not None:
         return done
-    record, started = _arm_record(config, seeds, out_dir), os.path.join(out_dir, ARM_STARTED_FILE)
-    resume = None
-    if os.path.isfile(started) and checkpoint.latest_step(out_dir) is not None:
-        with open(started) as f:
-            resume = out_dir if _same_arm(json.load(f), config, seeds, out_dir) else None
-    if resume is None:
-        shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
-        os.makedirs(out_dir, exist_ok=True)
-        plog.write_json(started, record)
+    record = _arm_record(config, seeds, out_dir)
+    resume = _start(out_dir, lambda r: _same_arm(r, config, seeds, out_dir), record)
     results = sweep(config, seeds=seeds, grid={}, out_dir=out_dir, progress=progress, resume=resume,
                     compile_cache=compile_cache)
     plog.write_json(os.path.join(out_dir, ARM_FILE), record)
     return results
+
+
+def _start(out_dir: str, same, record: dict) -> str | None:
+    """``out_dir`` if it holds a checkpoint of a sweep started with a record ``same`` accepts
+    (``ARM_STARTED_FILE``): resume it; else None, after removing what another config left in
+    ``out_dir/checkpoints`` and writing ``record`` as the new start."""
+    import shutil
+
+    from pbrl_jax import checkpoint
+
+    started = os.path.join(out_dir, ARM_STARTED_FILE)
+    if os.path.isfile(started) and checkpoint.latest_step(out_dir) is not None:
+        with open(started) as f:
+            if same(json.load(f)):
+                return out_dir
+    shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
+    os.makedirs(out_dir, exist_ok=True)
+    plog.write_json(started, record)
+    return None
+
+
+# --- arms that share a program -----------------------------------------------------------------
+def program_key(config: ml_collections.ConfigDict) -> str:
+    """What fixes an arm's compiled program: every field of its config but the traced ones
+    (``config.traced_fields``). Arms with one key differ only in values a sweep varies per run."""
+    from pbrl_jax.config import _get, flat_keys, traced_fields
+
+    traced = set(traced_fields(config))
+    return json.dumps({k: plog.to_jsonable(_get(config, k)) for k in flat_keys(config) if k not in traced},
+                      sort_keys=True, default=str)
+
+
+def shared_points(configs: list) -> list[dict]:
+    """The grid points (``sweep``'s list form) that turn ``configs[0]`` into each of ``configs``:
+    every traced field whose value differs among them."""
+    from pbrl_jax.config import _get, traced_fields
+
+    keys = [k for k in traced_fields(configs[0])
+            if len({json.dumps(plog.to_jsonable(_get(c, k))) for c in configs}) > 1]
+    return [{k: _get(c, k) for k in keys} for c in configs]
+
+
+def _shared_record(configs, seeds, arm_dirs) -> dict:
+    return {"arms": [_arm_record(c, seeds, d) for c, d in zip(configs, arm_dirs, strict=True)],
+            "seeds": seeds}
+
+
+def run_shared(configs: list, seeds: int, shared_dir: str, arm_dirs: list[str], progress: bool,
+               compile_cache: bool) -> list[Results]:
+    """Arms whose configs share a ``program_key`` as ONE sweep: ``seeds`` runs of each, the
+    arms as grid points (``shared_points``), into ``shared_dir`` (an ordinary sweep directory:
+    its checkpoints, a cut one resumes from them as ``run_arm``'s do). Each arm's runs are then
+    written into its own directory with its ``arm.json`` (``split_shared``), so that what
+    follows — loading, joining, ``--status`` — sees arms as if each had run alone (each run has
+    the key it would have alone: ``grid.py``)."""
+    from pbrl_jax.sweep import sweep
+
+    record = _shared_record(configs, seeds, arm_dirs)
+    resume = _start(shared_dir, lambda r: r == record, record)
+    points = shared_points(configs)
+    results = sweep(configs[0], seeds=seeds, grid=points, out_dir=shared_dir, progress=progress,
+                    resume=resume, compile_cache=compile_cache)
+    parts = split_shared(results, configs, seeds, os.path.relpath(shared_dir, os.path.dirname(arm_dirs[0])))
+    for config, arm_dir, part in zip(configs, arm_dirs, parts, strict=True):
+        part.save(arm_dir)
+        part.plot(os.path.join(arm_dir, "curves.png"))
+        plog.write_json(os.path.join(arm_dir, ARM_FILE), _arm_record(config, seeds, arm_dir))
+    return parts
+
+
+def split_shared(results: Results, configs: list, seeds: int, shared: str) -> list[Results]:
+    """One arm's ``Results`` per grid point of a ``run_shared`` sweep: its runs renumbered from
+    0, without the grid columns, its config, its diverged runs, and its share of the sweep's
+    time (``wall_s``, ``compile_s``: the sweep's over its arms, so totals over arms stay true);
+    ``info["shared_program"]`` names the sweep (``shared``, relative to the arm's parent), its arms'
+    count and the arm's runs in it."""
+    grid, n = list(results.grid), len(configs)
+    parts = []
+    for i, config in enumerate(configs):
+        lo, hi = i * seeds, (i + 1) * seeds
+
+        def own(df, lo=lo, hi=hi):
+            df = df[(df["run"] >= lo) & (df["run"] < hi)].drop(columns=grid).reset_index(drop=True)
+            return df.assign(run=df["run"] - lo)
+
+        info = dict(results.info)
+        for k in ("wall_s", "compile_s"):
+            if info.get(k) is not None:
+                info[k] = float(info[k]) / n
+        info.update(num_runs=seeds, shared_program={"dir": shared, "arms": n, "runs": [lo, hi]},
+                    diverged=[{**d, "run": d["run"] - lo} for d in results.info.get("diverged", [])
+                              if lo <= d["run"] < hi])
+        parts.append(Results(metrics=own(results.metrics), runs=own(results.runs), grid={},
+                             config=plog.to_jsonable(config.to_dict()), info=info))
+    return parts
+
+
+def shared_state(configs: list, seeds: int, shared_dir: str, arm_dirs: list[str]) -> str | None:
+    """``cut: resumes from chunk N`` if ``run_shared`` of these arms would resume in
+    ``shared_dir``, else None."""
+    from pbrl_jax import checkpoint
+
+    started = os.path.join(shared_dir, ARM_STARTED_FILE)
+    if os.path.isfile(started) and (step := checkpoint.latest_step(shared_dir)) is not None:
+        with open(started) as f:
+            if json.load(f) == _shared_record(configs, seeds, arm_dirs):
+                return f"cut: resumes from chunk {step}"
+    return None
 
 
 def arm_state(config: ml_collections.ConfigDict, seeds: int, out_dir: str) -> str:

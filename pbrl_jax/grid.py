@@ -31,15 +31,29 @@ from pbrl_jax.config import ConfigError, _get, flat_keys, teacher_config, traced
 TEACHER_AXIS = "teacher"  # grid axis of B-Pref preset names
 
 
-def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any]):
+def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any] | list[dict[str, Any]]):
     """Check the axes of ``grid`` and expand it.
 
-    Returns ``(axes, points)``: ``axes`` maps each key to its list of (coerced) values, ``points``
-    lists one ``{key: value}`` per grid point, ``itertools.product`` order over ``axes``.
+    ``grid`` is ``{key: values}`` (the product of its axes) or a list of grid points, each
+    ``{key: value}`` with the same keys (those points only, in that order: arms of ``pbrl
+    compare`` that differ in several fields at once share one program this way).
+
+    Returns ``(axes, points)``: ``axes`` maps each key to its list of (coerced) values (for a list
+    of points, each key's distinct values in order of appearance), ``points`` lists one
+    ``{key: value}`` per grid point, ``itertools.product`` order over ``axes`` for a dict.
     Raises ``ConfigError`` for unknown keys (with the closest names), static fields (listing the
-    sweepable ones), bad values, and grid points that fail ``validate`` (each point with values;
-    ``config`` itself is the caller's to validate, once).
+    sweepable ones), bad values, repeated points, and grid points that fail ``validate`` (each
+    point with values; ``config`` itself is the caller's to validate, once).
     """
+    if isinstance(grid, (list, tuple)):
+        return _expand_points(config, list(grid))
+    axes = _checked_axes(config, grid)
+    points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+    return axes, _validated_points(config, points)
+
+
+def _checked_axes(config: ml_collections.ConfigDict, grid: dict[str, Any]) -> dict[str, list]:
+    """``{key: coerced values}`` of a dict grid, or ``ConfigError`` with every problem."""
     sweepable = list(traced_fields(config))
     choices = [TEACHER_AXIS] + sweepable
     problems, axes = [], {}
@@ -80,7 +94,32 @@ def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any]):
         axes[key] = values
     if problems:
         raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
-    points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+    return axes
+
+
+def _expand_points(config: ml_collections.ConfigDict, given: list[dict[str, Any]]):
+    """``expand_grid`` of an explicit list of grid points."""
+    if not given:
+        return {}, [{}]  # as the empty dict: one grid point, the config itself
+    if any(not isinstance(p, dict) for p in given):
+        raise ConfigError(f"invalid grid: a list of grid points holds dicts {{key: value}}, got {given!r}")
+    keys = list(given[0])
+    uneven = [p for p in given if list(p) != keys]
+    if uneven:
+        raise ConfigError(f"invalid grid: every grid point needs the keys {keys} in that order, got {uneven}")
+    columns = {k: [p[k] for p in given] for k in keys}
+    # each key's values checked and coerced as an axis of their distinct values would be
+    axes = _checked_axes(config, {k: list(dict.fromkeys(v)) for k, v in columns.items()})
+    coerce = {k: dict(zip(dict.fromkeys(columns[k]), axes[k], strict=True)) for k in keys}
+    points = [{k: coerce[k][p[k]] for k in keys} for p in given]
+    repeated = [p for i, p in enumerate(points) if p in points[:i]]
+    if repeated:
+        raise ConfigError(f"invalid grid: grid points repeat: {repeated}")
+    return axes, _validated_points(config, points)
+
+
+def _validated_points(config: ml_collections.ConfigDict, points: list[dict[str, Any]]):
+    problems = []
     for p in points:
         if not p:
             continue  # the empty grid's one point is the config itself: the caller validated it
@@ -91,8 +130,7 @@ def expand_grid(config: ml_collections.ConfigDict, grid: dict[str, Any]):
             problems.append(f"grid point {p}: {reasons.replace(chr(10) + '  - ', '; ')}")
     if problems:
         raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
-    return axes, points
-
+    return points
 
 
 def point_config(config: ml_collections.ConfigDict, point: dict[str, Any]) -> ml_collections.ConfigDict:

@@ -46,13 +46,15 @@ from pbrl_jax.restore import restore_runs, resume_inputs
 # --- what to train -----------------------------------------------------------------------------
 @dataclasses.dataclass
 class Plan:
-    """The runs an entry point trains: ``product(grid) × seeds`` of a validated config."""
+    """The runs an entry point trains: ``product(grid) × seeds`` (or ``points × seeds``) of a
+    validated config."""
 
     kind: str  # "train" or "sweep" (a checkpoint resumes only as its kind)
     config: ml_collections.ConfigDict  # validated once, by ``prepare``
     env: Any  # a brax Env instance, or None: envs.make(config.env)
     seeds: int
     axes: dict[str, list]  # grid axes in product order ({} for a train)
+    points: list[dict] | None  # the grid points of a grid given as a list of points, else None
     runs: pd.DataFrame  # one row per run: run, grid values, seed
     hps: Any  # host hparams, leading axis = run
     keys: np.ndarray  # [runs, 2] raw seed keys
@@ -62,13 +64,14 @@ class Plan:
     @property
     def meta(self) -> dict[str, Any]:
         """What every checkpoint of the plan stores to rebuild it."""
-        return {"kind": self.kind, "config": to_jsonable(self.config.to_dict()), "grid": self.axes,
+        meta = {"kind": self.kind, "config": to_jsonable(self.config.to_dict()), "grid": self.axes,
                 "seeds": self.seeds}
+        return meta if self.points is None else {**meta, "points": self.points}
 
 
 def prepare(kind: str, config: ml_collections.ConfigDict | None, seeds: int | None = None,
-            grid: dict[str, list] | None = None, env: Any = None, out_dir: str | None = None,
-            resume: str | None = None) -> Plan:
+            grid: dict[str, list] | list[dict] | None = None, env: Any = None,
+            out_dir: str | None = None, resume: str | None = None) -> Plan:
     """Validate (once) and expand what an entry point was given into a ``Plan``. With
     ``resume``, config, grid and seeds come from the checkpoint in that directory (a given
     config / grid / seed count must match it; host fields may differ) and ``out_dir`` defaults
@@ -90,7 +93,8 @@ def prepare(kind: str, config: ml_collections.ConfigDict | None, seeds: int | No
     keys = np.tile(np.asarray(seed_keys(config, seeds)), (len(points), 1))
     if saved is not None and saved["meta"]["num_runs"] != len(keys):
         raise ConfigError(f"checkpoint has {saved['meta']['num_runs']} runs, this {kind} {len(keys)}")
-    return Plan(kind=kind, config=config, env=env, seeds=seeds, axes=axes, runs=runs, hps=hps, keys=keys,
+    return Plan(kind=kind, config=config, env=env, seeds=seeds, axes=axes,
+                points=points if isinstance(grid, (list, tuple)) else None, runs=runs, hps=hps, keys=keys,
                 out_dir=out_dir, resume_from=saved)
 
 

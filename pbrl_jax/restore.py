@@ -64,14 +64,15 @@ def resume_inputs(path: str, kind: str, config, grid, seeds):
         for k in HOST_FIELDS:  # host-only fields may change on resume (e.g. checkpoint_every)
             if k in flat_keys(config):
                 saved_config[k] = config[k]
-    if grid is not None and expand_grid(saved_config, grid)[0] != meta["grid"]:
-        problems.append(f"grid {grid!r}, checkpoint has {meta['grid']!r}")
+    saved_grid = meta.get("points", meta["grid"])  # a grid of explicit points keeps them
+    if grid is not None and expand_grid(saved_config, grid)[int("points" in meta)] != saved_grid:
+        problems.append(f"grid {grid!r}, checkpoint has {saved_grid!r}")
     if seeds is not None and seeds != meta["seeds"]:
         problems.append(f"seeds {seeds}, checkpoint has {meta['seeds']}")
     if problems:
         raise ConfigError(f"cannot resume {path!r}: what was given differs from the checkpoint "
                           "(omit it to use the checkpoint's):\n  - " + "\n  - ".join(problems))
-    return saved_config, meta["grid"], meta["seeds"], {"step": step, "meta": meta, "path": path}
+    return saved_config, saved_grid, meta["seeds"], {"step": step, "meta": meta, "path": path}
 
 
 def restore_runs(path: str, step: int, program, num_runs: int) -> tuple[Any, Any, np.ndarray]:

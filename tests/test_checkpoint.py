@@ -230,6 +230,52 @@ def test_a_cut_compare_arm_resumes_from_its_checkpoint(reference, tmp_path):
                                   check_exact=True)
 
 
+def test_arms_that_share_a_program_train_as_one_sweep_and_resume(reference, tmp_path):
+    """``pbrl compare``'s arms that differ only in traced fields (here the oracle and the mistake
+    teacher) share a ``program_key`` and train as ONE sweep (``run_shared``), split back into their
+    own directories: the oracle arm's runs are the lone run's (``reference``; to float rounding, as
+    ``test_sweep`` compares a sweep's rows with single runs), both arms load as
+    finished ones (``load_arm``), each is charged half the sweep's time. Cut after the shared
+    sweep's chunk-1 checkpoint, ``--status`` says so and it resumes there, to the same numbers."""
+    from pbrl_jax import compare
+
+    oracle, mistake = checkpointed_config(), checkpointed_config()
+    mistake.teacher = pbrl_jax.config.teacher_config("mistake")
+    mistake.teacher.eps_mistake = 0.5  # at the preset's 0.1 the tiny run's 12 labels happen to be right
+    other_shape = checkpointed_config()
+    other_shape.num_envs = 16
+    assert compare.program_key(oracle) == compare.program_key(mistake) != compare.program_key(other_shape)
+    assert compare.shared_points([oracle, mistake]) == [{"teacher.eps_mistake": 0.0},
+                                                        {"teacher.eps_mistake": 0.5}]
+    configs, dirs = [oracle, mistake], [str(tmp_path / "runs" / n) for n in ("oracle", "mistake")]
+    shared = compare.shared_dir(str(tmp_path), "point_mass", dirs)
+    assert shared == str(tmp_path / "runs" / "point_mass" / "shared" / "oracle+mistake")
+    full = compare.run_shared(configs, 2, shared, dirs, progress=False, compile_cache=True)
+    drop = lambda df: df.drop(columns="wall_s")
+    alone = drop(reference.metrics)  # a train's table: no run column
+    assert set(full[0].metrics.columns) == {"run", "wall_s", *alone.columns}
+    pd.testing.assert_frame_equal(full[0].metrics[list(alone.columns)], alone, check_dtype=False,
+                                  check_exact=False, rtol=1e-5, atol=1e-6)  # 4 runs vmapped, not 2
+    assert not drop(full[1].metrics).equals(drop(full[0].metrics))  # the mistake teacher's point applied
+    shared_info = json.loads(open(os.path.join(shared, "info.json")).read())
+    for config, arm_dir, part in zip(configs, dirs, full, strict=True):
+        loaded = compare.load_arm(config, 2, arm_dir)
+        assert loaded is not None and loaded.grid == {} and list(loaded.runs["run"]) == [0, 1]
+        pd.testing.assert_frame_equal(loaded.metrics, part.metrics, check_dtype=False)
+        assert part.info["wall_s"] == pytest.approx(shared_info["wall_s"] / 2)
+    assert full[1].info["shared_program"] == {"dir": os.path.join("point_mass", "shared", "oracle+mistake"),
+                                              "arms": 2, "runs": [2, 4]}
+    for d in dirs:
+        os.remove(os.path.join(d, compare.ARM_FILE))
+    shutil.rmtree(os.path.join(shared, "checkpoints", "2"))
+    assert compare.shared_state(configs, 2, shared, dirs) == "cut: resumes from chunk 1"
+    assert compare.shared_state(configs[::-1], 2, shared, dirs[::-1]) is None  # other arms: not theirs
+    resumed = compare.run_shared(configs, 2, shared, dirs, progress=False, compile_cache=True)
+    for a, b in zip(resumed, full, strict=True):
+        assert a.info["resumed_from_chunk"] == 1
+        pd.testing.assert_frame_equal(drop(a.metrics), drop(b.metrics), check_dtype=False, check_exact=True)
+
+
 def test_a_checkpoint_of_other_arrays_is_refused_with_a_clear_error(tmp_path):
     """A checkpoint whose arrays differ from the program's (here one array fewer in ``hp``, as
     a version before a traced field was added writes them) is refused with a ConfigError that

@@ -323,15 +323,23 @@ def test_a_moved_comparison_still_recognises_its_finished_arms(tmp_path):
 
 def test_status_on_the_command_line_lists_what_is_left(tmp_path, capsys):
     """`pbrl compare CONFIG --out DIR --status` on the CPU spec and an empty DIR: its committed
-    expert is given, all 9 arms are still to train (its two qualities pick two bundles); nothing
-    is trained or written. Without --out it is refused."""
+    expert is given, all 9 arms are still to train (its two qualities pick two bundles), RLIF's two
+    teachers per quality and PEBBLE's two as one program each (they differ only in traced
+    fields), HG-DAgger (another learner) and GT-SAC (another reward) alone; nothing is trained or
+    written. Without --out it is refused."""
     from pbrl_jax import cli
 
     assert cli.main(["compare", "configs/rlif_vs_rlhf.py", "--out", str(tmp_path / "cmp"), "--status"]) == 0
     lines = [" ".join(line.split()) for line in capsys.readouterr().out.splitlines()]
     assert "| arm_reach | expert | given |" in lines
     arms = [line for line in lines if line.startswith("| arm_reach |") and "expert" not in line]
-    assert len(arms) == 3 * 2 + 3 and all(line.endswith("| to train |") for line in arms), lines
+    assert len(arms) == 3 * 2 + 3, lines
+    one = {"rlif_random-q0.3+rlif_value-q0.3", "rlif_random-q1+rlif_value-q1", "pebble_mistake+pebble_oracle"}
+    shared = {arm: group for group in one for arm in group.split("+")}
+    expected = {f"| arm_reach | {arm} | to train |" for arm in ("hgdagger-q0.3", "hgdagger-q1", "gt_sac")} | {
+        f"| arm_reach | {arm} | to train (one program: runs/arm_reach/shared/{group}) |"
+        for arm, group in shared.items()}
+    assert set(arms) == expected, lines
     assert not (tmp_path / "cmp").exists()
     assert cli.main(["compare", "configs/rlif_vs_rlhf.py", "--status"]) == 2
     assert "--status needs --out" in capsys.readouterr().err

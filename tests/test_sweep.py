@@ -195,6 +195,30 @@ def test_one_compile_for_the_grid_and_for_later_grids(tiny, swept):
                                .sort_values(["seed", "chunk"])["eval_gt_return"], rtol=1e-6)
 
 
+def test_a_list_of_grid_points_trains_those_points_only(tiny, swept):
+    """``grid=[{...}, {...}]``: those points in that order, not the product of their values —
+    here the mistake teacher first, then the oracle, each with the default reward learning rate:
+    its rows are the product sweep's, from the same compiled program (same run count)."""
+    results, _ = swept
+    lr = tiny.config.reward_model.learning_rate
+    points = [{"teacher.eps_mistake": 0.1, "reward_model.learning_rate": lr},
+              {"teacher.eps_mistake": 0.0, "reward_model.learning_rate": lr}]
+    with pytest.MonkeyPatch.context() as mp:
+        traces = ChunkTraces(mp)
+        listed = pbrl_jax.sweep(tiny.config, seeds=SEEDS, grid=points, progress=False)
+    assert traces.count == 0
+    assert listed.grid == {"teacher.eps_mistake": [0.1, 0.0], "reward_model.learning_rate": [lr]}
+    assert list(listed.runs["teacher.eps_mistake"]) == [0.1, 0.1, 0.0, 0.0]
+    assert list(listed.summary()["teacher.eps_mistake"]) == [0.1, 0.0]
+    for eps, teacher in ((0.1, "mistake"), (0.0, "oracle")):
+        mine = listed.metrics[listed.metrics["teacher.eps_mistake"] == eps]
+        for s in range(SEEDS):
+            rows = mine[mine["seed"] == s].sort_values("chunk")
+            for col in COMPARED:
+                np.testing.assert_allclose(rows[col].to_numpy(), _rows(results, teacher, s)[col].to_numpy(),
+                                           rtol=1e-6, atol=1e-7, err_msg=f"{teacher} seed {s} {col}")
+
+
 def test_three_devices_match_one(swept, multi_device_run):
     """4 runs over 3 forced CPU devices (padded to 6) give the 1-device numbers."""
     results, _ = swept
@@ -243,6 +267,17 @@ def test_bad_grids_are_refused_before_compiling(tiny):
         pbrl_jax.sweep(tiny.config, grid={"teacher": ["oracle", "liar"]})
     with pytest.raises(ConfigError, match=r"teacher.eps_mistake must be in \[0, 1\]"):
         pbrl_jax.sweep(tiny.config, grid={"teacher.eps_mistake": [0.1, 1.5]})
+    # a list of grid points: each point's values checked as an axis's, the points distinct and alike
+    with pytest.raises(ConfigError, match="grid points repeat"):
+        pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, {"teacher.eps_mistake": 0.1}])
+    with pytest.raises(ConfigError, match=r"needs the keys \['teacher.eps_mistake'\]"):
+        pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, {"reward_model.learning_rate": 0.1}])
+    with pytest.raises(ConfigError, match="'num_envs' is a static config field"):
+        pbrl_jax.sweep(tiny.config, grid=[{"num_envs": 8}, {"num_envs": 16}])
+    with pytest.raises(ConfigError, match=r"grid point \{'teacher.eps_mistake': 1.5\}"):
+        pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, {"teacher.eps_mistake": 1.5}])
+    with pytest.raises(ConfigError, match="holds dicts"):
+        pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, 0.2])
 
 
 def test_summary_plot_save_load(swept, tmp_path):

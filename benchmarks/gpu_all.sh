@@ -62,8 +62,10 @@
 #           then arm_button_press — a GT-SAC expert per task graded at 0.5 and 1.0 of its success,
 #           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
 #           table, success-vs-effort plot and answer.json in OUT/rlif_vs_rlhf after each step. A
-#           task fills a call (--only rlif_vs_rlhf_arm_push, a 555 s limit): its 9 arms are programs
-#           of their own (session 37: a 290 s limit per task cut both before anything finished).
+#           task fills a call and part of another (--only rlif_vs_rlhf_arm_push, a 555 s limit): an
+#           expert (~200 s on an H200) and 9 arms in 6 programs of 60–120 s (arms that differ only
+#           in traced fields share one; session 37: a 290 s limit per task cut both before anything
+#           finished; session 38: a task in about 1.5 calls).
 #           The work directory OUT/rlif_vs_rlhf/work (experts, finished arms; no checkpoints) comes
 #           back in results.tgz: unpack it into a carried folder and pass --compare-from to go on.
 # --full 9, --full 10: PEBBLE with 2,000 oracle labels and GT-SAC beside it, 4 seeds × 32 envs ×

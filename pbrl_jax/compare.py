@@ -68,6 +68,7 @@ from pbrl_jax.compare_arms import (  # noqa: F401  (the arms, re-exported)
     _jobs,
     _same_arm,
     arm_config,
+    arm_problems,
     arm_state,
     load_arm,
     program_key,
@@ -196,6 +197,8 @@ def check_spec(s: ml_collections.ConfigDict) -> None:
             p.append(f"arms.{name} and arms.{seen[a.learner, a.teacher]} share learner/teacher labels "
                      f"{(a.learner, a.teacher)} (the table's rows would merge)")
         seen[a.learner, a.teacher] = name
+    if not p:  # the run configs, once the spec's own fields are sound
+        p += arm_problems(s, BASES)
     if p:
         raise ConfigError("invalid comparison spec:\n  - " + "\n  - ".join(p))
 

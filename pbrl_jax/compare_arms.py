@@ -55,6 +55,40 @@ def arm_config(spec: ml_collections.ConfigDict, arm: ml_collections.ConfigDict, 
     return c
 
 
+def arm_problems(spec, bases) -> list[str]:
+    """What ``validate`` finds wrong with each arm's run config on each task, and with the expert's
+    where one is trained: one line per problem, naming where it occurs — so that a bad field fails
+    the comparison before its first expert trains, not an hour later. An intervention arm's expert
+    is not known yet (it may be trained first), so ``intervention.expert`` is not checked here."""
+    from pbrl_jax.config import ConfigError, validate
+
+    found = {}  # problem -> where
+
+    def note(e: ConfigError, where: str) -> None:
+        lines = str(e).split("\n")  # "invalid …:" and a "  - problem" line each, or one line
+        for line in (lines[1:] or lines):
+            line = line.strip().removeprefix("- ")
+            if line and not line.startswith("intervention.expert "):
+                found.setdefault(line, []).append(where)
+
+    for task in spec.tasks:
+        configs = {}
+        if not spec.experts.get(task, ""):
+            configs["expert"] = ml_collections.ConfigDict({**spec.expert.to_dict(), "env": task})
+        for name, arm in spec.arms.items():
+            if arm.base in bases:
+                try:
+                    configs[f"arms.{name}"] = arm_config(spec, arm, task, "")
+                except ConfigError as e:
+                    note(e, f"arms.{name} on {task}")
+        for where, config in configs.items():
+            try:
+                validate(config)
+            except ConfigError as e:
+                note(e, f"{where} on {task}")
+    return [f"{problem} ({', '.join(dict.fromkeys(where))})" for problem, where in found.items()]
+
+
 def _jobs(spec, graded: list[dict]) -> list[tuple[str, dict | None]]:
     """Every arm of a task with its graded expert (None: an arm that uses none), in run order:
     qualities outer, arms inner (arms of one program family and one expert share its compiled

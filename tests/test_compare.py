@@ -194,6 +194,30 @@ def test_bad_specs_are_refused_with_every_problem(tmp_path):
         compare.compare(_spec(), str(tmp_path), tasks=["arm_push"])
 
 
+def test_bad_run_configs_are_refused_before_anything_trains(tmp_path):
+    """Once the spec's own fields are sound, every arm's run config on every task (and the expert's,
+    where one is trained) is validated up front: each problem once, with where it occurs. The
+    intervention arms' expert is not known yet, so a missing one is not a problem here."""
+    s = compare.default_spec(("arm_reach", "arm_push"))
+    s.pebble.total_env_steps = 3200  # shorter than PEBBLE's 1,000 random + 9,000 pre-training steps
+    s.arms.gt_sac.overrides = ("reward_source=ground_truth", "sac.bogus=1")
+    s.expert.num_envs = 0
+    with pytest.raises(ConfigError) as e:
+        compare.compare(s, str(tmp_path / "cmp"), progress=False)
+    lines = str(e.value).splitlines()[1:]
+    pebble = "(arms.pebble_mistake on arm_reach, arms.pebble_oracle on arm_reach, arms.pebble_mistake on " \
+             "arm_push, arms.pebble_oracle on arm_push)"
+    assert any(line.startswith("  - pebble.random_steps + pebble.pretrain_steps") and line.endswith(pebble)
+               for line in lines), lines
+    assert any("'sac.bogus'" in line and line.endswith("(arms.gt_sac on arm_reach, arms.gt_sac on arm_push)")
+               for line in lines), lines
+    assert any(line.endswith("(expert on arm_reach, expert on arm_push)") and "num_envs" in line
+               for line in lines), lines
+    assert not any("intervention.expert" in line or "rlif" in line for line in lines), lines
+    assert not (tmp_path / "cmp").exists()  # nothing trained, nothing written
+    compare.check_spec(compare.default_spec(("arm_reach", "arm_push")))  # the defaults are sound
+
+
 def test_arm_configs_of_the_default_arms():
     s = _spec()
     c = compare.arm_config(s, s.arms.rlif_random, "arm_push", "/e/expert")

@@ -344,7 +344,7 @@ def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
             trained = run_shared(configs, spec.seeds, where, dirs, progress, compile_cache)
         for k, name, r in zip(group, names, trained, strict=True):
             done[k] = r
-            _say(_arm_line(name, r, (time.time() - t0) / len(group), "trained"))
+            _say(_arm_line(name, r, time.time() - t0, "trained"))
     parts = []
     for name, g in _jobs(spec, graded):
         arm, key = spec.arms[name], _job(spec, task, name, g, out_dir)[2]

@@ -26,9 +26,15 @@ SHARED_DIR = "shared"  # OUT/runs/<task>/shared/<arm>+<arm>…: the sweeps of ar
 def _arm_line(name: str, results: Results, wall_s: float, how: str) -> str:
     from pbrl_jax import rows as prows
 
+    shared = results.info.get("shared_program") if how == "trained" else None
+    if shared:  # the whole program's time, not the arm's share of it
+        wall_s, compile_s = shared["wall_s"], shared["compile_s"]
+        how += f" as one program of {shared['arms']} arms"
+    else:
+        compile_s = results.info.get("compile_s")
     text = f"{name}: {how} in {wall_s:.0f} s"
-    if how == "trained" and results.info.get("compile_s") is not None:
-        text += f" ({float(results.info['compile_s']):.0f} s compiling)"
+    if how.startswith("trained") and compile_s is not None:
+        text += f" ({float(compile_s):.0f} s compiling)"
     column = prows.EVAL_PREFIX + "success"
     if column in results.final:
         success = results.final[column].to_numpy(dtype=float)
@@ -238,10 +244,11 @@ def split_shared(results: Results, configs: list, seeds: int, shared: str) -> li
             return df.assign(run=df["run"] - lo)
 
         info = dict(results.info)
+        totals = {k: info.get(k) for k in ("wall_s", "compile_s")}
         for k in ("wall_s", "compile_s"):
             if info.get(k) is not None:
                 info[k] = float(info[k]) / n
-        info.update(num_runs=seeds, shared_program={"dir": shared, "arms": n, "runs": [lo, hi]},
+        info.update(num_runs=seeds, shared_program={"dir": shared, "arms": n, "runs": [lo, hi], **totals},
                     diverged=[{**d, "run": d["run"] - lo} for d in results.info.get("diverged", [])
                               if lo <= d["run"] < hi])
         parts.append(Results(metrics=own(results.metrics), runs=own(results.runs), grid={},

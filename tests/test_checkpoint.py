@@ -264,7 +264,11 @@ def test_arms_that_share_a_program_train_as_one_sweep_and_resume(reference, tmp_
         pd.testing.assert_frame_equal(loaded.metrics, part.metrics, check_dtype=False)
         assert part.info["wall_s"] == pytest.approx(shared_info["wall_s"] / 2)
     assert full[1].info["shared_program"] == {"dir": os.path.join("point_mass", "shared", "oracle+mistake"),
-                                              "arms": 2, "runs": [2, 4]}
+                                              "arms": 2, "runs": [2, 4], "wall_s": shared_info["wall_s"],
+                                              "compile_s": shared_info["compile_s"]}
+    assert compare._arm_line("mistake", full[1], 0.0, "trained").startswith(
+        f"mistake: trained as one program of 2 arms in {shared_info['wall_s']:.0f} s "
+        f"({shared_info['compile_s']:.0f} s compiling), final success")
     for d in dirs:
         os.remove(os.path.join(d, compare.ARM_FILE))
     shutil.rmtree(os.path.join(shared, "checkpoints", "2"))

@@ -97,8 +97,8 @@ def arm_problems(spec, bases) -> list[str]:
 
 def _jobs(spec, graded: list[dict]) -> list[tuple[str, dict | None]]:
     """Every arm of a task with its graded expert (None: an arm that uses none), in run order:
-    qualities outer, arms inner (arms of one program family and one expert share its compiled
-    programs), the arms without an expert last."""
+    qualities outer, arms inner, the arms without an expert last (``shared_groups`` then joins
+    the arms of one program, in order of their first)."""
     order = sorted(spec.arms, key=lambda n: (FEEDBACK_ORDER.index(spec.arms[n].feedback), n))
     uses_expert = [n for n in order if spec.arms[n].base == "rlif"]
     plain = [n for n in order if spec.arms[n].base != "rlif"]
@@ -181,13 +181,13 @@ def _start(out_dir: str, same, record: dict) -> str | None:
 
 # --- arms that share a program -----------------------------------------------------------------
 def program_key(config: ml_collections.ConfigDict) -> str:
-    """What fixes an arm's compiled program: every field of its config but the traced ones
-    (``config.traced_fields``). Arms with one key differ only in values a sweep varies per run."""
-    from pbrl_jax.config import _get, flat_keys, traced_fields
+    """What fixes an arm's compiled program: every field of its config but the traced ones, and
+    what those fix all the same (``config.static_fields``: an expert's network shapes, not its
+    path). Arms with one key differ only in values a sweep varies per run — RLIF's teachers, and
+    its experts of one training run."""
+    from pbrl_jax.config import static_fields
 
-    traced = set(traced_fields(config))
-    return json.dumps({k: plog.to_jsonable(_get(config, k)) for k in flat_keys(config) if k not in traced},
-                      sort_keys=True, default=str)
+    return json.dumps(plog.to_jsonable(static_fields(config)), sort_keys=True, default=str)
 
 
 def shared_points(configs: list) -> list[dict]:

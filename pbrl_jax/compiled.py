@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from pbrl_jax import compile_cache, learners
-from pbrl_jax.config import HOST_FIELDS, ConfigError, _get, flat_keys, is_host_key, traced_fields
+from pbrl_jax.config import HOST_FIELDS, ConfigError, flat_keys, is_host_key, static_fields
 from pbrl_jax.nan_guard import guarded_chunk
 
 RUN_AXIS = "runs"  # mesh axis the runs are laid over
@@ -135,12 +135,12 @@ def clear_cache() -> None:
 
 
 def _static_key(config: ml_collections.ConfigDict, env: Any, num_padded: int) -> tuple:
-    """What fixes a compile: the config minus its traced fields (they enter as hparams) and
-    minus seed / num_seeds (keys and counts enter as inputs) and the host-loop fields, the env,
-    the run count and the devices. Traced fields must reach the program only through hparams
-    (their contract)."""
-    dropped = {*traced_fields(config), "seed", "num_seeds", *HOST_FIELDS}
-    static = {k: _get(config, k) for k in flat_keys(config) if k not in dropped and not is_host_key(k)}
+    """What fixes a compile: the config minus its traced fields (they enter as hparams; with what
+    they fix all the same: ``config.static_fields``), minus seed / num_seeds (keys and counts
+    enter as inputs) and the host-loop fields; the env, the run count and the devices. Traced
+    fields must reach the program only through hparams (their contract)."""
+    static = static_fields(config, dropped={"seed", "num_seeds", *HOST_FIELDS,
+                                            *(k for k in flat_keys(config) if is_host_key(k))})
     env_key = ("name", config.env) if env is None else ("instance", id(env))
     return (json.dumps(static, sort_keys=True, default=repr), env_key, num_padded,
             tuple(d.id for d in jax.devices()))

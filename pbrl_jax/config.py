@@ -129,6 +129,17 @@ def traced_fields(c: ml_collections.ConfigDict) -> tuple[str, ...]:
     return tuple(k for comp in configlib.components(c.learner) if comp.active(c) for k in comp.traced_keys())
 
 
+def static_fields(c: ml_collections.ConfigDict, dropped=()) -> dict[str, Any]:
+    """What fixes ``c``'s compiled program: every field but the traced ones (and ``dropped``),
+    plus what traced fields fix all the same (``Component.static``, under ``"<static> name"``:
+    an expert bundle's network shapes)."""
+    out = {k: _get(c, k) for k in flat_keys(c) if k not in {*traced_fields(c), *dropped}}
+    for comp in configlib.components(c.learner):
+        if comp.static is not None and comp.active(c):
+            out[f"<static> {comp.name}"] = comp.static(c)
+    return out
+
+
 @struct.dataclass
 class HParams:
     """Traced hyperparameters of one PrefPPO run (float32 scalars; a leading axis when vmapped).

@@ -13,6 +13,12 @@ method such as SURF) registers one ``Component``::
         hparams=lambda c: SURFHParams(...),  # config -> pytree of float32 scalars (hp.extra["surf"])
     ))
 
+A traced field need not be a number: ``intervention.expert`` is a path, and what reaches the
+program is the bundle's parameters, in hparams. Such a component also declares ``static``
+(config -> JSON-able): what its traced fields fix of the compiled program all the same (the
+expert's network shapes), part of every compile key (``config.static_fields``), so that runs
+whose values differ there cannot share a program.
+
 A block with an ``enabled`` field is a switch: its traced fields and hparams exist only while it
 is on (``Component.active``), so a method that is off leaves the traced program as it was.
 
@@ -55,6 +61,7 @@ class Component:
     traced: tuple[str, ...] = ()
     check: Callable[[ml_collections.ConfigDict, Checker], None] | None = None
     hparams: Callable[[ml_collections.ConfigDict], Any] | None = None
+    static: Callable[[ml_collections.ConfigDict], Any] | None = None  # what traced fields fix of the program
     order: int = 50  # place in the composed config (0 run fields … 90 host fields)
     host: bool = False  # read by host loops only: optional, no compile, free to change on resume
 

@@ -26,7 +26,15 @@ import ml_collections
 import numpy as np
 
 from pbrl_jax import teachers
-from pbrl_jax.config import ConfigError, _get, flat_keys, teacher_config, traced_fields, validate
+from pbrl_jax.config import (
+    ConfigError,
+    _get,
+    flat_keys,
+    static_fields,
+    teacher_config,
+    traced_fields,
+    validate,
+)
 
 TEACHER_AXIS = "teacher"  # grid axis of B-Pref preset names
 
@@ -82,6 +90,11 @@ def _checked_axes(config: ml_collections.ConfigDict, grid: dict[str, Any]) -> di
                 problems.append(f"grid key 'teacher' takes B-Pref preset names "
                                 f"{sorted(teachers.PRESETS)}, got {bad}")
                 continue
+        elif isinstance(_get(config, key), str):  # a path (intervention.expert): its contents are traced
+            bad = [v for v in values if not isinstance(v, str)]
+            if bad:
+                problems.append(f"grid key {key!r} takes strings, got {bad}")
+                continue
         else:
             bad = [v for v in values if not isinstance(v, (int, float)) or isinstance(v, bool)]
             if bad:
@@ -119,7 +132,9 @@ def _expand_points(config: ml_collections.ConfigDict, given: list[dict[str, Any]
 
 
 def _validated_points(config: ml_collections.ConfigDict, points: list[dict[str, Any]]):
-    problems = []
+    """``points``, each validated, and each fixing the compiled program as ``config`` does (what
+    traced fields fix all the same, ``config.static_fields``: an expert's network shapes)."""
+    problems, fixed = [], None
     for p in points:
         if not p:
             continue  # the empty grid's one point is the config itself: the caller validated it
@@ -128,9 +143,19 @@ def _validated_points(config: ml_collections.ConfigDict, points: list[dict[str, 
         except ConfigError as e:
             reasons = str(e).removeprefix("invalid config:").strip().removeprefix("- ")
             problems.append(f"grid point {p}: {reasons.replace(chr(10) + '  - ', '; ')}")
+            continue
+        fixed = fixed if fixed is not None else _program_fixed(config)
+        own = _program_fixed(point_config(config, p))
+        if own != fixed:
+            problems.append(f"grid point {p} cannot share the config's compiled program: it fixes {own}, "
+                            f"the config {fixed}")
     if problems:
         raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
     return points
+
+
+def _program_fixed(config: ml_collections.ConfigDict) -> dict:
+    return {k: v for k, v in static_fields(config).items() if k.startswith("<static>")}
 
 
 def point_config(config: ml_collections.ConfigDict, point: dict[str, Any]) -> ml_collections.ConfigDict:

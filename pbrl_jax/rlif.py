@@ -39,9 +39,9 @@ from flax import struct
 from pbrl_jax import intervention, rollout
 from pbrl_jax.agents.sac import Batch, SACState
 from pbrl_jax.buffers import DemoBuffer, InterventionReplayBuffer
-from pbrl_jax.expert_bundle import ExpertParams, expert_action, expert_q, load_expert, sac_from_config
+from pbrl_jax.expert_bundle import ExpertParams, expert_action, expert_q, sac_from_config
 from pbrl_jax.program import Program, register_learner
-from pbrl_jax.rlif_config import REWARD_SOURCE, RLIFHParams, teacher_params
+from pbrl_jax.rlif_config import REWARD_SOURCE, RLIFHParams, expert_params, loaded_expert, teacher_params
 
 ONSET_PENALTY_SHARE = 0.5  # probability that a sampled onset row is its penalty transition
 PENALTY = -1.0  # the RLIF reward of the agent's rejected proposal
@@ -52,7 +52,7 @@ class TrainState:
     key: jax.Array
     env: rollout.EnvCarry
     agent: SACState
-    expert: ExpertParams  # constant over the run (a state leaf, so one chunk program serves any expert)
+    expert: ExpertParams  # constant over the run: the run's hparams' (so one program serves any expert)
     buffer: InterventionReplayBuffer
     demos: DemoBuffer  # the expert's intervention steps (HG-DAgger's data set)
     remaining: jax.Array  # [N] int32: steps of the current intervention left (intervention.step)
@@ -91,7 +91,8 @@ class RLIF(Program):
                               f"{REWARD_SOURCE!r}, got {c.reward_source!r}")
         self.obs_dim, self.act_dim = env.observation_size, env.action_size
         self.agent = sac_from_config(c, self.obs_dim, self.act_dim)
-        self.expert = expert if expert is not None else load_expert(c.intervention.expert)
+        # the expert's networks (its parameters reach the program through hparams: expert_params)
+        self.expert = expert if expert is not None else loaded_expert(c.intervention.expert)
         if (self.expert.sac.obs_dim, self.expert.sac.act_dim) != (self.obs_dim, self.act_dim):
             raise ConfigError(f"expert {c.intervention.expert!r} acts on obs {self.expert.sac.obs_dim} / "
                               f"action {self.expert.sac.act_dim}, the env has {self.obs_dim} / "
@@ -111,7 +112,7 @@ class RLIF(Program):
         zero = jnp.zeros((), jnp.int32)
         return TrainState(
             key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes),
-            agent=self.agent.init(key_agent, hp.sac), expert=self.expert.params,
+            agent=self.agent.init(key_agent, hp.sac), expert=expert_params(hp),
             buffer=InterventionReplayBuffer.create(self.buffer_rows, n, self.obs_dim, self.act_dim),
             demos=DemoBuffer.create(self.buffer_rows * n, self.obs_dim, self.act_dim),
             remaining=jnp.zeros((n,), jnp.int32), intervention_steps=zero, onsets=zero, labels_used=zero,

@@ -7,11 +7,16 @@ and ``"hgdagger"``), registered with ``configlib.register_component``:
   ``actor_lr`` and ``batch_size``);
 - ``rlif`` (30): ``random_steps`` of uniform agent actions before any update;
 - ``intervention`` (55): the expert bundle and the teacher's traced parameters, which reach the
-  program as ``hp.extra["intervention"]`` (``intervention.InterventionParams``).
+  program as ``hp.extra["intervention"]`` (``InterventionHParams``: the teacher's
+  ``intervention.InterventionParams`` and the expert's parameters). ``intervention.expert`` is
+  traced too: the program reads the bundle's parameters from hparams, so one compile serves any
+  expert of the same networks (``static``: their shapes are what it fixes), and a sweep may vary
+  the expert per run (``grid={"intervention.expert": [path_a, path_b]}``).
 """
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any
 
@@ -24,11 +29,13 @@ from pbrl_jax.agents.sac import TRACED as SAC_TRACED
 from pbrl_jax.agents.sac import SACHParams, sac_config, sac_hparams
 from pbrl_jax.config import LEARNER_REWARD_SOURCES
 from pbrl_jax.configlib import Component, register_component
+from pbrl_jax.expert_bundle import ExpertParams
 from pbrl_jax.pebble import check_sac_run, run_fields
 
 LEARNERS = ("rlif", "hgdagger")
 REWARD_SOURCE = "intervention"  # the only reward source of these learners
 INTERVENTION_TRACED = ("threshold", "random_prob", "duration")  # InterventionParams
+EXPERT_META = ("obs_dim", "act_dim", "hidden", "activation", "log_std_min", "log_std_max")  # its networks
 
 
 @struct.dataclass
@@ -57,7 +64,8 @@ def _rlif_fields(learner: str) -> ml_collections.ConfigDict:
 
 def _intervention_fields(learner: str) -> ml_collections.ConfigDict:
     i = ml_collections.ConfigDict()
-    i.expert = ""  # path of an expert bundle (pbrl expert --env NAME → DIR/expert)
+    i.expert = ""  # traced: path of an expert bundle (pbrl expert --env NAME → DIR/expert); its
+    #                parameters reach the program through hparams (one compile for its networks)
     # traced: intervene when Q_E(s, a_E) − Q_E(s, a_agent) > threshold (1e9: never by value). In the
     # expert's Q units; on arm_reach (Q_E ≈ 35) a uniform-random action's gap has median 0.83, a
     # 0.8-success policy's 0.10 (measured; README "Intervention feedback").
@@ -85,18 +93,61 @@ def _check_intervention(c, v) -> None:
            "DIR/expert), got {v!r}")
 
 
+@struct.dataclass
+class InterventionHParams:
+    """``hp.extra["intervention"]`` of a run: the teacher's traced parameters and the expert's."""
+
+    teacher: intervention.InterventionParams
+    expert: ExpertParams
+
+
 def rlif_hparams(c) -> RLIFHParams:
     return RLIFHParams(sac=sac_hparams(c.sac))
 
 
-def intervention_hparams(c) -> intervention.InterventionParams:
+def _bundle_stamp(path: str) -> tuple:
+    """What identifies a bundle's contents on disk: its path and its items' modification times."""
+    path = os.path.abspath(path)
+    return (path, *(os.stat(os.path.join(path, item)).st_mtime_ns for item in ("meta", "params")))
+
+
+@functools.lru_cache(maxsize=16)
+def _expert_at(stamp: tuple):
+    from pbrl_jax.expert_bundle import load_expert
+
+    return load_expert(stamp[0])
+
+
+def loaded_expert(path: str):
+    """The expert bundle at ``path`` (``expert_bundle.load_expert``), read once per version on disk:
+    a sweep's hparams name it once per run."""
+    return _expert_at(_bundle_stamp(path))
+
+
+def intervention_hparams(c) -> InterventionHParams:
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return intervention.InterventionParams(**{f: f32(c.intervention[f]) for f in INTERVENTION_TRACED})
+    return InterventionHParams(
+        teacher=intervention.InterventionParams(**{f: f32(c.intervention[f]) for f in INTERVENTION_TRACED}),
+        expert=loaded_expert(c.intervention.expert).params)
+
+
+def expert_networks(c) -> dict:
+    """What ``intervention.expert`` fixes of the compiled program: its networks' shapes
+    (``EXPERT_META``); the path itself where it is no bundle (``validate`` says so)."""
+    if not os.path.isdir(os.path.join(c.intervention.expert, "meta")):
+        return {"expert": c.intervention.expert}
+    meta = loaded_expert(c.intervention.expert).meta
+    return {k: meta[k] for k in EXPERT_META}
 
 
 def teacher_params(hp) -> intervention.InterventionParams:
     """The intervention teacher's traced parameters of a run's hparams."""
-    return hp.extra["intervention"]
+    return hp.extra["intervention"].teacher
+
+
+def expert_params(hp) -> ExpertParams:
+    """The expert's parameters of a run's hparams."""
+    return hp.extra["intervention"].expert
 
 
 LEARNER_REWARD_SOURCES.update({learner: (REWARD_SOURCE,) for learner in LEARNERS})
@@ -107,5 +158,5 @@ register_component(Component(name="sac", defaults=lambda learner: sac_config(), 
 register_component(Component(name="rlif", defaults=_rlif_fields, learners=LEARNERS, order=30,
                              check=_check_rlif))
 register_component(Component(name="intervention", defaults=_intervention_fields, learners=LEARNERS,
-                             order=55, traced=INTERVENTION_TRACED, check=_check_intervention,
-                             hparams=intervention_hparams))
+                             order=55, traced=(*INTERVENTION_TRACED, "expert"), check=_check_intervention,
+                             hparams=intervention_hparams, static=expert_networks))

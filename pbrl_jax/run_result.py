@@ -20,5 +20,13 @@ class RunResult:
 
 
 def default_out_dir(config) -> str:
+    """``runs/<env>-<learner>-<time>``, with ``-2``, ``-3``, … where that exists already (two runs
+    started within one second would otherwise share it, the second's checkpoints clashing with
+    the first's)."""
     env_name = config.env if isinstance(config.env, str) else type(config.env).__name__
-    return os.path.join("runs", f"{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
+    base = os.path.join("runs", f"{env_name}-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}")
+    path, n = base, 1
+    while os.path.exists(path):
+        n += 1
+        path = f"{base}-{n}"
+    return path

@@ -47,16 +47,19 @@ METHOD_AXIS = "method"  # a grid axis over method presets (pbrl_jax.methods.PRES
 
 
 def sweep(config: ml_collections.ConfigDict | None = None, seeds: int | None = None,
-          grid: dict[str, list] | None = None, env: Any = None, out_dir: str | None = None,
+          grid: dict[str, list] | list[dict] | None = None, env: Any = None, out_dir: str | None = None,
           progress: bool = True, resume: str | None = None, compile_cache: bool = True) -> Results:
-    """Train ``product(grid) × seeds`` runs of ``config`` in one compiled program.
+    """Train ``product(grid) × seeds`` (or ``points × seeds``) runs of ``config`` in one compiled
+    program.
 
     Args:
       config: base config; grid values override its fields. With ``resume``: None (use the
         checkpoint's) or the same config (refused if a field other than ``config.HOST_FIELDS``
         differs).
       seeds: seeds per grid point (default ``config.num_seeds``).
-      grid: ``{dotted traced field or "teacher": [values]}``; empty or None: one grid point.
+      grid: ``{dotted traced field or "teacher": [values]}`` (their product), or a list of grid
+        points ``[{field: value, ...}, ...]`` with the same keys (those points only, in that
+        order); empty or None: one grid point.
       env: optional brax ``Env`` instance instead of ``envs.make(config.env)``.
       out_dir: if given, ``metrics.csv`` is rewritten there after every chunk, checkpoints go
         to ``out_dir/checkpoints`` (every ``config.checkpoint_every`` chunks and at the end),

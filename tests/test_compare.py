@@ -347,10 +347,11 @@ def test_a_moved_comparison_still_recognises_its_finished_arms(tmp_path):
 
 def test_status_on_the_command_line_lists_what_is_left(tmp_path, capsys):
     """`pbrl compare CONFIG --out DIR --status` on the CPU spec and an empty DIR: its committed
-    expert is given, all 9 arms are still to train (its two qualities pick two bundles), RLIF's two
-    teachers per quality and PEBBLE's two as one program each (they differ only in traced
-    fields), HG-DAgger (another learner) and GT-SAC (another reward) alone; nothing is trained or
-    written. Without --out it is refused."""
+    expert is given, all 9 arms are still to train (its two qualities pick two bundles) in four
+    programs: RLIF's two teachers with both experts (they differ only in traced fields: the
+    teacher's and the expert's parameters), HG-DAgger (another learner) with both experts, PEBBLE's
+    two teachers, and GT-SAC (another reward) alone; nothing is trained or written. Without --out
+    it is refused."""
     from pbrl_jax import cli
 
     assert cli.main(["compare", "configs/rlif_vs_rlhf.py", "--out", str(tmp_path / "cmp"), "--status"]) == 0
@@ -358,9 +359,10 @@ def test_status_on_the_command_line_lists_what_is_left(tmp_path, capsys):
     assert "| arm_reach | expert | given |" in lines
     arms = [line for line in lines if line.startswith("| arm_reach |") and "expert" not in line]
     assert len(arms) == 3 * 2 + 3, lines
-    one = {"rlif_random-q0.3+rlif_value-q0.3", "rlif_random-q1+rlif_value-q1", "pebble_mistake+pebble_oracle"}
+    one = {"rlif_random-q0.3+rlif_value-q0.3+rlif_random-q1+rlif_value-q1", "hgdagger-q0.3+hgdagger-q1",
+           "pebble_mistake+pebble_oracle"}
     shared = {arm: group for group in one for arm in group.split("+")}
-    expected = {f"| arm_reach | {arm} | to train |" for arm in ("hgdagger-q0.3", "hgdagger-q1", "gt_sac")} | {
+    expected = {"| arm_reach | gt_sac | to train |"} | {
         f"| arm_reach | {arm} | to train (one program: runs/arm_reach/shared/{group}) |"
         for arm, group in shared.items()}
     assert set(arms) == expected, lines

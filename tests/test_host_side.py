@@ -398,3 +398,19 @@ def test_inner_loops_flat_copy_holds_one_adam_vector_and_counts_a_step_s_flops()
     cost = inner_loops.step_cost((matmul, (jnp.ones((8, 16)), jnp.ones((16, 4)))))
     assert cost["step_gflop"] * 1e9 == pytest.approx(2 * 8 * 16 * 4)
     assert inner_loops.step_cost(None) == {}
+
+
+def test_default_run_directories_of_one_second_differ(tmp_path, monkeypatch):
+    """Two runs started within one second get ``runs/<env>-<learner>-<time>`` and ``…-2`` (not one
+    directory whose checkpoints would clash)."""
+    from pbrl_jax.run_result import default_out_dir
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("time.strftime", lambda fmt: "20261224-120000")
+    config = ml_collections.ConfigDict({"env": "point_mass", "learner": "rlif"})
+    first = default_out_dir(config)
+    assert first == os.path.join("runs", "point_mass-rlif-20261224-120000")
+    os.makedirs(first)
+    assert default_out_dir(config) == first + "-2"
+    os.makedirs(first + "-2")
+    assert default_out_dir(config) == first + "-3"

@@ -25,14 +25,19 @@ from pbrl_jax.results import Results
 @pytest.fixture(scope="module")
 def expert_path(tmp_path_factory):
     """A point_mass expert bundle with untrained (random) networks: enough to intervene."""
+    return _random_expert(tmp_path_factory.mktemp("expert"), seed=7)
+
+
+def _random_expert(directory, seed: int, hidden=(16, 16)) -> str:
+    """A point_mass expert bundle with untrained networks of ``hidden``, initialised from ``seed``."""
     c = tiny_pebble_config()
-    c.sac.hidden = (16, 16)
+    c.sac.hidden = hidden
     env = envs.make("point_mass")
     sac = pexpert.sac_from_config(c, env.observation_size, env.action_size)
-    state = jax.jit(lambda k: sac.init(k, SACHParams()))(jax.random.PRNGKey(7))
-    path = str(tmp_path_factory.mktemp("expert") / "expert")
+    state = jax.jit(lambda k: sac.init(k, SACHParams()))(jax.random.PRNGKey(seed))
     meta = {**pexpert._sac_meta(sac, c), "success": 0.0, "env": "point_mass"}
-    return pexpert.save_expert(path, sac, pexpert.ExpertParams(state.actor, state.critic), meta)
+    params = pexpert.ExpertParams(state.actor, state.critic)
+    return pexpert.save_expert(str(directory / "expert"), sac, params, meta)
 
 
 def tiny_rlif_config(expert_path, learner="rlif"):
@@ -201,6 +206,54 @@ def test_summary_json_and_sweep_table_count_effort(expert_path, tmp_path):
     assert "effort (intervention_steps)" in table.to_markdown()
     assert not math.isnan(summary["final_gt_return"])
 
+
+
+# --- one program for any expert ----------------------------------------------------------------
+def test_one_program_serves_any_expert_of_the_same_networks(expert_path, tmp_path):
+    """``intervention.expert`` is traced: the bundle's parameters reach the program through
+    hparams. A sweep over two experts is one compile and its runs are the lone trains' with each
+    expert (to float rounding: 4 runs vmapped, not 2); a lone train with the second expert after
+    one with the first traces nothing; an expert of other networks is refused as a grid point, and
+    so is a value that is not a path."""
+    from pbrl_jax import program as pprogram
+
+    other = _random_expert(tmp_path / "other", seed=11)
+    c = tiny_rlif_config(expert_path)
+    with pytest.MonkeyPatch.context() as mp:
+        traces = _ChunkCount(mp, pprogram.Program)
+        swept = pbrl_jax.sweep(c, seeds=2, grid={"intervention.expert": [expert_path, other]}, progress=False)
+        assert traces.count == 1
+        lone_first = pbrl_jax.train(c, out_dir=str(tmp_path / "first"), progress=False)
+        before = traces.count
+        lone_other = pbrl_jax.train(apply_overrides(c, [f"intervention.expert={other!r}"]),
+                                    out_dir=str(tmp_path / "other_run"), progress=False)
+        assert traces.count == before, "a new expert of the same networks recompiled the program"
+    compared = ["env_steps", "effort", "eval_gt_return", "eval_success"]
+    for path, lone in ((expert_path, lone_first), (other, lone_other)):
+        rows = swept.metrics[swept.metrics["intervention.expert"] == path].sort_values(["seed", "chunk"])
+        np.testing.assert_allclose(rows[compared].to_numpy(float),
+                                   lone.metrics.sort_values(["seed", "chunk"])[compared].to_numpy(float),
+                                   rtol=1e-5, atol=1e-6, err_msg=path)
+    assert not np.array_equal(lone_first.metrics["effort"], lone_other.metrics["effort"])  # other experts
+    wider = _random_expert(tmp_path / "wider", seed=3, hidden=(32, 32))
+    with pytest.raises(ConfigError, match="cannot share the config's compiled program") as e:
+        pbrl_jax.sweep(c, seeds=2, grid={"intervention.expert": [expert_path, wider]}, progress=False)
+    assert "[32, 32]" in str(e.value) and "[16, 16]" in str(e.value)
+    with pytest.raises(ConfigError, match="'intervention.expert' takes strings"):
+        pbrl_jax.sweep(c, seeds=2, grid={"intervention.expert": [expert_path, 1.0]}, progress=False)
+
+
+class _ChunkCount:
+    """Counts traces of ``cls.train_chunk`` (one per compile of a host loop's chunk program)."""
+
+    def __init__(self, mp, cls):
+        self.count, original = 0, cls.train_chunk
+
+        def counted(program, *args):
+            self.count += 1
+            return original(program, *args)
+
+        mp.setattr(cls, "train_chunk", counted)
 
 
 # --- the value teacher's threshold, calibrated to a rate ------------------------------------------

@@ -316,8 +316,10 @@ def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
     """The labelled ``Results`` of every arm of ``task`` (run, or loaded when ``run`` is False:
     None if some arm has no results yet). Qualities that select the same bundle share its runs.
     The arms still to train that share a compiled program (``program_key``: the same learner,
-    sizes and expert, other values of traced fields — RLIF's value and random teachers, PEBBLE's
-    oracle and mistake teachers) train as one sweep (``run_shared``), the others one by one."""
+    sizes and expert networks, other values of traced fields — RLIF's value and random teachers
+    with every graded expert, PEBBLE's oracle and mistake teachers) train as one sweep
+    (``run_shared``), the others one by one, as does an arm cut alone (it resumes from its
+    checkpoint)."""
     jobs = {}  # key -> (config, sub_dir): each run once
     for name, g in _jobs(spec, graded):
         config, sub_dir, key = _job(spec, task, name, g, out_dir)
@@ -330,7 +332,11 @@ def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
             return None
         if done[key] is not None and run:
             _say(_arm_line(f"{task}/{os.path.basename(sub_dir)}", done[key], time.time() - t0, "reused"))
-    for group in shared_groups({k: jobs[k][0] for k in jobs if done[k] is None}):
+    pending = [k for k in jobs if done[k] is None]
+    # an arm cut alone resumes from its checkpoint alone; the others share programs where they can
+    alone = [k for k in pending if arm_state(jobs[k][0], spec.seeds, jobs[k][1]).startswith("cut")]
+    groups = [[k] for k in alone] + shared_groups({k: jobs[k][0] for k in pending if k not in alone})
+    for group in sorted(groups, key=lambda g: pending.index(g[0])):  # in run order of their first arm
         t0 = time.time()
         configs, dirs = [jobs[k][0] for k in group], [jobs[k][1] for k in group]
         names = [f"{task}/{os.path.basename(d)}" for d in dirs]

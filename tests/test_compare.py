@@ -6,6 +6,7 @@ verdict per expert quality with the label cost, the files written, graded expert
 
 import json
 import math
+import os
 
 import pandas as pd
 import pytest
@@ -369,3 +370,32 @@ def test_status_on_the_command_line_lists_what_is_left(tmp_path, capsys):
     assert not (tmp_path / "cmp").exists()
     assert cli.main(["compare", "configs/rlif_vs_rlhf.py", "--status"]) == 2
     assert "--status needs --out" in capsys.readouterr().err
+
+
+def test_compare_trains_arms_of_one_program_together_and_a_cut_arm_alone(tmp_path, monkeypatch):
+    """What ``compare`` hands to ``run_shared`` / ``run_arm`` (both stubbed: nothing trains) on the
+    CPU spec: HG-DAgger's two experts as one program, RLIF's four arms as one — but for an arm cut
+    alone after a checkpoint, which resumes alone — PEBBLE's two teachers as one, GT-SAC alone; and
+    each shared arm's results land in its own row of the joined table."""
+    import runpy
+
+    spec = runpy.run_path("configs/rlif_vs_rlhf.py")["get_config"]()
+    calls = []
+    fake = lambda: _arm_results([[0.1, 0.5], [0.2, 0.6]], [[0, 10], [0, 20]])
+    monkeypatch.setattr(compare, "run_arm", lambda config, seeds, d, *a: calls.append(
+        ("alone", os.path.basename(d))) or fake())
+    monkeypatch.setattr(compare, "run_shared", lambda configs, seeds, where, dirs, *a: calls.append(
+        ("shared", tuple(os.path.basename(d) for d in dirs), os.path.basename(where)))
+        or [fake() for _ in dirs])
+    cut = lambda config, seeds, d: "cut: resumes from chunk 2" if d.endswith("rlif_value-q1") else "to train"
+    monkeypatch.setattr(compare, "arm_state", cut)
+    compare.compare(spec, str(tmp_path / "cmp"), progress=False, command="test")
+    assert calls == [  # in run order of each program's first arm
+        ("shared", ("hgdagger-q0.3", "hgdagger-q1"), "hgdagger-q0.3+hgdagger-q1"),
+        ("shared", ("rlif_random-q0.3", "rlif_value-q0.3", "rlif_random-q1"),
+         "rlif_random-q0.3+rlif_value-q0.3+rlif_random-q1"),
+        ("alone", "rlif_value-q1"),
+        ("shared", ("pebble_mistake", "pebble_oracle"), "pebble_mistake+pebble_oracle"),
+        ("alone", "gt_sac")]
+    table = pd.read_csv(tmp_path / "cmp" / "comparison.csv")
+    assert len(table) == 9

@@ -116,11 +116,18 @@ def _job(spec, task: str, name: str, g: dict | None, out_dir: str):
 
 def shared_groups(configs: dict) -> list[list]:
     """The keys of ``configs`` (``{key: arm config}``, in run order) grouped by ``program_key``,
-    in order of each group's first arm: the arms of a group train as one program."""
-    groups = {}
+    in order of each group's first arm: the arms of a group train as one program. An arm whose
+    config equals one already in a group (two arms that differ only in their labels) starts
+    another: grid points must differ."""
+    groups = []  # [(program key, [config json], [key])]
     for key, config in configs.items():
-        groups.setdefault(program_key(config), []).append(key)
-    return list(groups.values())
+        program, whole = program_key(config), json.dumps(plog.to_jsonable(config.to_dict()), sort_keys=True)
+        group = next((g for g in groups if g[0] == program and whole not in g[1]), None)
+        if group is None:
+            groups.append(group := (program, [], []))
+        group[1].append(whole)
+        group[2].append(key)
+    return [keys for _, _, keys in groups]
 
 
 def shared_dir(out_dir: str, task: str, arm_dirs: list[str]) -> str:
@@ -233,7 +240,7 @@ def split_shared(results: Results, configs: list, seeds: int, shared: str) -> li
     0, without the grid columns, its config, its diverged runs, and its share of the sweep's
     time (``wall_s``, ``compile_s``: the sweep's over its arms, so totals over arms stay true);
     ``info["shared_program"]`` names the sweep (``shared``, relative to the arm's parent), its arms'
-    count and the arm's runs in it."""
+    count, the arm's runs in it and the sweep's own ``wall_s`` and ``compile_s``."""
     grid, n = list(results.grid), len(configs)
     parts = []
     for i, config in enumerate(configs):

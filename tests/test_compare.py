@@ -399,3 +399,14 @@ def test_compare_trains_arms_of_one_program_together_and_a_cut_arm_alone(tmp_pat
         ("alone", "gt_sac")]
     table = pd.read_csv(tmp_path / "cmp" / "comparison.csv")
     assert len(table) == 9
+
+
+def test_arms_of_one_config_train_apart_and_other_programs_apart():
+    """``shared_groups``: arms that differ only in traced fields share a group, in run order; an
+    arm whose whole config equals a grouped one's (labels aside) starts another group, since grid
+    points must differ; another static field (here the learner) is another program."""
+    s = _spec()
+    config = lambda name: compare.arm_config(s, s.arms[name], "arm_reach", "/e/expert")
+    value, random_, hg, twin = config("rlif_value"), config("rlif_random"), config("hgdagger"), config("rlif_value")
+    groups = compare.shared_groups({"value": value, "hg": hg, "random": random_, "twin": twin})
+    assert groups == [["value", "random"], ["hg"], ["twin"]]

@@ -407,6 +407,6 @@ def test_arms_of_one_config_train_apart_and_other_programs_apart():
     points must differ; another static field (here the learner) is another program."""
     s = _spec()
     config = lambda name: compare.arm_config(s, s.arms[name], "arm_reach", "/e/expert")
-    value, random_, hg, twin = config("rlif_value"), config("rlif_random"), config("hgdagger"), config("rlif_value")
-    groups = compare.shared_groups({"value": value, "hg": hg, "random": random_, "twin": twin})
+    groups = compare.shared_groups({"value": config("rlif_value"), "hg": config("hgdagger"),
+                                    "random": config("rlif_random"), "twin": config("rlif_value")})
     assert groups == [["value", "random"], ["hg"], ["twin"]]

@@ -63,9 +63,9 @@
 #           RLIF (value, random), HG-DAgger, PEBBLE (oracle, mistake), GT-SAC × 4 seeds; the joined
 #           table, success-vs-effort plot and answer.json in OUT/rlif_vs_rlhf after each step. A
 #           task fills a call and part of another (--only rlif_vs_rlhf_arm_push, a 555 s limit): an
-#           expert (~200 s on an H200) and 9 arms in 6 programs of 60–120 s (arms that differ only
-#           in traced fields share one; session 37: a 290 s limit per task cut both before anything
-#           finished; session 38: a task in about 1.5 calls).
+#           expert (~200 s on an H200) and 9 arms, of which those that differ only in traced fields
+#           (teachers, experts) share a program: 4 programs (session 37: a 290 s limit per task cut
+#           both before anything finished; session 38: a task in about 1.5 calls with 6 programs).
 #           The work directory OUT/rlif_vs_rlhf/work (experts, finished arms; no checkpoints) comes
 #           back in results.tgz: unpack it into a carried folder and pass --compare-from to go on.
 # --full 9, --full 10: PEBBLE with 2,000 oracle labels and GT-SAC beside it, 4 seeds × 32 envs ×

@@ -83,6 +83,7 @@ from pbrl_jax.compare_arms import (  # noqa: F401  (the arms, re-exported)
 from pbrl_jax.compare_experts import (  # noqa: F401  (the experts, re-exported)
     THRESHOLDS_FILE,
     _say,
+    expert_differences,
     graded_experts,
     quality_label,
     task_experts,
@@ -267,7 +268,8 @@ def compare(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | No
 
 def status(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | None = None) -> list[dict]:
     """What a comparison in ``out_dir`` has done and has left, training nothing (``pbrl compare
-    --status``): per task a row for its expert (``given``, ``trained``, ``to train``), for its
+    --status``): per task a row for its expert (``given``, ``trained``, ``trained with another
+    config: …``, ``to train``), for its
     value thresholds where ``threshold_rate`` calibrates them and one is missing (``to
     calibrate``), and one per arm and graded expert (``arm_state``: ``done``, ``cut: resumes from
     chunk N``, ``to train``; arms that will train as one program say which, and a cut one
@@ -279,7 +281,9 @@ def status(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | Non
         if not os.path.isfile(os.path.join(expert_dir, "experts.json")):
             rows.append({"task": task, "part": "expert", "state": "to train"})
             continue
-        rows.append({"task": task, "part": "expert", "state": "given" if spec.experts[task] else "trained"})
+        stale = not spec.experts[task] and expert_differences(spec, task, expert_dir)
+        rows.append({"task": task, "part": "expert", "state": "given" if spec.experts[task] else
+                     f"trained with another config: {'; '.join(stale)}" if stale else "trained"})
         graded = graded_experts(expert_dir, spec.qualities)
         if not value_thresholds(spec, task, graded, out_dir, run=False):
             rows.append({"task": task, "part": "value thresholds", "state": "to calibrate"})

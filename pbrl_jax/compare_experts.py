@@ -54,7 +54,8 @@ def graded_experts(run_dir: str, qualities) -> list[dict]:
 
 def task_experts(spec, task: str, out_dir: str, progress: bool, compile_cache: bool) -> str:
     """The expert run directory of ``task``: ``experts.<task>`` if given, else ``OUT/experts/<task>``
-    (trained there with ``expert.train_expert`` unless it already holds ``experts.json``)."""
+    (trained there with ``expert.train_expert`` unless it already holds ``experts.json``; one
+    trained with another expert config than the spec's is refused, ``expert_differences``)."""
     from pbrl_jax import expert
 
     if spec.experts[task]:
@@ -72,8 +73,29 @@ def task_experts(spec, task: str, out_dir: str, progress: bool, compile_cache: b
                             compile_cache=compile_cache)
         _say(f"{task}: expert trained in {time.time() - t0:.0f} s")
     else:
+        other = expert_differences(spec, task, run_dir)
+        if other:
+            raise ConfigError(f"{run_dir} holds an expert of {task} trained with another expert config "
+                              "than the spec's; remove that directory to train one afresh, or pass it as "
+                              f"experts.{task} to use it as it is:\n  - " + "\n  - ".join(other))
         _say(f"{task}: reusing the expert trained in {run_dir}")
     return run_dir
+
+
+def expert_differences(spec, task: str, run_dir: str) -> list[str]:
+    """Where the expert trained in ``run_dir`` (its ``config.json``) differs from the one
+    ``spec.expert`` would train on ``task`` (host fields aside): a changed spec must not reuse a
+    stale expert without saying so."""
+    from pbrl_jax.config import config_from_dict
+    from pbrl_jax.restore import config_differences
+
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        saved = config_from_dict(json.load(f))
+    wanted = ml_collections.ConfigDict({**spec.expert.to_dict(), "env": task})
+    return [d.replace("checkpoint has", "the trained expert has") for d in config_differences(wanted, saved)]
 
 
 THRESHOLDS_FILE = "thresholds.json"  # OUT/: calibrated value thresholds per task and bundle

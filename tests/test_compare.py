@@ -410,3 +410,29 @@ def test_arms_of_one_config_train_apart_and_other_programs_apart():
     groups = compare.shared_groups({"value": config("rlif_value"), "hg": config("hgdagger"),
                                     "random": config("rlif_random"), "twin": config("rlif_value")})
     assert groups == [["value", "random"], ["hg"], ["twin"]]
+
+
+def test_an_expert_trained_with_another_config_is_not_reused_silently(tmp_path):
+    """``OUT/experts/<task>`` trained with other expert settings than the spec's (here 1,000 more
+    env steps) is refused by ``compare`` with the differing field and what to do, and ``--status``
+    says so; the same config is reused; host fields (``out``) may differ."""
+    from pbrl_jax import logging as plog
+
+    import shutil
+
+    spec = compare.default_spec(("arm_reach",))
+    run_dir = tmp_path / "cmp" / "experts" / "arm_reach"
+    shutil.copytree("benchmarks/results/cpu_expert_arm_reach", run_dir)  # an expert run with bundles
+    trained = {**spec.expert.to_dict(), "env": "arm_reach", "out": "elsewhere"}
+    plog.write_json(str(run_dir / "config.json"), plog.to_jsonable(trained))
+    assert compare.expert_differences(spec, "arm_reach", str(run_dir)) == []
+    plog.write_json(str(run_dir / "config.json"),
+                    plog.to_jsonable({**trained, "total_env_steps": spec.expert.total_env_steps + 1000}))
+    with pytest.raises(ConfigError, match="trained with another expert config") as e:
+        compare.task_experts(spec, "arm_reach", str(tmp_path / "cmp"), progress=False, compile_cache=False)
+    assert "total_env_steps (static)" in str(e.value) and "experts.arm_reach" in str(e.value)
+    with pytest.raises(ConfigError, match="trained with another expert config"):
+        compare.compare(spec, str(tmp_path / "cmp"), progress=False)
+    expert_row = compare.status(spec, str(tmp_path / "cmp"))[0]
+    assert expert_row["part"] == "expert" and expert_row["state"].startswith(
+        "trained with another config: total_env_steps (static)")

@@ -416,9 +416,9 @@ def test_an_expert_trained_with_another_config_is_not_reused_silently(tmp_path):
     """``OUT/experts/<task>`` trained with other expert settings than the spec's (here 1,000 more
     env steps) is refused by ``compare`` with the differing field and what to do, and ``--status``
     says so; the same config is reused; host fields (``out``) may differ."""
-    from pbrl_jax import logging as plog
-
     import shutil
+
+    from pbrl_jax import logging as plog
 
     spec = compare.default_spec(("arm_reach",))
     run_dir = tmp_path / "cmp" / "experts" / "arm_reach"

@@ -2,7 +2,7 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 16 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 17 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
@@ -13,6 +13,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 14       # figure 1 with XLA's command buffers for loops, default beside it
 #   bash benchmarks/gpu_all.sh OUT --full 15       # compile and run time with XLA's autotuning off, default beside it
 #   bash benchmarks/gpu_all.sh OUT --full 16       # the inner loops' FLOP and byte rates, the fit in bf16 beside
+#   bash benchmarks/gpu_all.sh OUT --full 17       # figure 1 as whole runs, with B-Pref's reward schedule beside
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_gpu_all.py)
 #   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
 #                                                    OUT/results.tgz: see below)
@@ -86,6 +87,15 @@
 # --full 16: benchmarks/inner_loops.py: the PPO update, the reward fit and SAC updates timed with
 #           XLA's FLOP and byte counts of a step (per-leaf and flat Adam), then the fit in bf16.
 #           At most 250 s (the first step took 74 s on an H100 in session 35).
+# --full 17: figure 1 on arm_reach with B-Pref's own reward schedule (reward_model.fit=epochs: at
+#           most 50 passes over the labels a session, stopping above 97 % training accuracy)
+#           beside the GPU config's 200 Adam steps a session. steps_per_sec.py starts every
+#           window at iteration 0, with few labels, which would flatter a fit that stops early; so
+#           these are whole runs of configs/arm_reach_prefppo_gpu.py (1 seed, figure 1's setting,
+#           × 4096 envs × 20.48M env steps): GT-PPO, PrefPPO as configured, PrefPPO on B-Pref's
+#           schedule. Each info.json holds env steps/s (compiling excluded, evaluations in), each
+#           curve its success; last the B-Pref-schedule run at the config's 4 seeds, for its
+#           learning. Four runs of ~60–120 s each, compiling included (not yet run).
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -125,8 +135,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[0-6]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 16)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-7]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 17)" >&2; exit 2 ;;
 esac
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
@@ -347,6 +357,15 @@ case "$part" in
       step "steps_per_sec_$mode" 140 env "${xenv[@]}" $py benchmarks/steps_per_sec.py \
         --config configs/arm_reach_prefppo_gpu.py --num-envs 4096 --out "$out/steps_per_sec_${mode}_gpu.json"
     done
+    ;;
+  full17)
+    fig1="--config configs/arm_reach_prefppo_gpu.py"
+    step fig1_gt_ppo 140 bash -c "train_copy fig1/gt_ppo $fig1 --set num_seeds=1 reward_source=ground_truth"
+    step fig1_prefppo_steps 140 bash -c "train_copy fig1/prefppo_steps $fig1 --set num_seeds=1"
+    step fig1_prefppo_epochs 140 bash -c "train_copy fig1/prefppo_epochs $fig1 --set num_seeds=1 \
+      reward_model.fit=epochs"
+    step fig1_prefppo_epochs_4seeds 140 bash -c "train_copy fig1/prefppo_epochs_4seeds $fig1 \
+      --set reward_model.fit=epochs"
     ;;
   full16)
     # the learners' inner loops with XLA's FLOP and byte counts, then the fit again with the

@@ -30,7 +30,9 @@ counts as when the two feedback types' efforts are compared (1: the units as cou
 **Output** (``OUT``): every arm's own sweep directory ``OUT/runs/<task>/<arm>[-q<quality>]``
 (``Results.save`` + ``arm.json``; an arm whose directory already holds results of the same config
 and seeds is loaded, not re-run, and one cut after a checkpoint of them resumes from it — so a cut
-run continues where it stopped), the joined table
+run continues where it stopped; arms that share a compiled program train as one sweep in
+``OUT/runs/<task>/shared/<arm>+<arm>…``, its checkpoints there, and are then split into their own
+directories), the joined table
 (``metrics.csv``, ``runs.csv``, ``summary.csv``/``.md`` — grid columns ``task``,
 ``expert_quality``, ``learner``, ``teacher`` — and ``curves.png``), ``comparison.csv`` and
 ``comparison.md`` (final numbers per arm; effort to the target per arm and quality),

@@ -251,8 +251,8 @@ def split_shared(results: Results, configs: list, seeds: int, shared: str) -> li
             return df.assign(run=df["run"] - lo)
 
         info = dict(results.info)
-        totals = {k: info.get(k) for k in ("wall_s", "compile_s")}
-        for k in ("wall_s", "compile_s"):
+        totals = {k: info.get(k) for k in ("wall_s", "compile_s", "train_s")}
+        for k in totals:
             if info.get(k) is not None:
                 info[k] = float(info[k]) / n
         info.update(num_runs=seeds, shared_program={"dir": shared, "arms": n, "runs": [lo, hi], **totals},

@@ -94,7 +94,9 @@ def expert_differences(spec, task: str, run_dir: str) -> list[str]:
         return []
     with open(path) as f:
         saved = config_from_dict(json.load(f))
-    wanted = ml_collections.ConfigDict({**spec.expert.to_dict(), "env": task})
+    # as train_expert trains it: on the task, with the true reward
+    wanted = ml_collections.ConfigDict({**spec.expert.to_dict(), "env": task,
+                                        "reward_source": "ground_truth"})
     return [d.replace("checkpoint has", "the trained expert has") for d in config_differences(wanted, saved)]
 
 

@@ -5,7 +5,10 @@ runs' seed keys and their stacked hparams. Host code; nothing here is traced.
 so the whole grid shares one compile; a static field (shapes, loop lengths, method choices) is
 refused. The special axis ``"teacher"`` takes B-Pref preset names (``teachers.PRESETS``); it is
 applied first, so ``teacher.*`` axes override single fields of the preset. Runs are
-``product(grid) × seeds`` in that order: run ``r`` is grid point ``r // seeds``, seed ``r % seeds``.
+``product(grid) × seeds`` in that order (or, for a grid given as a list of points, ``points ×
+seeds``): run ``r`` is grid point ``r // seeds``, seed ``r % seeds``. A traced field need not be a
+number: ``intervention.expert`` takes bundle paths, and every point must fix the compiled program
+as the config does (``config.static_fields``: the same expert networks).
 
 **Keys.** Seed ``s`` of every grid point uses key ``jax.random.split(PRNGKey(config.seed), seeds)[s]``
 — the key ``pbrl_jax.train`` gives seed ``s`` with ``num_seeds=seeds`` — split as the host loop
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import difflib
 import itertools
+import json
 from typing import Any
 
 import jax
@@ -120,11 +124,13 @@ def _expand_points(config: ml_collections.ConfigDict, given: list[dict[str, Any]
     uneven = [p for p in given if list(p) != keys]
     if uneven:
         raise ConfigError(f"invalid grid: every grid point needs the keys {keys} in that order, got {uneven}")
-    columns = {k: [p[k] for p in given] for k in keys}
-    # each key's values checked and coerced as an axis of their distinct values would be
-    axes = _checked_axes(config, {k: list(dict.fromkeys(v)) for k, v in columns.items()})
-    coerce = {k: dict(zip(dict.fromkeys(columns[k]), axes[k], strict=True)) for k in keys}
-    points = [{k: coerce[k][p[k]] for k in keys} for p in given]
+    # each key's values checked and coerced as an axis of its distinct values would be (distinct
+    # as JSON: 1 and True, or a list, are told apart and checked, not merged or unhashable)
+    as_key = lambda v: json.dumps(v, sort_keys=True, default=repr)
+    distinct = {k: {as_key(p[k]): p[k] for p in given} for k in keys}
+    axes = _checked_axes(config, {k: list(d.values()) for k, d in distinct.items()})
+    coerce = {k: dict(zip(distinct[k], axes[k], strict=True)) for k in keys}
+    points = [{k: coerce[k][as_key(p[k])] for k in keys} for p in given]
     repeated = [p for i, p in enumerate(points) if p in points[:i]]
     if repeated:
         raise ConfigError(f"invalid grid: grid points repeat: {repeated}")

@@ -213,7 +213,7 @@ def _restored(plan: Plan, cp, num_padded: int, sharding, t_start: float) -> _Loo
     ones), metrics rows, baseline and divergence record."""
     saved, num_runs = plan.resume_from, len(plan.keys)
     meta = saved["meta"]
-    state, hps, keys = restore_runs(saved["path"], saved["step"], cp.program, num_runs)
+    state, hps, keys = restore_runs(saved["path"], saved["step"], cp.program, num_runs, plan.hps)
     diverged = list(meta["diverged"])
     active = np.ones(num_padded, bool)
     for d in diverged:

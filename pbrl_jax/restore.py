@@ -23,7 +23,7 @@ from pbrl_jax.config import (
     is_host_key,
     traced_fields,
 )
-from pbrl_jax.grid import expand_grid, stack_hparams
+from pbrl_jax.grid import expand_grid, point_config, stack_hparams
 from pbrl_jax.logging import to_jsonable
 
 
@@ -46,6 +46,12 @@ def _json_fields(c: ml_collections.ConfigDict) -> dict[str, Any]:
     return {k: to_jsonable(_get(c, k)) for k in flat_keys(c)}
 
 
+def _runs_of(config, grid) -> list:
+    """The configs of ``grid``'s points, as JSON: what a grid trains, however it is written (a
+    preset name or its fields, a product or its points)."""
+    return [to_jsonable(point_config(config, p).to_dict()) for p in expand_grid(config, grid)[1]]
+
+
 def resume_inputs(path: str, kind: str, config, grid, seeds):
     """(config, grid, seeds, saved) for resuming the ``kind`` ("train"/"sweep") checkpointed in
     ``path``; refuses a given config, grid or seed count that differs from the checkpoint's.
@@ -65,7 +71,7 @@ def resume_inputs(path: str, kind: str, config, grid, seeds):
             if k in flat_keys(config):
                 saved_config[k] = config[k]
     saved_grid = meta.get("points", meta["grid"])  # a grid of explicit points keeps them
-    if grid is not None and expand_grid(saved_config, grid)[int("points" in meta)] != saved_grid:
+    if grid is not None and _runs_of(saved_config, grid) != _runs_of(saved_config, saved_grid):
         problems.append(f"grid {grid!r}, checkpoint has {saved_grid!r}")
     if seeds is not None and seeds != meta["seeds"]:
         problems.append(f"seeds {seeds}, checkpoint has {meta['seeds']}")
@@ -75,11 +81,16 @@ def resume_inputs(path: str, kind: str, config, grid, seeds):
     return saved_config, saved_grid, meta["seeds"], {"step": step, "meta": meta, "path": path}
 
 
-def restore_runs(path: str, step: int, program, num_runs: int) -> tuple[Any, Any, np.ndarray]:
+def restore_runs(path: str, step: int, program, num_runs: int,
+                 hps: Any = None) -> tuple[Any, Any, np.ndarray]:
     """The arrays of checkpoint ``step`` in ``path``: (train state, hparams, raw seed keys) of
     its ``num_runs`` runs as host numpy pytrees (leading axis = run), shaped like ``program``'s
-    (``jax.eval_shape`` of its vmapped ``init``: nothing is computed)."""
-    hps = stack_hparams([hparams_from_config(program.config)] * num_runs)  # shapes only
+    (``jax.eval_shape`` of its vmapped ``init``: nothing is computed). ``hps``: hparams of the
+    runs' shapes (a resuming plan's own; default: ``num_runs`` copies of ``program.config``'s,
+    which for a program cached from another config of the same shapes reads that config's files,
+    e.g. its expert bundle)."""
+    if hps is None:
+        hps = stack_hparams([hparams_from_config(program.config)] * num_runs)  # shapes only
     keys = np.zeros((num_runs, 2), np.uint32)
     target = jax.eval_shape(jax.vmap(program.init), keys, hps)
     restored = checkpoint.restore(path, {"state": target, "hp": hps, "keys": keys}, step)

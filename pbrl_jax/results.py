@@ -47,7 +47,8 @@ class Results:
       NaN).
     runs: one row per run: ``run``, grid values, ``seed``, ``random_gt_return``, ``random_success``,
       … (a uniform-random policy under the run's evaluation key; one per evaluation metric).
-    grid: ``{key: values}`` in product order (empty: one grid point).
+    grid: ``{key: values}`` in product order (empty: one grid point; for a sweep of listed
+      points, each key's distinct values in order of appearance).
     config: the base config as a dict.
     info: device, JAX version, timings, throughput, memory estimate; checkpoints
       (``checkpoint_dir``, ``checkpoints_saved``, ``checkpoint_bytes`` of the last one,

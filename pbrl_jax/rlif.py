@@ -91,7 +91,8 @@ class RLIF(Program):
                               f"{REWARD_SOURCE!r}, got {c.reward_source!r}")
         self.obs_dim, self.act_dim = env.observation_size, env.action_size
         self.agent = sac_from_config(c, self.obs_dim, self.act_dim)
-        # the expert's networks (its parameters reach the program through hparams: expert_params)
+        # the expert's networks; its parameters reach the program through hparams (expert_params),
+        # so an ``expert`` given here supplies networks only
         self.expert = expert if expert is not None else loaded_expert(c.intervention.expert)
         if (self.expert.sac.obs_dim, self.expert.sac.act_dim) != (self.obs_dim, self.act_dim):
             raise ConfigError(f"expert {c.intervention.expert!r} acts on obs {self.expert.sac.obs_dim} / "

@@ -82,13 +82,17 @@ def _check_rlif(c, v) -> None:
                   f"(total_env_steps = {c.total_env_steps})")
 
 
+def _is_bundle(path: str) -> bool:
+    return all(os.path.isdir(os.path.join(path, item)) for item in ("meta", "params"))
+
+
 def _check_intervention(c, v) -> None:
     v.unit("intervention.random_prob")
     v.rule("intervention.threshold", lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)
            and x == x, "{name} must be a number (1e9: no value-based interventions), got {v!r}")
     v.rule("intervention.duration", lambda x: isinstance(x, (int, float)) and x >= 1,
            "{name} must be ≥ 1 (steps the expert acts per intervention), got {v!r}")
-    v.rule("intervention.expert", lambda x: isinstance(x, str) and os.path.isdir(os.path.join(x, "meta")),
+    v.rule("intervention.expert", lambda x: isinstance(x, str) and _is_bundle(x),
            "{name} must be the path of an expert bundle (train one with `pbrl expert --env NAME`: "
            "DIR/expert), got {v!r}")
 
@@ -134,7 +138,7 @@ def intervention_hparams(c) -> InterventionHParams:
 def expert_networks(c) -> dict:
     """What ``intervention.expert`` fixes of the compiled program: its networks' shapes
     (``EXPERT_META``); the path itself where it is no bundle (``validate`` says so)."""
-    if not os.path.isdir(os.path.join(c.intervention.expert, "meta")):
+    if not _is_bundle(c.intervention.expert):
         return {"expert": c.intervention.expert}
     meta = loaded_expert(c.intervention.expert).meta
     return {k: meta[k] for k in EXPERT_META}

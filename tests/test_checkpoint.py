@@ -190,6 +190,14 @@ def test_cli_sweep_resume(reference, tmp_path, capsys):
                                   check_exact=True)
     assert main(["sweep", "--resume", str(out), "--grid", "teacher=oracle,skip"]) == 2
     assert "grid" in capsys.readouterr().err
+    # a grid given as points is compared point by point with the checkpoint's product
+    from pbrl_jax.restore import resume_inputs
+
+    eps = lambda *values: [{"teacher.eps_mistake": v} for v in values]
+    same = resume_inputs(str(out), "sweep", None, eps(0.0, 0.1), None)
+    assert same[1] == {"teacher": ["oracle", "mistake"]}  # the checkpoint's own form of it
+    with pytest.raises(ConfigError, match="grid"):
+        resume_inputs(str(out), "sweep", None, eps(0.1, 0.0), None)  # the same values, other points
 
 
 def test_a_cut_compare_arm_resumes_from_its_checkpoint(reference, tmp_path):
@@ -265,7 +273,8 @@ def test_arms_that_share_a_program_train_as_one_sweep_and_resume(reference, tmp_
         assert part.info["wall_s"] == pytest.approx(shared_info["wall_s"] / 2)
     assert full[1].info["shared_program"] == {"dir": os.path.join("point_mass", "shared", "oracle+mistake"),
                                               "arms": 2, "runs": [2, 4], "wall_s": shared_info["wall_s"],
-                                              "compile_s": shared_info["compile_s"]}
+                                              "compile_s": shared_info["compile_s"],
+                                              "train_s": shared_info["train_s"]}
     assert compare._arm_line("mistake", full[1], 0.0, "trained").startswith(
         f"mistake: trained as one program of 2 arms in {shared_info['wall_s']:.0f} s "
         f"({shared_info['compile_s']:.0f} s compiling), final success")

@@ -410,7 +410,7 @@ def test_default_run_directories_of_one_second_differ(tmp_path, monkeypatch):
     config = ml_collections.ConfigDict({"env": "point_mass", "learner": "rlif"})
     first = default_out_dir(config)
     assert first == os.path.join("runs", "point_mass-rlif-20261224-120000")
-    os.makedirs(first)
+    os.makedirs(first)  # as the run does once it starts
     assert default_out_dir(config) == first + "-2"
     os.makedirs(first + "-2")
     assert default_out_dir(config) == first + "-3"

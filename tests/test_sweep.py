@@ -276,6 +276,11 @@ def test_bad_grids_are_refused_before_compiling(tiny):
         pbrl_jax.sweep(tiny.config, grid=[{"num_envs": 8}, {"num_envs": 16}])
     with pytest.raises(ConfigError, match=r"grid point \{'teacher.eps_mistake': 1.5\}"):
         pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, {"teacher.eps_mistake": 1.5}])
+    with pytest.raises(ConfigError, match=r"takes numbers, got \[True\]"):  # not merged with 1
+        pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1, "reward_model.learning_rate": 1},
+                                          {"teacher.eps_mistake": 0.2, "reward_model.learning_rate": True}])
+    with pytest.raises(ConfigError, match="'ppo.hidden' is a static config field"):  # a list value
+        pbrl_jax.sweep(tiny.config, grid=[{"ppo.hidden": [64, 64]}])
     with pytest.raises(ConfigError, match="holds dicts"):
         pbrl_jax.sweep(tiny.config, grid=[{"teacher.eps_mistake": 0.1}, 0.2])
 

@@ -19,8 +19,8 @@ from pbrl_jax.config import ConfigError
 
 def _say(message: str) -> None:
     """One line of progress on stderr, also without progress bars: a comparison trains an expert
-    and many arms, each a program of its own, and a log should show which one it is in and what
-    each cost (a cut GPU call otherwise shows nothing)."""
+    and several programs of arms, and a log should show which one it is in and what each cost (a
+    cut GPU call otherwise shows nothing)."""
     print(f"pbrl compare: {message}", file=sys.stderr, flush=True)
 
 

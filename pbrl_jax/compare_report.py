@@ -187,7 +187,33 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                 row["less effort"] = e["less_effort"]
                 rows.append(row)
         lines += [plog.markdown_table(pd.DataFrame(rows).fillna("")), ""]
+    programs = programs_frame(results)
+    if len(programs):
+        lines += ["## Programs", "", "What each compiled program trained and cost when it trained (arms "
+                  "that differ only in traced fields share one: `OUT/runs/<task>/shared/`).", "",
+                  plog.markdown_table(programs), ""]
     return "\n".join(lines)
+
+
+def programs_frame(results: Results) -> pd.DataFrame:
+    """One row per compiled program the comparison's arms trained in (``info["arms"]``: a shared
+    one, ``info["shared_program"]``, once): its task, name, arms, runs, wall and compile seconds
+    (a shared arm's info holds its share; the program's own time where recorded)."""
+    rows = {}
+    for name, info in results.info.get("arms", {}).items():
+        task, shared = name.split("/")[0], info.get("shared_program")
+        n = shared["arms"] if shared else 1
+        key = (task, shared["dir"] if shared else name)
+        if key in rows:
+            continue
+        total = lambda k, n=n, info=info, shared=shared: (shared or {}).get(k, (info.get(k) or 0.0) * n)
+        _, arm, quality = name.split("/")
+        alone = arm if quality == f"q{NO_EXPERT}" else f"{arm}-{quality}"  # its directory's name
+        rows[key] = {"task": task, "program": os.path.basename(shared["dir"]) if shared else alone,
+                     "arms": n, "runs": int(info.get("num_runs", 0)) * n,
+                     "wall s": f"{float(total('wall_s')):.0f}",
+                     "compile s": f"{float(total('compile_s')):.0f}"}
+    return pd.DataFrame(list(rows.values()))
 
 
 def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spec, path: str) -> None:

@@ -436,3 +436,32 @@ def test_an_expert_trained_with_another_config_is_not_reused_silently(tmp_path):
     expert_row = compare.status(spec, str(tmp_path / "cmp"))[0]
     assert expert_row["part"] == "expert" and expert_row["state"].startswith(
         "trained with another config: total_env_steps (static)")
+
+
+def test_programs_table_counts_a_shared_program_once_with_its_own_time():
+    """``comparison.md``'s programs: a shared program once (its own wall and compile seconds where
+    recorded, else its arm's share × its arms), a lone arm by its directory's name."""
+    from pbrl_jax.compare_report import programs_frame
+
+    shared = {"dir": "shared/rlif_random-q1+rlif_value-q1", "arms": 2, "runs": [0, 4], "wall_s": 10.0,
+              "compile_s": 4.0}
+    old_shared = {"dir": "shared/pebble_mistake+pebble_oracle", "arms": 2, "runs": [0, 4]}  # run 10's records
+    arms = {"arm_push/rlif_random/q1": {"num_runs": 4, "wall_s": 5.0, "compile_s": 2.0,
+                                        "shared_program": shared},
+            "arm_push/rlif_value/q1": {"num_runs": 4, "wall_s": 5.0, "compile_s": 2.0,
+                                       "shared_program": {**shared, "runs": [4, 8]}},
+            "arm_push/hgdagger/q0.5": {"num_runs": 4, "wall_s": 7.0, "compile_s": 3.0},
+            "arm_push/pebble_oracle/q-": {"num_runs": 4, "wall_s": 6.0, "compile_s": 2.5,
+                                          "shared_program": old_shared},
+            "arm_push/pebble_mistake/q-": {"num_runs": 4, "wall_s": 6.0, "compile_s": 2.5,
+                                           "shared_program": old_shared},
+            "arm_push/gt_sac/q-": {"num_runs": 4, "wall_s": 3.0, "compile_s": 1.0}}
+    r = Results(metrics=pd.DataFrame(), runs=pd.DataFrame(), grid={}, config={}, info={"arms": arms})
+    assert programs_frame(r).to_dict("records") == [
+        {"task": "arm_push", "program": "rlif_random-q1+rlif_value-q1", "arms": 2, "runs": 8,
+         "wall s": "10", "compile s": "4"},
+        {"task": "arm_push", "program": "hgdagger-q0.5", "arms": 1, "runs": 4, "wall s": "7",
+         "compile s": "3"},
+        {"task": "arm_push", "program": "pebble_mistake+pebble_oracle", "arms": 2, "runs": 8,
+         "wall s": "12", "compile s": "5"},
+        {"task": "arm_push", "program": "gt_sac", "arms": 1, "runs": 4, "wall s": "3", "compile s": "1"}]

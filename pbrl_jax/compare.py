@@ -74,6 +74,7 @@ from pbrl_jax.compare_arms import (  # noqa: F401  (the arms, re-exported)
     arm_state,
     load_arm,
     program_key,
+    programs_to_train,
     run_arm,
     run_shared,
     shared_dir,
@@ -297,7 +298,7 @@ def status(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | Non
                 jobs[key] = (config, sub_dir, "to train (after calibrating)" if uncalibrated
                              else arm_state(config, spec.seeds, sub_dir))
         states = {k: state for k, (_, _, state) in jobs.items()}
-        for group in shared_groups({k: jobs[k][0] for k in jobs if states[k] == "to train"}):
+        for group in programs_to_train({k: jobs[k][0] for k in jobs}, states):
             if len(group) > 1:  # compare trains these as one program (run_shared)
                 configs, dirs = [jobs[k][0] for k in group], [jobs[k][1] for k in group]
                 where = shared_dir(out_dir, task, dirs)
@@ -338,11 +339,9 @@ def _task_parts(spec, task, graded, out_dir, run, progress, compile_cache):
             return None
         if done[key] is not None and run:
             _say(_arm_line(f"{task}/{os.path.basename(sub_dir)}", done[key], time.time() - t0, "reused"))
-    pending = [k for k in jobs if done[k] is None]
-    # an arm cut alone resumes from its checkpoint alone; the others share programs where they can
-    alone = [k for k in pending if arm_state(jobs[k][0], spec.seeds, jobs[k][1]).startswith("cut")]
-    groups = [[k] for k in alone] + shared_groups({k: jobs[k][0] for k in pending if k not in alone})
-    for group in sorted(groups, key=lambda g: pending.index(g[0])):  # in run order of their first arm
+    pending = {k: jobs[k][0] for k in jobs if done[k] is None}
+    states = {k: arm_state(config, spec.seeds, jobs[k][1]) for k, config in pending.items()}
+    for group in programs_to_train(pending, states):
         t0 = time.time()
         configs, dirs = [jobs[k][0] for k in group], [jobs[k][1] for k in group]
         names = [f"{task}/{os.path.basename(d)}" for d in dirs]

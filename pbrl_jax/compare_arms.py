@@ -130,6 +130,17 @@ def shared_groups(configs: dict) -> list[list]:
     return [keys for _, _, keys in groups]
 
 
+def programs_to_train(configs: dict, states: dict) -> list[list]:
+    """The programs that train what is left of ``configs`` (``{key: arm config}`` in run order;
+    ``states``: each one's ``arm_state``), in run order of their first arm: an arm cut alone
+    resumes from its checkpoint alone, the arms ``to train`` share programs (``shared_groups``),
+    the others (done, or not yet calibrated) take no part."""
+    order = list(configs)
+    groups = [[k] for k in order if states[k].startswith("cut")] + shared_groups(
+        {k: configs[k] for k in order if states[k] == "to train"})
+    return sorted(groups, key=lambda g: order.index(g[0]))
+
+
 def shared_dir(out_dir: str, task: str, arm_dirs: list[str]) -> str:
     """Where the arms in ``arm_dirs`` train as one program: ``OUT/runs/<task>/shared/<arm>+<arm>…``."""
     return os.path.join(out_dir, "runs", task, SHARED_DIR, "+".join(os.path.basename(d) for d in arm_dirs))
@@ -167,22 +178,29 @@ def run_arm(config: ml_collections.ConfigDict, seeds: int, out_dir: str, progres
     return results
 
 
-def _start(out_dir: str, same, record: dict) -> str | None:
-    """``out_dir`` if it holds a checkpoint of a sweep started with a record ``same`` accepts
-    (``ARM_STARTED_FILE``): resume it; else None, after removing what another config left in
-    ``out_dir/checkpoints`` and writing ``record`` as the new start."""
-    import shutil
-
+def _resumable(out_dir: str, same) -> int | None:
+    """The latest complete checkpoint's chunk in ``out_dir`` if the sweep there was started with
+    a record ``same`` accepts (``ARM_STARTED_FILE``), else None."""
     from pbrl_jax import checkpoint
 
     started = os.path.join(out_dir, ARM_STARTED_FILE)
-    if os.path.isfile(started) and checkpoint.latest_step(out_dir) is not None:
+    if os.path.isfile(started) and (step := checkpoint.latest_step(out_dir)) is not None:
         with open(started) as f:
             if same(json.load(f)):
-                return out_dir
+                return step
+    return None
+
+
+def _start(out_dir: str, same, record: dict) -> str | None:
+    """``out_dir`` if it holds a checkpoint to resume (``_resumable``); else None, after removing
+    what another config left in ``out_dir/checkpoints`` and writing ``record`` as the new start."""
+    import shutil
+
+    if _resumable(out_dir, same) is not None:
+        return out_dir
     shutil.rmtree(os.path.join(out_dir, "checkpoints"), ignore_errors=True)
     os.makedirs(out_dir, exist_ok=True)
-    plog.write_json(started, record)
+    plog.write_json(os.path.join(out_dir, ARM_STARTED_FILE), record)
     return None
 
 
@@ -266,29 +284,18 @@ def split_shared(results: Results, configs: list, seeds: int, shared: str) -> li
 def shared_state(configs: list, seeds: int, shared_dir: str, arm_dirs: list[str]) -> str | None:
     """``cut: resumes from chunk N`` if ``run_shared`` of these arms would resume in
     ``shared_dir``, else None."""
-    from pbrl_jax import checkpoint
-
-    started = os.path.join(shared_dir, ARM_STARTED_FILE)
-    if os.path.isfile(started) and (step := checkpoint.latest_step(shared_dir)) is not None:
-        with open(started) as f:
-            if json.load(f) == _shared_record(configs, seeds, arm_dirs):
-                return f"cut: resumes from chunk {step}"
-    return None
+    record = _shared_record(configs, seeds, arm_dirs)
+    step = _resumable(shared_dir, lambda r: r == record)
+    return None if step is None else f"cut: resumes from chunk {step}"
 
 
 def arm_state(config: ml_collections.ConfigDict, seeds: int, out_dir: str) -> str:
     """Where an arm stands, training nothing: ``done`` (``load_arm`` would load it), ``cut:
     resumes from chunk N`` (``run_arm`` would resume from that checkpoint) or ``to train``."""
-    from pbrl_jax import checkpoint
-
     if load_arm(config, seeds, out_dir) is not None:
         return "done"
-    started = os.path.join(out_dir, ARM_STARTED_FILE)
-    if os.path.isfile(started) and (step := checkpoint.latest_step(out_dir)) is not None:
-        with open(started) as f:
-            if _same_arm(json.load(f), config, seeds, out_dir):
-                return f"cut: resumes from chunk {step}"
-    return "to train"
+    step = _resumable(out_dir, lambda r: _same_arm(r, config, seeds, out_dir))
+    return "to train" if step is None else f"cut: resumes from chunk {step}"
 
 
 def _arm_record(config: ml_collections.ConfigDict, seeds: int, out_dir: str | None = None) -> dict:

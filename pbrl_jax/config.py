@@ -134,10 +134,13 @@ def static_fields(c: ml_collections.ConfigDict, dropped=()) -> dict[str, Any]:
     plus what traced fields fix all the same (``Component.static``, under ``"<static> name"``:
     an expert bundle's network shapes)."""
     out = {k: _get(c, k) for k in flat_keys(c) if k not in {*traced_fields(c), *dropped}}
-    for comp in configlib.components(c.learner):
-        if comp.static is not None and comp.active(c):
-            out[f"<static> {comp.name}"] = comp.static(c)
-    return out
+    return {**out, **component_statics(c)}
+
+
+def component_statics(c: ml_collections.ConfigDict) -> dict[str, Any]:
+    """``{"<static> name": Component.static(c)}`` of ``c``'s active components that declare one."""
+    return {f"<static> {comp.name}": comp.static(c) for comp in configlib.components(c.learner)
+            if comp.static is not None and comp.active(c)}
 
 
 @struct.dataclass

@@ -24,6 +24,7 @@ from flax import struct
 from pbrl_jax.agents.sac import SAC
 
 VERSION = 1
+NETWORK_META = ("obs_dim", "act_dim", "hidden", "activation", "log_std_min", "log_std_max")  # meta: the SAC
 
 
 @struct.dataclass
@@ -99,8 +100,7 @@ def save_expert(path: str, sac: SAC, params: ExpertParams, meta: dict) -> str:
 
     from pbrl_jax.logging import to_jsonable
 
-    missing = [k for k in ("obs_dim", "act_dim", "hidden", "activation", "log_std_min", "log_std_max",
-                           "success") if k not in meta]
+    missing = [k for k in (*NETWORK_META, "success") if k not in meta]
     if missing:
         raise ValueError(f"expert meta lacks {missing}")
     if (meta["obs_dim"], meta["act_dim"]) != (sac.obs_dim, sac.act_dim):

@@ -33,8 +33,8 @@ from pbrl_jax import teachers
 from pbrl_jax.config import (
     ConfigError,
     _get,
+    component_statics,
     flat_keys,
-    static_fields,
     teacher_config,
     traced_fields,
     validate,
@@ -150,18 +150,14 @@ def _validated_points(config: ml_collections.ConfigDict, points: list[dict[str, 
             reasons = str(e).removeprefix("invalid config:").strip().removeprefix("- ")
             problems.append(f"grid point {p}: {reasons.replace(chr(10) + '  - ', '; ')}")
             continue
-        fixed = fixed if fixed is not None else _program_fixed(config)
-        own = _program_fixed(point_config(config, p))
+        fixed = fixed if fixed is not None else component_statics(config)
+        own = component_statics(point_config(config, p))
         if own != fixed:
             problems.append(f"grid point {p} cannot share the config's compiled program: it fixes {own}, "
                             f"the config {fixed}")
     if problems:
         raise ConfigError("invalid grid:\n  - " + "\n  - ".join(problems))
     return points
-
-
-def _program_fixed(config: ml_collections.ConfigDict) -> dict:
-    return {k: v for k, v in static_fields(config).items() if k.startswith("<static>")}
 
 
 def point_config(config: ml_collections.ConfigDict, point: dict[str, Any]) -> ml_collections.ConfigDict:

@@ -39,7 +39,7 @@ from flax import struct
 from pbrl_jax import intervention, rollout
 from pbrl_jax.agents.sac import Batch, SACState
 from pbrl_jax.buffers import DemoBuffer, InterventionReplayBuffer
-from pbrl_jax.expert_bundle import ExpertParams, expert_action, expert_q, sac_from_config
+from pbrl_jax.expert_bundle import expert_action, expert_q, sac_from_config
 from pbrl_jax.program import Program, register_learner
 from pbrl_jax.rlif_config import REWARD_SOURCE, RLIFHParams, expert_params, loaded_expert, teacher_params
 
@@ -52,7 +52,6 @@ class TrainState:
     key: jax.Array
     env: rollout.EnvCarry
     agent: SACState
-    expert: ExpertParams  # constant over the run: the run's hparams' (so one program serves any expert)
     buffer: InterventionReplayBuffer
     demos: DemoBuffer  # the expert's intervention steps (HG-DAgger's data set)
     remaining: jax.Array  # [N] int32: steps of the current intervention left (intervention.step)
@@ -113,7 +112,7 @@ class RLIF(Program):
         zero = jnp.zeros((), jnp.int32)
         return TrainState(
             key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes),
-            agent=self.agent.init(key_agent, hp.sac), expert=expert_params(hp),
+            agent=self.agent.init(key_agent, hp.sac),
             buffer=InterventionReplayBuffer.create(self.buffer_rows, n, self.obs_dim, self.act_dim),
             demos=DemoBuffer.create(self.buffer_rows * n, self.obs_dim, self.act_dim),
             remaining=jnp.zeros((n,), jnp.int32), intervention_steps=zero, onsets=zero, labels_used=zero,
@@ -131,7 +130,7 @@ class RLIF(Program):
         """``rollout_length`` steps under the intervention teacher. Returns (env carry, remaining,
         transitions ``[T, N, ...]``, agent proposals ``[T, N, a]``, intervened, onset, Q gap ``[T, N]``)."""
         c, n, a = self.config, self.config.num_envs, self.act_dim
-        teacher, sac_e = teacher_params(hp), self.expert.sac
+        teacher, sac_e, expert = teacher_params(hp), self.expert.sac, expert_params(hp)
         key_reset, key_steps = jax.random.split(key)
         fresh = rollout.fresh_states(self.env, key_reset, n)
 
@@ -142,8 +141,8 @@ class RLIF(Program):
             uniform = jax.random.uniform(key_uniform, (n, a), minval=-1.0, maxval=1.0)
             proposal = jnp.where(exploring, uniform, self.agent_action(ts.agent, key_act, obs))
             proposal = jnp.clip(proposal, -1.0, 1.0)
-            a_e = expert_action(sac_e, ts.expert, obs)
-            q = expert_q(sac_e, ts.expert, jnp.concatenate([obs, obs]), jnp.concatenate([a_e, proposal]))
+            a_e = expert_action(sac_e, expert, obs)
+            q = expert_q(sac_e, expert, jnp.concatenate([obs, obs]), jnp.concatenate([a_e, proposal]))
             gap = q[:n] - q[n:]
             u = jax.random.uniform(key_draw, (n,))
             left, action, acting, onset = intervention.teacher_step(teacher, remaining, gap, u, proposal, a_e)

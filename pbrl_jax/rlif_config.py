@@ -29,13 +29,12 @@ from pbrl_jax.agents.sac import TRACED as SAC_TRACED
 from pbrl_jax.agents.sac import SACHParams, sac_config, sac_hparams
 from pbrl_jax.config import LEARNER_REWARD_SOURCES
 from pbrl_jax.configlib import Component, register_component
-from pbrl_jax.expert_bundle import ExpertParams
+from pbrl_jax.expert_bundle import NETWORK_META, ExpertParams
 from pbrl_jax.pebble import check_sac_run, run_fields
 
 LEARNERS = ("rlif", "hgdagger")
 REWARD_SOURCE = "intervention"  # the only reward source of these learners
 INTERVENTION_TRACED = ("threshold", "random_prob", "duration")  # InterventionParams
-EXPERT_META = ("obs_dim", "act_dim", "hidden", "activation", "log_std_min", "log_std_max")  # its networks
 
 
 @struct.dataclass
@@ -137,11 +136,11 @@ def intervention_hparams(c) -> InterventionHParams:
 
 def expert_networks(c) -> dict:
     """What ``intervention.expert`` fixes of the compiled program: its networks' shapes
-    (``EXPERT_META``); the path itself where it is no bundle (``validate`` says so)."""
+    (``expert_bundle.NETWORK_META``); the path itself where it is no bundle (``validate`` says so)."""
     if not _is_bundle(c.intervention.expert):
         return {"expert": c.intervention.expert}
     meta = loaded_expert(c.intervention.expert).meta
-    return {k: meta[k] for k in EXPERT_META}
+    return {k: meta[k] for k in NETWORK_META}
 
 
 def teacher_params(hp) -> intervention.InterventionParams:

@@ -257,12 +257,12 @@ def compare(spec: ml_collections.ConfigDict, out_dir: str, tasks: list[str] | No
         if id(sub) not in seen:
             seen.add(id(sub))
             infos[f"{labels['task']}/{labels['arm']}/q{labels['expert_quality']}"] = sub.info
-    info = {**_joined_info(infos, key="arms"), "jax_version": jax.__version__,
-            "compare_wall_s": round(time.time() - t_start, 2), "command": command}
+    info = {**_joined_info(infos, key="arms"), "compare_wall_s": round(time.time() - t_start, 2),
+            "command": command}
     grid = {c: list(dict.fromkeys(labels[c] for labels, _ in parts)) for c in GRID}
     results = _with_units(_join(parts, grid, spec, info))
     answer = answer_question(results, experts, spec)
-    answer.update(device=info["device"], num_devices=info["num_devices"], jax_version=jax.__version__,
+    answer.update(device=info["device"], num_devices=info["num_devices"], jax_version=info["jax_version"],
                   command=command, wall_s=info["compare_wall_s"], train_wall_s=info["wall_s"])
     if jax.process_index() == 0:
         write_outputs(results, experts, answer, spec, out_dir)

@@ -153,7 +153,9 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
     arm needs to reach the target (or its best mean), with the answer per quality."""
     lines = [f"# RLIF vs RLHF: {', '.join(experts)} ({spec.seeds} seeds per arm)", "",
              f"Device: {answer.get('device')} (jax {answer.get('jax_version')}); command: "
-             f"`{answer.get('command')}`; {answer.get('wall_s', 0):.0f} s in all.", "", "## Experts", ""]
+             f"`{answer.get('command')}`; {answer.get('wall_s', 0):.0f} s this call; "
+             f"{answer.get('train_wall_s', 0):.0f} s of training over all arms, reused ones included.",
+             "", "## Experts", ""]
     ex = pd.DataFrame([{"task": t, "quality": g["label"], "env steps": g["env_steps"],
                         "success": f"{g['success']:.2f}", "success at end": f"{g['success_at_end']:.2f}",
                         "return": f"{g['gt_return']:.1f}", "bundle": os.path.basename(g["path"]),
@@ -198,7 +200,8 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
 def programs_frame(results: Results) -> pd.DataFrame:
     """One row per compiled program the comparison's arms trained in (``info["arms"]``: a shared
     one, ``info["shared_program"]``, once): its task, name, arms, runs, wall and compile seconds
-    (a shared arm's info holds its share; the program's own time where recorded)."""
+    (a shared arm's info holds its share; the program's own time where recorded) and the device
+    it trained on (a comparison's programs may come from several device calls)."""
     rows = {}
     for name, info in results.info.get("arms", {}).items():
         task, shared = name.split("/")[0], info.get("shared_program")
@@ -212,7 +215,7 @@ def programs_frame(results: Results) -> pd.DataFrame:
         rows[key] = {"task": task, "program": os.path.basename(shared["dir"]) if shared else alone,
                      "arms": n, "runs": int(info.get("num_runs", 0)) * n,
                      "wall s": f"{float(total('wall_s')):.0f}",
-                     "compile s": f"{float(total('compile_s')):.0f}"}
+                     "compile s": f"{float(total('compile_s')):.0f}", "device": info.get("device", "")}
     return pd.DataFrame(list(rows.values()))
 
 

@@ -152,7 +152,11 @@ def _joined_info(infos: dict[str, dict], key: str = "methods") -> dict:
     first = next(iter(infos.values()))
     wall = sum(i["wall_s"] for i in infos.values())
     steps = sum(i["env_steps_per_s"] * i["wall_s"] for i in infos.values())
-    return {"device": first["device"], "num_devices": first["num_devices"],
+    # parts trained apart (a comparison's arms, over several device calls) may name other devices
+    # and JAX versions: each one is listed, in order of first appearance, not just the first part's
+    distinct = lambda k: " + ".join(dict.fromkeys(str(i[k]) for i in infos.values() if k in i))
+    return {"device": distinct("device"), "num_devices": first["num_devices"],
+            "jax_version": distinct("jax_version") or None,
             "num_runs": sum(i["num_runs"] for i in infos.values()), "wall_s": wall,
             "compile_s": sum(i["compile_s"] for i in infos.values()),
             "env_steps_per_s": steps / wall if wall else 0.0,

@@ -442,6 +442,7 @@ def test_programs_table_counts_a_shared_program_once_with_its_own_time():
     """``comparison.md``'s programs: a shared program once (its own wall and compile seconds where
     recorded, else its arm's share × its arms), a lone arm by its directory's name."""
     from pbrl_jax.compare_report import programs_frame
+    from pbrl_jax.sweep import _joined_info
 
     shared = {"dir": "shared/rlif_random-q1+rlif_value-q1", "arms": 2, "runs": [0, 4], "wall_s": 10.0,
               "compile_s": 4.0}
@@ -456,12 +457,22 @@ def test_programs_table_counts_a_shared_program_once_with_its_own_time():
             "arm_push/pebble_mistake/q-": {"num_runs": 4, "wall_s": 6.0, "compile_s": 2.5,
                                            "shared_program": old_shared},
             "arm_push/gt_sac/q-": {"num_runs": 4, "wall_s": 3.0, "compile_s": 1.0}}
+    # arms trained in other device calls: PEBBLE's and GT-SAC's on another card, with another JAX
+    for name, arm in arms.items():
+        other = name.split("/")[1] in ("pebble_oracle", "pebble_mistake", "gt_sac")
+        arm.update(device="H100" if other else "H200", jax_version="0.11.2" if other else "0.11.1",
+                   num_devices=1, env_steps_per_s=1.0)
     r = Results(metrics=pd.DataFrame(), runs=pd.DataFrame(), grid={}, config={}, info={"arms": arms})
     assert programs_frame(r).to_dict("records") == [
         {"task": "arm_push", "program": "rlif_random-q1+rlif_value-q1", "arms": 2, "runs": 8,
-         "wall s": "10", "compile s": "4"},
+         "wall s": "10", "compile s": "4", "device": "H200"},
         {"task": "arm_push", "program": "hgdagger-q0.5", "arms": 1, "runs": 4, "wall s": "7",
-         "compile s": "3"},
+         "compile s": "3", "device": "H200"},
         {"task": "arm_push", "program": "pebble_mistake+pebble_oracle", "arms": 2, "runs": 8,
-         "wall s": "12", "compile s": "5"},
-        {"task": "arm_push", "program": "gt_sac", "arms": 1, "runs": 4, "wall s": "3", "compile s": "1"}]
+         "wall s": "12", "compile s": "5", "device": "H100"},
+        {"task": "arm_push", "program": "gt_sac", "arms": 1, "runs": 4, "wall s": "3", "compile s": "1",
+         "device": "H100"}]
+    # the comparison's header names every device and JAX version its arms came from, not the first's
+    joined = _joined_info(arms, key="arms")
+    assert (joined["device"], joined["jax_version"]) == ("H200 + H100", "0.11.1 + 0.11.2")
+    assert _joined_info({"a": arms["arm_push/gt_sac/q-"]})["device"] == "H100"  # one device: its name

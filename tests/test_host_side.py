@@ -4,6 +4,7 @@ definition (hand-computed numbers), one JSON conversion, buffer writes that refu
 blocks, and third-party import notices dropped without hiding real warnings."""
 
 import ast
+import json
 import math
 import os
 import subprocess
@@ -333,6 +334,38 @@ def _benchmark_module(name):
         return __import__(name)
     finally:
         sys.path.pop(0)
+
+
+def _fake_run(path, reward_source, walls, labels, seeds=2):
+    """A ``pbrl train`` directory with just what whole_run_ratio.py reads: every seed's rows share
+    the chunks' wall clock (seed 1's are shifted to show that only one seed is read)."""
+    os.makedirs(path)
+    rows = [{"chunk": c, "seed": s, "wall_s": w + 100.0 * s, "env_steps": 1000.0 * c, "labels_used": lab}
+            for s in range(seeds) for c, (w, lab) in enumerate(zip(walls, labels, strict=True))]
+    pd.DataFrame(rows).to_csv(os.path.join(path, "metrics.csv"), index=False)
+    summary = {"reward_source": reward_source, "num_seeds": seeds, "num_envs": 8, "env_steps": 3000,
+               "device": "cpu", "jax_version": "x", "final_success": 1.0, "wall_s": walls[-1] + 1.0,
+               "compile_s": walls[0] - 1.0}
+    with open(os.path.join(path, "summary.json"), "w") as f:
+        json.dump(summary, f)
+    with open(os.path.join(path, "config.json"), "w") as f:
+        json.dump({"feedback": {"queries_per_session": 10}}, f)
+    return str(path)
+
+
+def test_whole_run_ratio_times_the_loop_and_its_chunks_by_sessions(tmp_path):
+    """benchmarks/whole_run_ratio.py by hand: GT-PPO's three chunks take 1 s each; PrefPPO's take
+    2 s with 2 sessions (20 labels), 3 s with 4, then 1 s with none."""
+    w = _benchmark_module("whole_run_ratio")
+    ref = w.read_run(_fake_run(tmp_path / "gt", "ground_truth", [10.0, 11.0, 12.0, 13.0], [0] * 4))
+    run = w.read_run(_fake_run(tmp_path / "pref", "learned", [20.0, 22.0, 25.0, 26.0], [0, 20, 60, 60]))
+    assert (ref["loop_s"], ref["chunk_s"], ref["chunk_sessions"]) == (3.0, [1.0, 1.0, 1.0], [0, 0, 0])
+    assert ref["loop_env_steps_per_s"] == pytest.approx(3000 * 2 / 3.0)  # both seeds' steps
+    assert (run["loop_s"], run["chunk_sessions"]) == (6.0, [2, 4, 0])
+    assert run["mean_chunk_s_by_sessions"] == {"0": 1.0, "2": 2.0, "4": 3.0}
+    r = w.ratios(ref, run)
+    assert r["loop"] == pytest.approx(0.5) and r["wall"] == pytest.approx(14.0 / 27.0)
+    assert r["chunk_by_sessions"] == pytest.approx({"0": 1.0, "2": 0.5, "4": 1 / 3})
 
 
 def test_session_cost_phase_breakdown_weights_each_phase_by_its_iterations():

@@ -15,14 +15,15 @@ Measured on an H200 (sessions 37 and 38, ``benchmarks/results/gpu/run9_session37
 a program (RLIF's two teachers with one expert, PEBBLE's two) 108–118 s, compiling included, so a
 task took about one and a half 10-minute calls (``gpu_all.sh --full 8 --only rlif_vs_rlhf_<task>
 --limit 555``, then ``--compare-from``). Since then RLIF's four arms and HG-DAgger's two share one
-program each as well, experts included: four programs a task, not yet timed. In session 37 the value
-teacher's threshold of 0.5 (Q units, taken from arm_reach) let the expert drive 71 % of the steps: a
-random action's gap is 10× larger on arm_button_press. So the value teacher's threshold is
-calibrated per task and graded expert (``threshold_rate = 0.7``): the gap at which that expert takes
-over at 70 % of a uniform-random agent's steps, which is what 0.5 was for arm_reach's full-quality
-expert in the CPU comparison (0.71, ``benchmarks/results/intervention_gap_cpu.json``). On
-arm_button_press intervention feedback then won at both qualities, and PEBBLE with 500 labels did
-not learn in 256k steps (0.05; GT-SAC 1.00).
+program each as well, experts included: four programs a task, which took 417 s for
+arm_button_press's arms on an H100 (``run11_session39/``), about 610 s with its experts. In session
+37 the value teacher's threshold of 0.5 (Q units, taken from arm_reach) let the expert drive 71 % of
+the steps: a random action's gap is 10× larger on arm_button_press. So the value teacher's threshold
+is calibrated per task and graded expert (``threshold_rate = 0.7``): the gap at which that expert
+takes over at 70 % of a uniform-random agent's steps, which is what 0.5 was for arm_reach's
+full-quality expert in the CPU comparison (0.71, ``benchmarks/results/intervention_gap_cpu.json``).
+On both tasks intervention feedback then won at both qualities, and PEBBLE with 500 labels learned
+neither in 256k steps (0.02–0.05; GT-SAC 1.00 on arm_button_press, 0.37 on arm_push).
 For scale, SAC on these tasks on an H100 (run 6,
 ``benchmarks/results/gpu/run6_h100_session33/``, 4 seeds × 32 envs, 16 updates a step, not this
 config's 4): GT-SAC on arm_push at 0.55 success after 0.14M env steps and 0.84 after 0.40M; PEBBLE

@@ -25,7 +25,8 @@ equally strict on every task (a random action's Q-gap is 10× larger on arm_butt
 arm_reach); ``target_fraction`` (0.8); ``metrics`` the answer is
 computed for (the first is the plot's); ``label_cost`` — how many intervention steps one label
 counts as when the two feedback types' efforts are compared (1: the units as counted, issue 17's
-"one effort unit").
+"one effort unit"); ``bootstrap_resamples`` (1,000; 0: none) — how often the answer is asked again
+on resamples of each arm's seeds (``compare_bootstrap``), for how sure it is.
 
 **Output** (``OUT``): every arm's own sweep directory ``OUT/runs/<task>/<arm>[-q<quality>]``
 (``Results.save`` + ``arm.json``; an arm whose directory already holds results of the same config
@@ -151,6 +152,7 @@ def default_spec(tasks: tuple[str, ...] = ("arm_reach",)) -> ml_collections.Conf
     s.target_fraction = 0.8
     s.metrics = ("success", "success_at_end")
     s.label_cost = 1.0
+    s.bootstrap_resamples = 1000  # of each arm's seeds: how sure the verdict is (0: none)
     s.experts = ml_collections.ConfigDict({t: "" for t in tasks})
     s.expert = expert_config()
     s.expert_checkpoints = 4
@@ -188,6 +190,8 @@ def check_spec(s: ml_collections.ConfigDict) -> None:
                  f"got {s.threshold_rate!r}")
     if not s.label_cost > 0:
         p.append(f"label_cost must be > 0, got {s.label_cost!r}")
+    if not (isinstance(s.bootstrap_resamples, int) and s.bootstrap_resamples >= 0):
+        p.append(f"bootstrap_resamples must be an integer ≥ 0 (0: none), got {s.bootstrap_resamples!r}")
     if not s.metrics or any(m not in ("success", "success_at_end") for m in s.metrics):
         p.append("metrics are success metrics the experts are measured on ('success', 'success_at_end'), "
                  f"got {s.metrics!r}")

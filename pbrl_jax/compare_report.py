@@ -11,6 +11,7 @@ import pandas as pd
 
 from pbrl_jax import logging as plog
 from pbrl_jax import rows as prows
+from pbrl_jax.compare_bootstrap import bootstrap_entry
 from pbrl_jax.results import Results
 
 GRID = ("task", "expert_quality", "learner", "teacher")  # the joined table's grid columns
@@ -74,6 +75,7 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
     ``metric`` is 0, so is the target)."""
     m = results.metrics
     arms = _arm_table(m)
+    resamples = int(spec.get("bootstrap_resamples", 0))
     costs = {"labels": float(spec.label_cost), "intervention_steps": 1.0, "none": 0.0}
     out = {"question": f"which feedback type reaches {spec.target_fraction:g} × the expert's success with "
                        "less effort, per expert quality",
@@ -89,6 +91,7 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                 entry = {"expert": {k: g[k] for k in ("path", "env_steps", "success", "success_at_end",
                                                       "gt_return", "fraction_of_final")},
                          "target": target, "arms": {}}
+                arm_rows = {}
                 for _, a in arms[(arms["task"] == task)
                                  & arms["expert_quality"].isin([g["label"], NO_EXPERT])].iterrows():
                     sel = (curves["task"] == task) & (curves["expert_quality"] == a["expert_quality"]) & (
@@ -97,6 +100,7 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                     hit = first_reach(curve, target)
                     rows = (m["task"] == task) & (m["expert_quality"] == a["expert_quality"]) & (
                         m["arm"] == a["arm"])
+                    arm_rows[a["arm"]] = rows
                     last = curve.iloc[-1]
                     entry["arms"][a["arm"]] = {
                         "learner": a["learner"], "teacher": a["teacher"], "feedback": a["feedback"],
@@ -110,10 +114,26 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                         "final_env_steps": float(last["env_steps"]),
                         "best_value": float(curve["value"].max())}
                 entry.update(_verdict(entry["arms"]))
+                if resamples and g[metric] > 0:
+                    _add_bootstrap(entry, m, arm_rows, costs, metric, target, resamples)
                 if g[metric] <= 0:  # every curve "reaches" a target of 0: there is no question to answer
                     entry.update(less_effort="undefined", note=f"the expert's {metric} is 0: no target")
                 t.setdefault(metric, {})[g["label"]] = entry
     return out
+
+
+def _add_bootstrap(entry: dict, m: pd.DataFrame, arm_rows: dict, costs: dict, metric: str, target: float,
+                   resamples: int) -> None:
+    """``entry`` with its seed bootstrap (``compare_bootstrap``): per arm ``reach_share`` and
+    ``effort_to_target_ci95``, the entry's ``bootstrap`` and the share of resamples that give its
+    own verdict (``verdict_share``)."""
+    a = entry["arms"]
+    boot = bootstrap_entry(m, arm_rows, {n: a[n]["feedback"] for n in arm_rows},
+                           {n: costs[a[n]["effort_unit"]] for n in arm_rows}, metric, target, resamples)
+    for name, b in boot.pop("arms").items():
+        a[name].update(b)
+    entry["bootstrap"] = boot
+    entry["verdict_share"] = boot["less_effort_share"].get(entry["less_effort"], 0.0)
 
 
 def _arm_table(metrics: pd.DataFrame) -> pd.DataFrame:
@@ -171,12 +191,17 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
     table["effort"] = [f"{e:.0f} {u}" for e, u in zip(f["effort"], f["effort_unit"], strict=True)]
     table["env steps"] = f["env_steps"].astype(str)
     lines += [plog.markdown_table(table), ""]
+    boot = int(spec.get("bootstrap_resamples", 0))
     for metric in spec.metrics:
         name = metric.replace("_", " ")
         lines += [f"## Effort to reach {spec.target_fraction:g} × the expert's {name}", "",
                   "Effort at the first evaluation where the mean over seeds reaches the target (seeds "
                   "reaching it on their own curve); `–`: not reached (best mean in brackets). "
-                  f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict.", ""]
+                  f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict."
+                  + (f" In square brackets, over {boot} resamples of each arm's seeds (with replacement): "
+                     "the 2.5–97.5 percentiles of the effort where the resampled mean reaches the "
+                     "target, and the share of resamples in which it does where that is not all; after "
+                     "the verdict, the share of resamples that give it." if boot else ""), ""]
         rows = []
         for task, per_q in answer["tasks"].items():
             for q, e in per_q[metric].items():
@@ -184,9 +209,10 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                        "target": f"{e['target']:.2f}"}
                 for name, a in e["arms"].items():
                     n = f"{a['seeds_reaching']}/{a['seeds']}"
-                    row[name] = (f"{a['effort_to_target']:.0f} ({n})" if a["reached"]
-                                 else f"– ({a['best_value']:.2f}; {n})")
-                row["less effort"] = e["less_effort"]
+                    row[name] = (f"{a['effort_to_target']:.0f}{_interval(a)} ({n})" if a["reached"]
+                                 else f"– ({a['best_value']:.2f}; {n}){_interval(a)}")
+                row["less effort"] = e["less_effort"] + (f" ({e['verdict_share']:.2f})"
+                                                         if "verdict_share" in e else "")
                 rows.append(row)
         lines += [plog.markdown_table(pd.DataFrame(rows).fillna("")), ""]
     programs = programs_frame(results)
@@ -195,6 +221,18 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                   "that differ only in traced fields share one: `OUT/runs/<task>/shared/`).", "",
                   plog.markdown_table(programs), ""]
     return "\n".join(lines)
+
+
+def _interval(arm: dict) -> str:
+    """An arm's bootstrap in an effort cell: `` [lo–hi]`` of its effort to the target, with the
+    share of resamples reaching it where not all (`` [lo–hi; 40%]``), `` [never]`` if none does."""
+    if "reach_share" not in arm:
+        return ""
+    if arm["effort_to_target_ci95"] is None:
+        return " [never]"
+    lo, hi = arm["effort_to_target_ci95"]
+    share = "" if arm["reach_share"] == 1 else f"; {arm['reach_share']:.0%}"
+    return f" [{lo:.0f}–{hi:.0f}{share}]"
 
 
 def programs_frame(results: Results) -> pd.DataFrame:
@@ -290,7 +328,9 @@ def summary_line(cmp) -> str:
                     b = e["best"][ftype]
                     parts.append(f"{ftype}: " + (f"{b} at {e['arms'][b]['effort_to_target']:.0f} "
                                                  f"{e['arms'][b]['effort_unit']}" if b else "not reached"))
+                sure = (f" [{e['verdict_share']:.0%} of {e['bootstrap']['resamples']} seed resamples]"
+                        if "verdict_share" in e else "")
                 out.append(f"{task} {metric} q={q} (target {e['target']:.2f}): less effort → "
-                           f"{e['less_effort']} ({'; '.join(parts)})")
+                           f"{e['less_effort']}{sure} ({'; '.join(parts)})")
     return "\n".join(out)
 

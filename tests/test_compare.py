@@ -146,6 +146,34 @@ def test_answer_per_quality_with_the_label_cost(label_cost, verdict_q1):
     assert end["1"]["less_effort"] == "neither"
 
 
+def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
+    """``compare_bootstrap`` on the constructed table, q 1 (target 0.8), by enumerating what a
+    resample of 2 seeds can be: RLIF's {s0, s0} reaches at chunk 2 with effort 150, {s0, s1} at 160,
+    {s1, s1} at chunk 1 with 120; HG-DAgger only as {s1, s1} (12 expert steps, a quarter of the
+    resamples); PEBBLE at 80 labels whatever it draws (its diverged seed takes no part). So the
+    verdict is intervention exactly where HG-DAgger reaches, preference elsewhere."""
+    spec = _spec()
+    ans = compare.answer_question(_table(), EXPERTS, spec)
+    q1 = ans["tasks"]["arm_reach"]["success"]["1"]
+    a = q1["arms"]
+    assert a["rlif_value"]["effort_to_target_ci95"] == [120.0, 160.0] and a["rlif_value"]["reach_share"] == 1
+    assert a["pebble_oracle"]["effort_to_target_ci95"] == [80.0, 80.0]
+    hg = a["hgdagger"]
+    assert hg["effort_to_target_ci95"] == [12.0, 12.0]
+    assert abs(hg["reach_share"] - 0.25) < 0.05  # 1,000 draws: σ = 0.014
+    share = q1["bootstrap"]["less_effort_share"]
+    assert share == pytest.approx({"intervention": hg["reach_share"], "preference": 1 - hg["reach_share"]})
+    assert q1["less_effort"] == "preference" and q1["verdict_share"] == share["preference"]
+    # the same tables give the same answer; without resamples there is none
+    assert compare.answer_question(_table(), EXPERTS, spec) == ans
+    spec.bootstrap_resamples = 0
+    plain = compare.answer_question(_table(), EXPERTS, spec)["tasks"]["arm_reach"]["success"]["1"]
+    assert "bootstrap" not in plain and "reach_share" not in plain["arms"]["hgdagger"]
+    spec.bootstrap_resamples = -1
+    with pytest.raises(ConfigError, match="bootstrap_resamples"):
+        compare.check_spec(spec)
+
+
 def test_verdict_ties_and_one_sided_answers():
     def arm(feedback, cost):
         return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}
@@ -304,12 +332,16 @@ def test_compare_end_to_end_on_finished_arms_trains_nothing(tmp_path, capsys):
     assert len(table) == 6 and set(table["effort_unit"]) == {"intervention_steps", "labels", "none"}
     lines = [" ".join(line.split()) for line in (out / "comparison.md").read_text().splitlines()]
     # the success table's q 1 row (arms: intervention, preference, none; by name): effort to 0.8
-    # (finite seeds reaching it), the best mean where not reached
+    # (finite seeds reaching it), the best mean where not reached; the seed bootstrap in brackets
+    # (HG-DAgger reaches only as {s1, s1}, about a quarter of the resamples) and the verdict's share
     head = ("| task | quality | expert | target | hgdagger | rlif_value | pebble_oracle | gt_sac "
             "| less effort |")
     assert head in lines
-    row = "| arm_reach | 1 | 1.00 | 0.80 | – (0.75; 1/2) | 160 (2/2) | 80 (2/2) | 0 (2/2) | preference |"
-    assert row in lines
+    q1 = answer["tasks"]["arm_reach"]["success"]["1"]
+    hg, share = q1["arms"]["hgdagger"]["reach_share"], q1["verdict_share"]
+    row = (f"| arm_reach | 1 | 1.00 | 0.80 | – (0.75; 1/2) [12–12; {hg:.0%}] | 160 [120–160] (2/2) "
+           f"| 80 [80–80] (2/2) | 0 [0–0] (2/2) | preference ({share:.2f}) |")
+    assert row in lines and share == pytest.approx(1 - hg)
     loaded = Results.load(str(out))  # the joined table round-trips
     assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)
     # an arm whose recorded config differs is not taken as done

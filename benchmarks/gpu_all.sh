@@ -27,6 +27,9 @@
 #                                                    earlier call's OUT/rlif_vs_rlhf/work, brought
 #                                                    back and carried): its experts and finished arms
 #                                                    are reused, not trained again
+#   ... --compare-set KEY=VALUE                    # --full 8's spec field KEY set to VALUE (pbrl
+#                                                    compare --set; repeat it for more): another
+#                                                    number of seeds, PEBBLE's label budget, …
 #   ... --limit S                                  # every step's timeout is S seconds instead of its
 #                                                    own: a step alone in a 10-minute call can have
 #                                                    most of it (--full 9 --only pebble_arm_push --limit 540)
@@ -93,9 +96,10 @@
 #           window at iteration 0, with few labels, which would flatter a fit that stops early; so
 #           these are whole runs of configs/arm_reach_prefppo_gpu.py (1 seed, figure 1's setting,
 #           × 4096 envs × 20.48M env steps): GT-PPO, PrefPPO as configured, PrefPPO on B-Pref's
-#           schedule. Each info.json holds env steps/s (compiling excluded, evaluations in), each
-#           curve its success; last the B-Pref-schedule run at the config's 4 seeds, for its
-#           learning. Four runs of ~60–120 s each, compiling included (not yet run).
+#           schedule; last the B-Pref-schedule run at the config's 4 seeds, for its learning.
+#           benchmarks/whole_run_ratio.py reads each run's training loop (first evaluation to
+#           last) from its metrics.csv. Measured (H100, run11_session39/fig1/): 49–70 s a run,
+#           compiling included; PrefPPO's loop 0.77× GT-PPO's (0.75× on B-Pref's schedule).
 # --full 11: figure 1 on arm_reach with the reward model in mixed precision
 #           (reward_model.compute_dtype=bfloat16) and in float32, back to back on the same device:
 #           a session's cost alone (the fit is 96 % of it in float32, run 3), then PrefPPO vs raw
@@ -120,7 +124,7 @@ plan=""
 planned_s=0
 while [ $# -gt 0 ]; do
   case "$1" in
-    --full | --tar | --only | --limit | --compare-from)
+    --full | --tar | --only | --limit | --compare-from | --compare-set)
       [ $# -ge 2 ] || { echo "gpu_all.sh: $1 needs a value" >&2; exit 2; } ;;
   esac
   case "$1" in
@@ -130,6 +134,13 @@ while [ $# -gt 0 ]; do
     --only) only="$2"; shift 2 ;;
     --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
     --compare-from) compare_from="$2"; shift 2 ;;
+    --compare-set)  # one word, nothing a shell would read: it is passed on inside `bash -c`
+      [[ "$2" =~ ^[A-Za-z_][A-Za-z0-9_.]*=[A-Za-z0-9_.,:/+()-]+$ ]] || {
+        echo "gpu_all.sh: --compare-set takes KEY=VALUE (letters, digits and _.,:/+()- only), got '$2'" >&2
+        exit 2
+      }
+      compare_sets="${compare_sets:-} $2"
+      shift 2 ;;
     --plan) plan=1; shift ;;
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
@@ -408,7 +419,7 @@ case "$part" in
     ;;
   full8)
     for task in arm_push arm_button_press; do
-      step "rlif_vs_rlhf_$task" 555 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task"
+      step "rlif_vs_rlhf_$task" 555 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task${compare_sets:+ --set$compare_sets}"
     done
     ;;
   full9 | full10)

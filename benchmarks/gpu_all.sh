@@ -135,8 +135,8 @@ while [ $# -gt 0 ]; do
     --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
     --compare-from) compare_from="$2"; shift 2 ;;
     --compare-set)  # one word, nothing a shell would read: it is passed on inside `bash -c`
-      [[ "$2" =~ ^[A-Za-z_][A-Za-z0-9_.]*=[A-Za-z0-9_.,:/+()-]+$ ]] || {
-        echo "gpu_all.sh: --compare-set takes KEY=VALUE (letters, digits and _.,:/+()- only), got '$2'" >&2
+      [[ "$2" =~ ^[A-Za-z_][A-Za-z0-9_.]*=[A-Za-z0-9_.,:/+-]+$ ]] || {
+        echo "gpu_all.sh: --compare-set takes KEY=VALUE (letters, digits and _.,:/+- only), got '$2'" >&2
         exit 2
       }
       compare_sets="${compare_sets:-} $2"
@@ -149,6 +149,10 @@ case "$part" in
   default | toy | full[1-9] | full1[0-7]) ;;
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 17)" >&2; exit 2 ;;
 esac
+if [ -n "${compare_sets:-}" ] && [ "$part" != full8 ]; then
+  echo "gpu_all.sh: --compare-set is for --full 8 (pbrl compare) only" >&2
+  exit 2
+fi
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_all.sh: --limit takes a whole number of seconds ≥ 1, got '$limit_all'" >&2
   exit 2

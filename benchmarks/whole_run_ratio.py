@@ -1,7 +1,9 @@
-"""Figure 1 read from whole training runs instead of a timed window: how long each run's training
-loop took (its evaluation chunks, from the first evaluation to the last, compiling and setup
-excluded), its env steps/s, and that against a reference run (GT-PPO), overall and per chunk by
-the number of feedback sessions the chunk held. ``steps_per_sec.py`` times a window of iterations
+"""Figure 1 read from whole training runs instead of a timed window: how long each run's training loop
+took (its evaluation chunks, from the first evaluation to the last, compiling and setup excluded),
+its env steps/s, and that against a reference run (GT-PPO), overall and per chunk by the number of
+feedback sessions the chunk held. The per-chunk figures leave out each run's first chunk, which
+also pays for the programs' first execution (0.89 s against a steady 0.53 s for GT-PPO on an H100);
+the loop's time keeps it, for both runs alike. ``steps_per_sec.py`` times a window of iterations
 with sessions in it; a whole run also has chunks without any (the label budget is spent before the
 end) and evaluates after every chunk, which this counts as the run does.
 
@@ -35,7 +37,7 @@ def read_run(path: str) -> dict:
     sessions = (labels / per_session).round().astype(int) if summary["reward_source"] == "learned" \
         else [0] * len(labels)
     loop_s = float(m["wall_s"].iloc[-1] - m["wall_s"].iloc[0])
-    by_sessions = pd.DataFrame({"s": seconds, "n": sessions}).groupby("n")["s"]
+    by_sessions = pd.DataFrame({"s": seconds[1:], "n": sessions[1:]}).groupby("n")["s"]  # steady chunks
     return {"run": path, "reward_source": summary["reward_source"], "num_seeds": summary["num_seeds"],
             "num_envs": summary["num_envs"], "env_steps": summary["env_steps"],
             "device": summary["device"], "jax_version": summary["jax_version"],
@@ -44,13 +46,16 @@ def read_run(path: str) -> dict:
             "loop_env_steps_per_s": float(steps.sum() * summary["num_seeds"] / loop_s),
             "chunk_s": [round(float(s), 3) for s in seconds],
             "chunk_sessions": [int(n) for n in sessions],
+            "steady_loop_s": round(float(seconds[1:].sum()), 3),
             "mean_chunk_s_by_sessions": {str(n): round(float(s), 4) for n, s in by_sessions.mean().items()}}
 
 
 def ratios(ref: dict, run: dict) -> dict:
-    """``run`` against ``ref`` (the reference's time over the run's: 1 is as fast, below is slower)."""
-    ref_chunk = sum(ref["chunk_s"]) / len(ref["chunk_s"])
-    return {"loop": ref["loop_s"] / run["loop_s"],
+    """``run`` against ``ref`` (the reference's time over the run's: 1 is as fast, below is slower):
+    the whole loop, the loop less its first chunk, and per number of sessions a steady chunk held
+    against the reference's mean steady chunk."""
+    ref_chunk = ref["steady_loop_s"] / (len(ref["chunk_s"]) - 1)
+    return {"loop": ref["loop_s"] / run["loop_s"], "steady_loop": ref["steady_loop_s"] / run["steady_loop_s"],
             "wall": ref["wall_s"] / run["wall_s"],
             "chunk_by_sessions": {n: ref_chunk / s for n, s in run["mean_chunk_s_by_sessions"].items()}}
 

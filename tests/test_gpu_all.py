@@ -155,9 +155,13 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
     # --compare-set reaches pbrl compare as --set, every pair in order; a word a shell would read is refused
     lines = plan("--full", "8", "--compare-set", "seeds=8", "--compare-set", "pebble.feedback.budget=2000")
     assert lines[0].endswith("--tasks arm_push --set seeds=8 pebble.feedback.budget=2000"), lines[0]
-    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "8", "--compare-set",
-                           "seeds=8;touch x", "--plan"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "--compare-set takes KEY=VALUE" in proc.stderr
+    bad = "--compare-set takes KEY=VALUE"
+    for args, says in ((["--full", "8", "--compare-set", "seeds=8;touch x"], bad),
+                       (["--full", "8", "--compare-set", "metrics=(success,)"], bad),
+                       (["--full", "9", "--compare-set", "seeds=8"], "for --full 8")):
+        proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), *args, "--plan"], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and says in proc.stderr, (args, proc.stderr)
     assert not out.exists()
 
 

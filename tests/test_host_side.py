@@ -354,18 +354,21 @@ def _fake_run(path, reward_source, walls, labels, seeds=2):
 
 
 def test_whole_run_ratio_times_the_loop_and_its_chunks_by_sessions(tmp_path):
-    """benchmarks/whole_run_ratio.py by hand: GT-PPO's three chunks take 1 s each; PrefPPO's take
-    2 s with 2 sessions (20 labels), 3 s with 4, then 1 s with none."""
+    """benchmarks/whole_run_ratio.py by hand. GT-PPO's chunks take 2 s (the first: it also runs
+    the programs for the first time), then 1 s and 1 s. PrefPPO's take 3 s (first, 2 sessions),
+    2 s (2 sessions), 1 s (none). The per-chunk figures leave the first chunk out; the loop keeps it."""
     w = _benchmark_module("whole_run_ratio")
-    ref = w.read_run(_fake_run(tmp_path / "gt", "ground_truth", [10.0, 11.0, 12.0, 13.0], [0] * 4))
-    run = w.read_run(_fake_run(tmp_path / "pref", "learned", [20.0, 22.0, 25.0, 26.0], [0, 20, 60, 60]))
-    assert (ref["loop_s"], ref["chunk_s"], ref["chunk_sessions"]) == (3.0, [1.0, 1.0, 1.0], [0, 0, 0])
-    assert ref["loop_env_steps_per_s"] == pytest.approx(3000 * 2 / 3.0)  # both seeds' steps
-    assert (run["loop_s"], run["chunk_sessions"]) == (6.0, [2, 4, 0])
-    assert run["mean_chunk_s_by_sessions"] == {"0": 1.0, "2": 2.0, "4": 3.0}
+    ref = w.read_run(_fake_run(tmp_path / "gt", "ground_truth", [10.0, 12.0, 13.0, 14.0], [0] * 4))
+    run = w.read_run(_fake_run(tmp_path / "pref", "learned", [20.0, 23.0, 25.0, 26.0], [0, 20, 40, 40]))
+    assert (ref["loop_s"], ref["steady_loop_s"], ref["chunk_s"]) == (4.0, 2.0, [2.0, 1.0, 1.0])
+    assert ref["chunk_sessions"] == [0, 0, 0] and ref["mean_chunk_s_by_sessions"] == {"0": 1.0}
+    assert ref["loop_env_steps_per_s"] == pytest.approx(3000 * 2 / 4.0)  # both seeds' steps
+    assert (run["loop_s"], run["steady_loop_s"], run["chunk_sessions"]) == (6.0, 3.0, [2, 2, 0])
+    assert run["mean_chunk_s_by_sessions"] == {"0": 1.0, "2": 2.0}  # the 3 s first chunk is left out
     r = w.ratios(ref, run)
-    assert r["loop"] == pytest.approx(0.5) and r["wall"] == pytest.approx(14.0 / 27.0)
-    assert r["chunk_by_sessions"] == pytest.approx({"0": 1.0, "2": 0.5, "4": 1 / 3})
+    assert r["loop"] == pytest.approx(4 / 6) and r["steady_loop"] == pytest.approx(2 / 3)
+    assert r["wall"] == pytest.approx(15.0 / 27.0)
+    assert r["chunk_by_sessions"] == pytest.approx({"0": 1.0, "2": 0.5})
 
 
 def test_session_cost_phase_breakdown_weights_each_phase_by_its_iterations():

@@ -6,6 +6,7 @@ a joined ``Results`` (labels ``LABELS`` on every row); tested on constructed tab
 from __future__ import annotations
 
 import os
+from math import nan
 
 import pandas as pd
 
@@ -101,7 +102,7 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                     rows = (m["task"] == task) & (m["expert_quality"] == a["expert_quality"]) & (
                         m["arm"] == a["arm"])
                     arm_rows[a["arm"]] = rows
-                    last = curve.iloc[-1]
+                    last = curve.iloc[-1] if len(curve) else {"value": nan, "effort": nan, "env_steps": nan}
                     entry["arms"][a["arm"]] = {
                         "learner": a["learner"], "teacher": a["teacher"], "feedback": a["feedback"],
                         "effort_unit": a["effort_unit"], "reached": hit is not None,

@@ -174,6 +174,26 @@ def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
         compare.check_spec(spec)
 
 
+def test_an_arm_whose_every_run_diverged_is_answered_as_not_reaching():
+    """HG-DAgger q 1 with both runs non-finite from the first evaluation on: the answer (and its
+    bootstrap and table) still comes, that arm reaching nothing from 0 finite seeds, the verdict
+    from the others (RLIF's 160 expert steps against PEBBLE's 80 labels)."""
+    parts = _parts()
+    assert parts[3][0]["arm"] == "hgdagger" and parts[3][0]["expert_quality"] == "1"
+    parts[3] = (parts[3][0], _arm_results([[0, 0.5, 0.7], [0, 0.5, 0.8]], [[0, 10, 10], [0, 10, 12]],
+                                          diverged=[True, True]))
+    grid = {c: list(dict.fromkeys(p[0][c] for p in parts)) for c in compare.GRID}
+    r = join_results(parts, grid, {}, {"device": "cpu", "num_devices": 1})
+    ans = compare.answer_question(r, EXPERTS, _spec())
+    q1 = ans["tasks"]["arm_reach"]["success"]["1"]
+    hg = q1["arms"]["hgdagger"]
+    assert not hg["reached"] and hg["seeds"] == 0 and math.isnan(hg["final_value"])
+    assert hg["reach_share"] == 0 and hg["effort_to_target_ci95"] is None
+    assert q1["best"] == {"intervention": "rlif_value", "preference": "pebble_oracle"}
+    assert q1["less_effort"] == "preference" and q1["verdict_share"] == 1.0
+    assert "| – (nan; 0/0) [never] |" in compare.comparison_markdown(r, EXPERTS, ans, _spec())
+
+
 def test_verdict_ties_and_one_sided_answers():
     def arm(feedback, cost):
         return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}

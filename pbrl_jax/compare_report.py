@@ -295,7 +295,8 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
             ax.set_xlim(left=0)  # efforts are counts
             ax.set_xlabel("effort (labels / expert steps), mean over seeds")
             ax.set_ylabel(metric.replace("_", " "))
-            ax.set_title(f"{task}, expert quality {g['label']} (env steps {g['env_steps']})", fontsize=9)
+            bundle = f"its {g['env_steps'] / 1000:.0f}k-step bundle"
+            ax.set_title(f"{task}, expert quality {g['label']} ({bundle})", fontsize=9)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=6)
         for j in range(len(experts[task]), ncol):

@@ -27,6 +27,8 @@
 #                                                    earlier call's OUT/rlif_vs_rlhf/work, brought
 #                                                    back and carried): its experts and finished arms
 #                                                    are reused, not trained again
+#   ... --compare-config FILE                      # --full 8's spec file instead of
+#                                                    configs/rlif_vs_rlhf_gpu.py (a file of configs/)
 #   ... --compare-set KEY=VALUE                    # --full 8's spec field KEY set to VALUE (pbrl
 #                                                    compare --set; repeat it for more): another
 #                                                    number of seeds, PEBBLE's label budget, …
@@ -124,7 +126,7 @@ plan=""
 planned_s=0
 while [ $# -gt 0 ]; do
   case "$1" in
-    --full | --tar | --only | --limit | --compare-from | --compare-set)
+    --full | --tar | --only | --limit | --compare-from | --compare-set | --compare-config)
       [ $# -ge 2 ] || { echo "gpu_all.sh: $1 needs a value" >&2; exit 2; } ;;
   esac
   case "$1" in
@@ -134,6 +136,13 @@ while [ $# -gt 0 ]; do
     --only) only="$2"; shift 2 ;;
     --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
     --compare-from) compare_from="$2"; shift 2 ;;
+    --compare-config)  # a spec file of the repository: a path of plain characters (it goes into `bash -c`)
+      [[ "$2" =~ ^configs/[A-Za-z0-9_./-]+\.py$ ]] && [ -f "$2" ] || {
+        echo "gpu_all.sh: --compare-config takes a spec file under configs/ (configs/NAME.py), got '$2'" >&2
+        exit 2
+      }
+      compare_config="$2"
+      shift 2 ;;
     --compare-set)  # one word, nothing a shell would read: it is passed on inside `bash -c`
       [[ "$2" =~ ^[A-Za-z_][A-Za-z0-9_.]*=[A-Za-z0-9_.,:/+-]+$ ]] || {
         echo "gpu_all.sh: --compare-set takes KEY=VALUE (letters, digits and _.,:/+- only), got '$2'" >&2
@@ -149,8 +158,8 @@ case "$part" in
   default | toy | full[1-9] | full1[0-7]) ;;
   *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 17)" >&2; exit 2 ;;
 esac
-if [ -n "${compare_sets:-}" ] && [ "$part" != full8 ]; then
-  echo "gpu_all.sh: --compare-set is for --full 8 (pbrl compare) only" >&2
+if [ -n "${compare_sets:-}${compare_config:-}" ] && [ "$part" != full8 ]; then
+  echo "gpu_all.sh: --compare-set and --compare-config are for --full 8 (pbrl compare) only" >&2
   exit 2
 fi
 if [ -n "${limit_all+given}" ] && ! [[ "$limit_all" =~ ^[1-9][0-9]*$ ]]; then
@@ -422,8 +431,9 @@ case "$part" in
     done
     ;;
   full8)
+    spec_file=${compare_config:-configs/rlif_vs_rlhf_gpu.py}
     for task in arm_push arm_button_press; do
-      step "rlif_vs_rlhf_$task" 555 bash -c "compare_copy configs/rlif_vs_rlhf_gpu.py --tasks $task${compare_sets:+ --set$compare_sets}"
+      step "rlif_vs_rlhf_$task" 555 bash -c "compare_copy $spec_file --tasks $task${compare_sets:+ --set$compare_sets}"
     done
     ;;
   full9 | full10)

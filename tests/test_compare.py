@@ -194,6 +194,41 @@ def test_an_arm_whose_every_run_diverged_is_answered_as_not_reaching():
     assert "| – (nan; 0/0) [never] |" in compare.comparison_markdown(r, EXPERTS, ans, _spec())
 
 
+def test_the_labels_spec_adds_two_pebble_arms_and_leaves_every_other_run_as_it_was():
+    """``configs/rlif_vs_rlhf_gpu_labels.py``: its base arms make the same run configs as
+    ``configs/rlif_vs_rlhf_gpu.py``'s (so a work directory of the base reuses them), and its two new
+    PEBBLE arms differ from the 500-label ones in the label budget and the queries a session only;
+    they share one program with each other, not with the 500-label pair."""
+    from pbrl_jax.cli import load_module
+    from pbrl_jax.compare_arms import program_key
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    base = load_module(os.path.join(root, "configs", "rlif_vs_rlhf_gpu.py")).get_config()
+    more = load_module(os.path.join(root, "configs", "rlif_vs_rlhf_gpu_labels.py")).get_config()
+    assert set(more.arms) - set(base.arms) == {"pebble_oracle_2000", "pebble_mistake_2000"}
+
+    def run(spec, name):
+        return compare.arm_config(spec, spec.arms[name], "arm_push", "/x/expert")
+
+    for name in base.arms:
+        assert run(more, name).to_dict() == run(base, name).to_dict(), name
+
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
+
+    for teacher in ("oracle", "mistake"):
+        new = flat(run(more, f"pebble_{teacher}_2000").to_dict())
+        old = flat(run(base, f"pebble_{teacher}").to_dict())
+        assert {k: (old[k], new[k]) for k in new if new[k] != old[k]} == {
+            "feedback.budget": (500, 2000), "feedback.queries_per_session": (50, 200)}
+    keys = {n: program_key(run(more, n))
+            for n in ("pebble_oracle_2000", "pebble_mistake_2000", "pebble_oracle")}
+    assert keys["pebble_oracle_2000"] == keys["pebble_mistake_2000"] != keys["pebble_oracle"]
+
+
 def test_verdict_ties_and_one_sided_answers():
     def arm(feedback, cost):
         return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}

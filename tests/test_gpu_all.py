@@ -155,10 +155,16 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
     # --compare-set reaches pbrl compare as --set, every pair in order; a word a shell would read is refused
     lines = plan("--full", "8", "--compare-set", "seeds=8", "--compare-set", "pebble.feedback.budget=2000")
     assert lines[0].endswith("--tasks arm_push --set seeds=8 pebble.feedback.budget=2000"), lines[0]
+    # --compare-config names the spec file instead of configs/rlif_vs_rlhf_gpu.py
+    lines = plan("--full", "8", "--compare-config", "configs/rlif_vs_rlhf_gpu_labels.py")
+    assert lines[1].endswith("compare_copy configs/rlif_vs_rlhf_gpu_labels.py --tasks arm_button_press")
     bad = "--compare-set takes KEY=VALUE"
     for args, says in ((["--full", "8", "--compare-set", "seeds=8;touch x"], bad),
                        (["--full", "8", "--compare-set", "metrics=(success,)"], bad),
-                       (["--full", "9", "--compare-set", "seeds=8"], "for --full 8")):
+                       (["--full", "8", "--compare-config", "configs/none.py"], "a spec file under configs/"),
+                       (["--full", "8", "--compare-config", "/etc/x.py"], "a spec file under configs/"),
+                       (["--full", "9", "--compare-set", "seeds=8"], "for --full 8"),
+                       (["--full", "9", "--compare-config", "configs/rlif_vs_rlhf_gpu.py"], "for --full 8")):
         proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), *args, "--plan"], cwd=ROOT,
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and says in proc.stderr, (args, proc.stderr)

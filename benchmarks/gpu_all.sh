@@ -28,7 +28,8 @@
 #                                                    back and carried): its experts and finished arms
 #                                                    are reused, not trained again
 #   ... --compare-config FILE                      # --full 8's spec file instead of
-#                                                    configs/rlif_vs_rlhf_gpu.py (a file of configs/)
+#                                                    configs/rlif_vs_rlhf_gpu.py (configs/NAME.py;
+#                                                    a spec for arm_push and arm_button_press)
 #   ... --compare-set KEY=VALUE                    # --full 8's spec field KEY set to VALUE (pbrl
 #                                                    compare --set; repeat it for more): another
 #                                                    number of seeds, PEBBLE's label budget, …
@@ -137,7 +138,7 @@ while [ $# -gt 0 ]; do
     --limit) limit_all="$2"; shift 2 ;;  # unset: each step keeps its own
     --compare-from) compare_from="$2"; shift 2 ;;
     --compare-config)  # a spec file of the repository: a path of plain characters (it goes into `bash -c`)
-      [[ "$2" =~ ^configs/[A-Za-z0-9_./-]+\.py$ ]] && [ -f "$2" ] || {
+      [[ "$2" =~ ^configs/[A-Za-z0-9_-]+\.py$ ]] && [ -f "$2" ] || {
         echo "gpu_all.sh: --compare-config takes a spec file under configs/ (configs/NAME.py), got '$2'" >&2
         exit 2
       }

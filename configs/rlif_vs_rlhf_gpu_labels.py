@@ -12,8 +12,11 @@ new arms, as one program, a task at a time:
       --compare-from benchmarks/results/gpu/run11_session39/rlif_vs_rlhf_work
 
 Why: with 500 labels PEBBLE learned neither task in 256k steps (run 11), while with 2,000 labels
-(and 1.02M steps, 16 updates a step) it learned arm_button_press to 1.00 (run 6). This asks
-whether the labels alone close the gap at the comparison's budget."""
+it learned arm_button_press to 1.00 in run 6 (``configs/arm_tasks_pebble_gpu.py``: also 1.02M
+steps, 16 updates a step, 40 sessions of 50). This asks whether 4× the labels close the gap at the
+comparison's budget, against its 500-label arms. What else differs from run 6 stays: 10 sessions,
+not 40, segments of 25 steps, not 50, and 200 reward-model updates a session whatever the labels,
+so each label is fitted on about a quarter as often as at 500."""
 
 import os
 

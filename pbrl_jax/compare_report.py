@@ -211,6 +211,7 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                 for name, a in e["arms"].items():
                     n = f"{a['seeds_reaching']}/{a['seeds']}"
                     row[name] = (f"{a['effort_to_target']:.0f}{_interval(a)} ({n})" if a["reached"]
+                                 else "– (no finite run)" if not a["seeds"]
                                  else f"– ({a['best_value']:.2f}; {n}){_interval(a)}")
                 row["less effort"] = e["less_effort"] + (f" ({e['verdict_share']:.2f})"
                                                          if "verdict_share" in e else "")
@@ -270,8 +271,9 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
     metric = spec.metrics[0]
     curves = mean_curves(results.metrics, metric)
     arms = _arm_table(results.metrics)
-    names = list(dict.fromkeys(arms["arm"]))
-    colors = {n: plt.get_cmap("tab10")(i % 10) for i, n in enumerate(names)}
+    names = list(dict.fromkeys(arms["arm"][arms["feedback"] != "none"]))
+    palette = [plt.get_cmap("tab10")(k) for k in range(10) if k != 7]  # not tab10's gray: the target's
+    colors = {n: palette[i % len(palette)] for i, n in enumerate(names)}
     tasks = list(experts)
     ncol = max(len(g) for g in experts.values())
     fig, axes = plt.subplots(len(tasks), ncol, figsize=(5.2 * ncol, 3.9 * len(tasks)), squeeze=False)
@@ -284,9 +286,9 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
                 c = curves[(curves["task"] == task) & (curves["expert_quality"] == a["expert_quality"])
                            & (curves["arm"] == a["arm"])]
                 label = f"{a['arm']} ({a['effort_unit'].replace('intervention_steps', 'expert steps')})"
-                if a["feedback"] == "none":
-                    ax.axhline(c["value"].iloc[-1], color=colors[a["arm"]], ls=":",
-                               label=f"{a['arm']} (final)")
+                if a["feedback"] == "none":  # the reference, in black; none where every run diverged
+                    if len(c):
+                        ax.axhline(c["value"].iloc[-1], color="black", ls=":", label=f"{a['arm']} (final)")
                 else:
                     ax.plot(c["effort"], c["value"], marker=".", color=colors[a["arm"]], label=label)
             ax.axhline(target, color="gray", ls="--",
@@ -295,8 +297,8 @@ def plot_success_vs_effort(results: Results, experts: dict[str, list[dict]], spe
             ax.set_xlim(left=0)  # efforts are counts
             ax.set_xlabel("effort (labels / expert steps), mean over seeds")
             ax.set_ylabel(metric.replace("_", " "))
-            bundle = f"its {g['env_steps'] / 1000:.0f}k-step bundle"
-            ax.set_title(f"{task}, expert quality {g['label']} ({bundle})", fontsize=9)
+            ax.set_title(f"{task}, expert quality {g['label']} (bundle at {g['env_steps']:,} env steps)",
+                         fontsize=9)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=6)
         for j in range(len(experts[task]), ncol):

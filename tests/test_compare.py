@@ -174,13 +174,16 @@ def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
         compare.check_spec(spec)
 
 
-def test_an_arm_whose_every_run_diverged_is_answered_as_not_reaching():
-    """HG-DAgger q 1 with both runs non-finite from the first evaluation on: the answer (and its
-    bootstrap and table) still comes, that arm reaching nothing from 0 finite seeds, the verdict
-    from the others (RLIF's 160 expert steps against PEBBLE's 80 labels)."""
+def test_an_arm_whose_every_run_diverged_is_answered_as_not_reaching(tmp_path):
+    """HG-DAgger q 1 and GT-SAC with all their runs non-finite from the first evaluation on: the
+    answer (and its bootstrap, tables and plot) still comes, those arms reaching nothing from 0
+    finite seeds, the verdict from the others (RLIF's 160 expert steps against PEBBLE's 80 labels)."""
     parts = _parts()
     assert parts[3][0]["arm"] == "hgdagger" and parts[3][0]["expert_quality"] == "1"
     parts[3] = (parts[3][0], _arm_results([[0, 0.5, 0.7], [0, 0.5, 0.8]], [[0, 10, 10], [0, 10, 12]],
+                                          diverged=[True, True]))
+    assert parts[5][0]["arm"] == "gt_sac"
+    parts[5] = (parts[5][0], _arm_results([[0.2, 0.95], [0.4, 0.85]], [[0, 0], [0, 0]],
                                           diverged=[True, True]))
     grid = {c: list(dict.fromkeys(p[0][c] for p in parts)) for c in compare.GRID}
     r = join_results(parts, grid, {}, {"device": "cpu", "num_devices": 1})
@@ -191,7 +194,9 @@ def test_an_arm_whose_every_run_diverged_is_answered_as_not_reaching():
     assert hg["reach_share"] == 0 and hg["effort_to_target_ci95"] is None
     assert q1["best"] == {"intervention": "rlif_value", "preference": "pebble_oracle"}
     assert q1["less_effort"] == "preference" and q1["verdict_share"] == 1.0
-    assert "| – (nan; 0/0) [never] |" in compare.comparison_markdown(r, EXPERTS, ans, _spec())
+    compare.write_outputs(r, EXPERTS, ans, _spec(), str(tmp_path))  # the tables and the plot
+    md = (tmp_path / "comparison.md").read_text()
+    assert md.count("| – (no finite run) |") == 2 * 2 + 2  # HG-DAgger q 1, GT-SAC at both qualities
 
 
 def test_the_labels_spec_adds_two_pebble_arms_and_leaves_every_other_run_as_it_was():

@@ -163,6 +163,8 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
                        (["--full", "8", "--compare-set", "metrics=(success,)"], bad),
                        (["--full", "8", "--compare-config", "configs/none.py"], "a spec file under configs/"),
                        (["--full", "8", "--compare-config", "/etc/x.py"], "a spec file under configs/"),
+                       (["--full", "8", "--compare-config", "configs/../tests/conftest.py"],
+                        "a spec file under configs/"),
                        (["--full", "9", "--compare-set", "seeds=8"], "for --full 8"),
                        (["--full", "9", "--compare-config", "configs/rlif_vs_rlhf_gpu.py"], "for --full 8")):
         proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), *args, "--plan"], cwd=ROOT,

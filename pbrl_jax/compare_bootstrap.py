@@ -3,7 +3,8 @@
 Every resample draws, for each arm on its own, as many of its runs as it has, with replacement
 (runs that diverged take no part, as in ``mean_curves``), and answers the question again on those
 runs: the arm's mean curve, the effort where it first reaches the target (``first_reach``), each
-feedback type's cheapest arm in ``label_cost`` units and the verdict (``_verdict``'s rule). Over
+feedback type's cheapest arm in ``label_cost`` units and the verdict (``compare_report._verdict``,
+applied to each resample). Over
 the resamples that gives, per arm, the share in which it reaches the target and the 2.5–97.5
 percentiles of its effort there; and the share of resamples behind each verdict. With 4 seeds a
 verdict that holds in, say, 60 % of them is what a rerun could overturn (session 39 saw RLIF's
@@ -50,12 +51,13 @@ def resampled_efforts(value: np.ndarray, effort: np.ndarray, target: float, resa
     return np.where(hit.any(axis=1), mean_e[np.arange(resamples), first], np.nan)
 
 
-def bootstrap_entry(metrics: pd.DataFrame, arm_rows: dict[str, pd.Series], feedback: dict[str, str],
-                    unit_cost: dict[str, float], metric: str, target: float, resamples: int) -> dict:
-    """One task × metric × quality of the answer, resampled: ``{"resamples", "less_effort_share":
-    {verdict: share}, "arms": {arm: {"reach_share", "effort_to_target_ci95"}}}``. ``arm_rows``
-    selects each arm's metrics rows, ``feedback`` its type, ``unit_cost`` what one unit of its
-    effort costs (``label_cost`` for labels)."""
+def bootstrap_arms(metrics: pd.DataFrame, arm_rows: dict[str, pd.Series], unit_cost: dict[str, float],
+                   metric: str, target: float, resamples: int) -> tuple[dict, dict[str, np.ndarray]]:
+    """One task × metric × quality of the answer, resampled: per arm ``{"reach_share",
+    "effort_to_target_ci95"}``, and per arm its cost to the target in every resample
+    (``[resamples]``, NaN where not reached), for the caller's verdict rule. ``arm_rows`` selects
+    each arm's metrics rows, ``unit_cost`` what one unit of its effort costs (``label_cost`` for
+    labels)."""
     rng = np.random.default_rng(SEED)
     cost, arms = {}, {}
     for name, rows in arm_rows.items():
@@ -64,13 +66,4 @@ def bootstrap_entry(metrics: pd.DataFrame, arm_rows: dict[str, pd.Series], feedb
         ci = [float(np.percentile(reached, q)) for q in (2.5, 97.5)] if len(reached) else None
         arms[name] = {"reach_share": float(len(reached) / resamples), "effort_to_target_ci95": ci}
         cost[name] = eff * unit_cost[name]
-    best = {}
-    for ftype in ("intervention", "preference"):
-        of_type = [cost[n] for n in arm_rows if feedback[n] == ftype]
-        best[ftype] = np.fmin.reduce(np.stack(of_type), axis=0) if of_type else np.full(resamples, np.nan)
-    i, p = best["intervention"], best["preference"]
-    verdict = np.select([np.isnan(i) & np.isnan(p), np.isnan(p), np.isnan(i), i < p, p < i],
-                        ["neither", "intervention", "preference", "intervention", "preference"], "tie")
-    names, counts = np.unique(verdict, return_counts=True)
-    share = {str(k): float(c / resamples) for k, c in zip(names, counts, strict=True)}
-    return {"resamples": int(resamples), "less_effort_share": share, "arms": arms}
+    return arms, cost

@@ -139,9 +139,10 @@ def value_thresholds(spec, task: str, graded: list[dict], out_dir: str, run: boo
             if not run:
                 return False
             import envs
+            from pbrl_jax.rlif_config import loaded_expert  # the arms' hparams read the same, cached
 
             threshold = pexpert.calibrated_threshold(
-                pexpert.load_expert(g["path"]), envs.make(task), spec.threshold_rate,
+                loaded_expert(g["path"]), envs.make(task), spec.threshold_rate,
                 spec.rlif.episode_length, num_envs=CALIBRATION_ENVS, seed=CALIBRATION_SEED)
             found = [{**want, "threshold": threshold}]
             entries.append(found[0])

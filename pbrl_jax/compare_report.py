@@ -5,14 +5,16 @@ a joined ``Results`` (labels ``LABELS`` on every row); tested on constructed tab
 
 from __future__ import annotations
 
+import math
 import os
+from collections import Counter
 from math import nan
 
 import pandas as pd
 
 from pbrl_jax import logging as plog
 from pbrl_jax import rows as prows
-from pbrl_jax.compare_bootstrap import bootstrap_entry
+from pbrl_jax.compare_bootstrap import bootstrap_arms
 from pbrl_jax.results import Results
 
 GRID = ("task", "expert_quality", "learner", "teacher")  # the joined table's grid columns
@@ -129,12 +131,16 @@ def _add_bootstrap(entry: dict, m: pd.DataFrame, arm_rows: dict, costs: dict, me
     ``effort_to_target_ci95``, the entry's ``bootstrap`` and the share of resamples that give its
     own verdict (``verdict_share``)."""
     a = entry["arms"]
-    boot = bootstrap_entry(m, arm_rows, {n: a[n]["feedback"] for n in arm_rows},
-                           {n: costs[a[n]["effort_unit"]] for n in arm_rows}, metric, target, resamples)
-    for name, b in boot.pop("arms").items():
+    stats, cost = bootstrap_arms(m, arm_rows, {n: costs[a[n]["effort_unit"]] for n in arm_rows}, metric,
+                                 target, resamples)
+    for name, b in stats.items():
         a[name].update(b)
-    entry["bootstrap"] = boot
-    entry["verdict_share"] = boot["less_effort_share"].get(entry["less_effort"], 0.0)
+    verdicts = Counter(_verdict({n: {"feedback": a[n]["feedback"], "reached": not math.isnan(c[r]),
+                                     "cost_to_target": float(c[r])} for n, c in cost.items()})["less_effort"]
+                       for r in range(resamples))
+    entry["bootstrap"] = {"resamples": resamples,
+                          "less_effort_share": {k: n / resamples for k, n in sorted(verdicts.items())}}
+    entry["verdict_share"] = entry["bootstrap"]["less_effort_share"].get(entry["less_effort"], 0.0)
 
 
 def _arm_table(metrics: pd.DataFrame) -> pd.DataFrame:

@@ -99,7 +99,9 @@
 #           window at iteration 0, with few labels, which would flatter a fit that stops early; so
 #           these are whole runs of configs/arm_reach_prefppo_gpu.py (1 seed, figure 1's setting,
 #           × 4096 envs × 20.48M env steps): GT-PPO, PrefPPO as configured, PrefPPO on B-Pref's
-#           schedule; then the B-Pref-schedule run at the config's 4 seeds, for its learning.
+#           schedule, PrefPPO with the reward model in bf16 (reward_model.compute_dtype=bfloat16;
+#           its one whole-run check); then the B-Pref-schedule run at the config's 4 seeds, for its
+#           learning.
 #           Last, benchmarks/whole_run_ratio.py reads each 1-seed run's training loop (first
 #           evaluation to last) from its metrics.csv into OUT/fig1/whole_runs.json. Measured
 #           (H100, run11_session39/fig1/): 49–70 s a run, compiling included; PrefPPO's loop
@@ -386,15 +388,18 @@ case "$part" in
     ;;
   full17)
     fig1="--config configs/arm_reach_prefppo_gpu.py"
-    step fig1_gt_ppo 130 bash -c "train_copy fig1/gt_ppo $fig1 --set num_seeds=1 reward_source=ground_truth"
-    step fig1_prefppo_steps 130 bash -c "train_copy fig1/prefppo_steps $fig1 --set num_seeds=1"
-    step fig1_prefppo_epochs 130 bash -c "train_copy fig1/prefppo_epochs $fig1 --set num_seeds=1 \
+    # 49-70 s a run on an H100 (run 11), compiling included
+    step fig1_gt_ppo 100 bash -c "train_copy fig1/gt_ppo $fig1 --set num_seeds=1 reward_source=ground_truth"
+    step fig1_prefppo_steps 100 bash -c "train_copy fig1/prefppo_steps $fig1 --set num_seeds=1"
+    step fig1_prefppo_bf16 100 bash -c "train_copy fig1/prefppo_bf16 $fig1 --set num_seeds=1 \
+      reward_model.compute_dtype=bfloat16"
+    step fig1_prefppo_epochs 100 bash -c "train_copy fig1/prefppo_epochs $fig1 --set num_seeds=1 \
       reward_model.fit=epochs"
-    step fig1_prefppo_epochs_4seeds 130 bash -c "train_copy fig1/prefppo_epochs_4seeds $fig1 \
+    step fig1_prefppo_epochs_4seeds 100 bash -c "train_copy fig1/prefppo_epochs_4seeds $fig1 \
       --set reward_model.fit=epochs"
-    # the loop times and ratios of the three 1-seed runs (host only, from their metrics.csv)
-    step fig1_whole_runs 20 $py benchmarks/whole_run_ratio.py "$out/fig1/gt_ppo" "$out/fig1/prefppo_steps" \
-      "$out/fig1/prefppo_epochs" --out "$out/fig1/whole_runs.json"
+    # the loop times and ratios of the 1-seed runs that finished (host only, from their metrics.csv)
+    step fig1_whole_runs 20 bash -c "$py benchmarks/whole_run_ratio.py $out/fig1/gt_ppo \
+      \$(ls -d $out/fig1/prefppo_{steps,bf16,epochs} 2>/dev/null) --out $out/fig1/whole_runs.json"
     ;;
   full16)
     # the learners' inner loops with XLA's FLOP and byte counts, then the fit again with the

@@ -102,6 +102,7 @@ from pbrl_jax.compare_report import (  # noqa: F401  (the analysis, re-exported)
     NO_EXPERT,
     _verdict,
     answer_question,
+    break_even_label_cost,
     comparison_frame,
     comparison_markdown,
     finite_runs,

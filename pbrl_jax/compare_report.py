@@ -8,8 +8,9 @@ from __future__ import annotations
 import math
 import os
 from collections import Counter
-from math import nan
+from math import inf, nan
 
+import numpy as np
 import pandas as pd
 
 from pbrl_jax import logging as plog
@@ -75,7 +76,8 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
     quality's target), its final mean, the cheapest arm of each feedback type in ``label_cost``
     units and the type that needs less effort: ``"intervention"``, ``"preference"``, ``"tie"``,
     ``"neither"`` (no arm of either type reached the target), or ``"undefined"`` (the expert's
-    ``metric`` is 0, so is the target)."""
+    ``metric`` is 0, so is the target); and the label cost at which the verdict turns
+    (``break_even_label_cost``), so that it can be read for any cost of a label."""
     m = results.metrics
     arms = _arm_table(m)
     resamples = int(spec.get("bootstrap_resamples", 0))
@@ -116,11 +118,12 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
                         "final_value": float(last["value"]), "final_effort": float(last["effort"]),
                         "final_env_steps": float(last["env_steps"]),
                         "best_value": float(curve["value"].max())}
-                entry.update(_verdict(entry["arms"]))
+                entry.update(_verdict(entry["arms"], costs["labels"]))
                 if resamples and g[metric] > 0:
                     _add_bootstrap(entry, m, arm_rows, costs, metric, target, resamples)
                 if g[metric] <= 0:  # every curve "reaches" a target of 0: there is no question to answer
-                    entry.update(less_effort="undefined", note=f"the expert's {metric} is 0: no target")
+                    entry.update(less_effort="undefined", break_even_label_cost=nan,
+                                 note=f"the expert's {metric} is 0: no target")
                 t.setdefault(metric, {})[g["label"]] = entry
     return out
 
@@ -128,18 +131,24 @@ def answer_question(results: Results, experts: dict[str, list[dict]], spec) -> d
 def _add_bootstrap(entry: dict, m: pd.DataFrame, arm_rows: dict, costs: dict, metric: str, target: float,
                    resamples: int) -> None:
     """``entry`` with its seed bootstrap (``compare_bootstrap``): per arm ``reach_share`` and
-    ``effort_to_target_ci95``, the entry's ``bootstrap`` and the share of resamples that give its
-    own verdict (``verdict_share``)."""
+    ``effort_to_target_ci95``, the entry's ``bootstrap`` (the share of resamples behind each verdict,
+    and the 2.5–97.5 percentiles of the break-even label cost over those where either type reaches
+    the target) and the share of resamples that give its own verdict (``verdict_share``)."""
     a = entry["arms"]
     stats, cost = bootstrap_arms(m, arm_rows, {n: costs[a[n]["effort_unit"]] for n in arm_rows}, metric,
                                  target, resamples)
     for name, b in stats.items():
         a[name].update(b)
-    verdicts = Counter(_verdict({n: {"feedback": a[n]["feedback"], "reached": not math.isnan(c[r]),
-                                     "cost_to_target": float(c[r])} for n, c in cost.items()})["less_effort"]
-                       for r in range(resamples))
+    each = [_verdict({n: {"feedback": a[n]["feedback"], "reached": not math.isnan(c[r]),
+                          "cost_to_target": float(c[r])} for n, c in cost.items()}, costs["labels"])
+            for r in range(resamples)]
+    verdicts = Counter(v["less_effort"] for v in each)
+    even = np.array([v["break_even_label_cost"] for v in each])
+    even = even[~np.isnan(even)]  # inf stays: preference reached, intervention not
     entry["bootstrap"] = {"resamples": resamples,
-                          "less_effort_share": {k: n / resamples for k, n in sorted(verdicts.items())}}
+                          "less_effort_share": {k: n / resamples for k, n in sorted(verdicts.items())},
+                          "break_even_label_cost_ci95": [float(q) for q in np.quantile(
+                              even, (0.025, 0.975), method="inverted_cdf")] if len(even) else None}
     entry["verdict_share"] = entry["bootstrap"]["less_effort_share"].get(entry["less_effort"], 0.0)
 
 
@@ -148,8 +157,10 @@ def _arm_table(metrics: pd.DataFrame) -> pd.DataFrame:
     return metrics[list(LABELS)].drop_duplicates().reset_index(drop=True)
 
 
-def _verdict(arms: dict[str, dict]) -> dict:
-    """The cheapest reaching arm of each feedback type and which type needs less effort."""
+def _verdict(arms: dict[str, dict], label_cost: float = 1.0) -> dict:
+    """The cheapest reaching arm of each feedback type, which type needs less effort (each arm's
+    ``cost_to_target``: a preference arm's labels × ``label_cost``) and the break-even label cost
+    (``break_even_label_cost``)."""
     best = {}
     for ftype in FEEDBACK_TYPES:
         reach = {n: a for n, a in arms.items() if a["feedback"] == ftype and a["reached"]}
@@ -164,7 +175,23 @@ def _verdict(arms: dict[str, dict]) -> dict:
     else:
         ci, cp = arms[b_i]["cost_to_target"], arms[b_p]["cost_to_target"]
         winner = "tie" if ci == cp else ("intervention" if ci < cp else "preference")
-    return {"best": best, "less_effort": winner}
+    steps = arms[b_i]["cost_to_target"] if b_i else nan
+    labels = arms[b_p]["cost_to_target"] / label_cost if b_p else nan
+    return {"best": best, "less_effort": winner, "break_even_label_cost": break_even_label_cost(steps, labels)}
+
+
+def break_even_label_cost(steps: float, labels: float) -> float:
+    """The cost of a label, in intervention steps, at which the two feedback types tie, given
+    the cheapest intervention arm's steps and the cheapest preference arm's labels to the target
+    (NaN: that type did not reach it). Preference needs less effort below it, intervention above:
+    ``steps / labels``; 0 if only intervention reached the target (it wins at any cost), inf if
+    only preference did (or it needed no label where intervention needed steps), NaN if neither
+    did (or both needed nothing)."""
+    if math.isnan(steps) or math.isnan(labels):
+        return nan if math.isnan(steps) and math.isnan(labels) else (0.0 if math.isnan(labels) else inf)
+    if labels == 0:
+        return inf if steps > 0 else nan
+    return steps / labels
 
 
 # --- tables and the plot -----------------------------------------------------------------------
@@ -204,11 +231,15 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
         lines += [f"## Effort to reach {spec.target_fraction:g} × the expert's {name}", "",
                   "Effort at the first evaluation where the mean over seeds reaches the target (seeds "
                   "reaching it on their own curve); `–`: not reached (best mean in brackets). "
-                  f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict."
+                  f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict. Break-even: "
+                  "the cost of a label, in intervention steps, below which preference feedback needs "
+                  "less effort (the cheapest intervention arm's steps over the cheapest preference "
+                  "arm's labels; 0: only intervention reaches the target, ∞: only preference does)."
                   + (f" In square brackets, over {boot} resamples of each arm's seeds (with replacement): "
                      "the 2.5–97.5 percentiles of the effort where the resampled mean reaches the "
-                     "target, and the share of resamples in which it does where that is not all; after "
-                     "the verdict, the share of resamples that give it." if boot else ""), ""]
+                     "target, and the share of resamples in which it does where that is not all, and "
+                     "of the break-even; after the verdict, the share of resamples that give it."
+                     if boot else ""), ""]
         rows = []
         for task, per_q in answer["tasks"].items():
             for q, e in per_q[metric].items():
@@ -221,6 +252,7 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                                  else f"– ({a['best_value']:.2f}; {n}){_interval(a)}")
                 row["less effort"] = e["less_effort"] + (f" ({e['verdict_share']:.2f})"
                                                          if "verdict_share" in e else "")
+                row["break-even"] = _break_even(e)
                 rows.append(row)
         lines += [plog.markdown_table(pd.DataFrame(rows).fillna("")), ""]
     programs = programs_frame(results)
@@ -229,6 +261,17 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                   "that differ only in traced fields share one: `OUT/runs/<task>/shared/`).", "",
                   plog.markdown_table(programs), ""]
     return "\n".join(lines)
+
+
+def _break_even(entry: dict) -> str:
+    """An entry's break-even label cost in a table cell: ``3.09 [1.5–4]`` (with its bootstrap
+    percentiles), ``0``, ``∞``; ``–`` where neither type reached the target."""
+    x = entry.get("break_even_label_cost", nan)
+    if math.isnan(x):
+        return "–"
+    ci = entry.get("bootstrap", {}).get("break_even_label_cost_ci95")
+    num = lambda v: "∞" if math.isinf(v) else f"{v:.3g}"
+    return num(x) + (f" [{num(ci[0])}–{num(ci[1])}]" if ci else "")
 
 
 def _interval(arm: dict) -> str:
@@ -341,6 +384,7 @@ def summary_line(cmp) -> str:
                 sure = (f" [{e['verdict_share']:.0%} of {e['bootstrap']['resamples']} seed resamples]"
                         if "verdict_share" in e else "")
                 out.append(f"{task} {metric} q={q} (target {e['target']:.2f}): less effort → "
-                           f"{e['less_effort']}{sure} ({'; '.join(parts)})")
+                           f"{e['less_effort']}{sure} ({'; '.join(parts)}; break-even label cost "
+                           f"{_break_even(e)})")
     return "\n".join(out)
 

@@ -137,13 +137,18 @@ def test_answer_per_quality_with_the_label_cost(label_cost, verdict_q1):
     assert q1["arms"]["hgdagger"]["best_value"] == pytest.approx(0.75)
     assert q1["best"] == {"intervention": "rlif_value", "preference": "pebble_oracle"}
     assert q1["less_effort"] == verdict_q1
+    # the label cost at which each verdict turns, whatever the spec's: 30 / 40 and 160 / 80 steps a
+    # label; the verdict is preference exactly where the label costs less
+    assert q05["break_even_label_cost"] == pytest.approx(0.75)
+    assert q1["break_even_label_cost"] == pytest.approx(2.0)
+    assert (q1["less_effort"] == "preference") == (label_cost < q1["break_even_label_cost"])
     # GT-SAC is the reference: reached at effort 0, never the verdict
     assert q1["arms"]["gt_sac"]["reached"] and q1["arms"]["gt_sac"]["env_steps_to_target"] == 4000.0
     # success at the end: the targets are 0.8 × the experts' own success at the end
     end = ans["tasks"]["arm_reach"]["success_at_end"]
     assert end["0.5"]["target"] == pytest.approx(0.2) and end["1"]["target"] == pytest.approx(0.72)
     # rlif q 1 at the end: mean of y / 2 = [0, 0.35, 0.45] never reaches 0.72; neither does PEBBLE
-    assert end["1"]["less_effort"] == "neither"
+    assert end["1"]["less_effort"] == "neither" and math.isnan(end["1"]["break_even_label_cost"])
 
 
 def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
@@ -164,6 +169,9 @@ def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
     share = q1["bootstrap"]["less_effort_share"]
     assert share == pytest.approx({"intervention": hg["reach_share"], "preference": 1 - hg["reach_share"]})
     assert q1["less_effort"] == "preference" and q1["verdict_share"] == share["preference"]
+    # the break-even label cost per resample: 12 / 80 where HG-DAgger reaches (a quarter), else RLIF's
+    # 120, 150 or 160 steps (a quarter, a quarter, a half) over PEBBLE's 80 labels
+    assert q1["bootstrap"]["break_even_label_cost_ci95"] == pytest.approx([0.15, 2.0])
     # the same tables give the same answer; without resamples there is none
     assert compare.answer_question(_table(), EXPERTS, spec) == ans
     spec.bootstrap_resamples = 0
@@ -239,13 +247,23 @@ def test_verdict_ties_and_one_sided_answers():
         return {"feedback": feedback, "reached": cost is not None, "cost_to_target": cost}
 
     v = compare._verdict({"a": arm("intervention", 5.0), "b": arm("preference", 5.0)})
-    assert v["less_effort"] == "tie"
+    assert v["less_effort"] == "tie" and v["break_even_label_cost"] == 1.0
+    # 6 labels at 2 steps a label cost 12: the tie is at 10 / 6 steps a label
+    v = compare._verdict({"a": arm("intervention", 10.0), "b": arm("preference", 12.0)}, label_cost=2.0)
+    assert v["less_effort"] == "intervention" and v["break_even_label_cost"] == pytest.approx(10 / 6)
     v = compare._verdict({"a": arm("intervention", None), "b": arm("preference", 9.0),
                           "c": arm("none", 0.0)})
-    assert v == {"best": {"intervention": None, "preference": "b"}, "less_effort": "preference"}
+    assert v == {"best": {"intervention": None, "preference": "b"}, "less_effort": "preference",
+                 "break_even_label_cost": math.inf}
     v = compare._verdict({"a": arm("intervention", 7.0), "b": arm("intervention", 3.0),
                           "p": arm("preference", None)})
-    assert v == {"best": {"intervention": "b", "preference": None}, "less_effort": "intervention"}
+    assert v == {"best": {"intervention": "b", "preference": None}, "less_effort": "intervention",
+                 "break_even_label_cost": 0.0}
+    v = compare._verdict({"a": arm("intervention", None), "p": arm("preference", None)})
+    assert v["less_effort"] == "neither" and math.isnan(v["break_even_label_cost"])
+    # reached with no label at all: preference at any cost, unless intervention needed nothing either
+    assert compare.break_even_label_cost(4.0, 0.0) == math.inf
+    assert math.isnan(compare.break_even_label_cost(0.0, 0.0))
 
 
 def test_graded_experts_resolve_bundles_from_their_entries(tmp_path):
@@ -395,12 +413,13 @@ def test_compare_end_to_end_on_finished_arms_trains_nothing(tmp_path, capsys):
     # (finite seeds reaching it), the best mean where not reached; the seed bootstrap in brackets
     # (HG-DAgger reaches only as {s1, s1}, about a quarter of the resamples) and the verdict's share
     head = ("| task | quality | expert | target | hgdagger | rlif_value | pebble_oracle | gt_sac "
-            "| less effort |")
+            "| less effort | break-even |")
     assert head in lines
     q1 = answer["tasks"]["arm_reach"]["success"]["1"]
     hg, share = q1["arms"]["hgdagger"]["reach_share"], q1["verdict_share"]
+    # break-even: 160 steps / 80 labels, and 12 / 80 to 160 / 80 over the resamples
     row = (f"| arm_reach | 1 | 1.00 | 0.80 | – (0.75; 1/2) [12–12; {hg:.0%}] | 160 [120–160] (2/2) "
-           f"| 80 [80–80] (2/2) | 0 [0–0] (2/2) | preference ({share:.2f}) |")
+           f"| 80 [80–80] (2/2) | 0 [0–0] (2/2) | preference ({share:.2f}) | 2 [0.15–2] |")
     assert row in lines and share == pytest.approx(1 - hg)
     loaded = Results.load(str(out))  # the joined table round-trips
     assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)

@@ -46,8 +46,9 @@ first evaluation where its mean over seeds (runs that stayed finite) is ≥ ``ta
 there is the mean effort over seeds at that evaluation (labels for preference feedback, env steps
 under expert control for intervention feedback; ``seeds_reaching`` counts seeds whose own curve
 gets there). Arms that do not use the expert (PEBBLE, GT-SAC) are measured against every
-quality's target. The answer compares the feedback types' cheapest arms in ``label_cost`` units;
-GT-SAC (no feedback) is reported as the reference and takes no part. Host code only.
+quality's target. The answer compares the feedback types' cheapest arms in ``label_cost`` units,
+and gives the label cost at which that verdict would turn (``break_even_label_cost``); GT-SAC (no
+feedback) is reported as the reference and takes no part. Host code only.
 """
 
 from __future__ import annotations

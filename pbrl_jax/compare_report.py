@@ -177,7 +177,8 @@ def _verdict(arms: dict[str, dict], label_cost: float = 1.0) -> dict:
         winner = "tie" if ci == cp else ("intervention" if ci < cp else "preference")
     steps = arms[b_i]["cost_to_target"] if b_i else nan
     labels = arms[b_p]["cost_to_target"] / label_cost if b_p else nan
-    return {"best": best, "less_effort": winner, "break_even_label_cost": break_even_label_cost(steps, labels)}
+    return {"best": best, "less_effort": winner,
+            "break_even_label_cost": break_even_label_cost(steps, labels)}
 
 
 def break_even_label_cost(steps: float, labels: float) -> float:

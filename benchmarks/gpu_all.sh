@@ -256,6 +256,18 @@ run_copy() {
 }
 train_copy() { run_copy train "$@"; }
 sweep_copy() { run_copy sweep "$@"; }
+# whole_runs: benchmarks/whole_run_ratio.py on --full 17's 1-seed runs that finished (those with a
+# summary.json: a run cut by its timeout leaves a partial metrics.csv only), in the steps' order,
+# GT-PPO the reference
+whole_runs() {
+  local d runs=()
+  for d in "$out"/fig1/prefppo_{steps,bf16,epochs}; do [ -f "$d/summary.json" ] && runs+=("$d"); done
+  if [ ! -f "$out/fig1/gt_ppo/summary.json" ] || [ ${#runs[@]} -eq 0 ]; then
+    echo "whole_runs: GT-PPO or every 1-seed PrefPPO run of OUT/fig1 did not finish" >&2
+    return 1
+  fi
+  $py benchmarks/whole_run_ratio.py "$out/fig1/gt_ppo" "${runs[@]}" --out "$out/fig1/whole_runs.json"
+}
 # xla_env FLAGS: sets the array xenv to env(1)'s arguments for XLA_FLAGS = the caller's XLA_FLAGS
 # and FLAGS joined by single spaces, or to unset it where both are blank (XLA reads a blank
 # XLA_FLAGS as a file name and stops at start: session 35 lost a call so)
@@ -280,7 +292,7 @@ compare_copy() {
   cp "$cmp_work"/*.{json,csv,md,png} "$out/rlif_vs_rlhf/" 2>/dev/null
   return $rc
 }
-export -f run_copy train_copy sweep_copy compare_copy
+export -f run_copy train_copy sweep_copy compare_copy whole_runs
 export out scratch py cmp_work
 
 if [ -z "$plan" ] && [ -n "${compare_from:-}" ]; then
@@ -397,9 +409,8 @@ case "$part" in
       reward_model.fit=epochs"
     step fig1_prefppo_epochs_4seeds 100 bash -c "train_copy fig1/prefppo_epochs_4seeds $fig1 \
       --set reward_model.fit=epochs"
-    # the loop times and ratios of the 1-seed runs that finished (host only, from their metrics.csv)
-    step fig1_whole_runs 20 bash -c "$py benchmarks/whole_run_ratio.py $out/fig1/gt_ppo \
-      \$(ls -d $out/fig1/prefppo_{steps,bf16,epochs} 2>/dev/null) --out $out/fig1/whole_runs.json"
+    # the loop times and ratios of the 1-seed runs (host only, from their metrics.csv)
+    step fig1_whole_runs 20 bash -c whole_runs
     ;;
   full16)
     # the learners' inner loops with XLA's FLOP and byte counts, then the fit again with the

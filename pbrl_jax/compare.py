@@ -38,8 +38,10 @@ directories), the joined table
 ``expert_quality``, ``learner``, ``teacher`` — and ``curves.png``), ``comparison.csv`` and
 ``comparison.md`` (final numbers per arm; effort to the target per arm and quality),
 ``success_vs_effort.png`` and ``answer.json`` (per task and quality: the expert, the target, each
-arm's effort to it, the best arm of each feedback type and which type needs less effort; device,
-JAX version, command).
+arm's effort to it, the best arm of each feedback type, which type needs less effort and the
+break-even label cost, with the seed bootstrap of each; device, JAX version, command; infinite
+and undefined numbers as the strings ``"inf"`` and ``"nan"``, as in every JSON the trainer
+writes).
 
 **Reaching the target.** An arm *reaches* ``target = target_fraction × expert success`` at the
 first evaluation where its mean over seeds (runs that stayed finite) is ≥ ``target``; its effort

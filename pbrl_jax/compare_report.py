@@ -235,12 +235,14 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
                   f"Labels count as {spec.label_cost:g} intervention step(s) in the verdict. Break-even: "
                   "the cost of a label, in intervention steps, below which preference feedback needs "
                   "less effort (the cheapest intervention arm's steps over the cheapest preference "
-                  "arm's labels; 0: only intervention reaches the target, ∞: only preference does)."
+                  "arm's labels; 0: only intervention reaches the target, ∞: only preference does, "
+                  "any: both reach it with no effort)."
                   + (f" In square brackets, over {boot} resamples of each arm's seeds (with replacement): "
                      "the 2.5–97.5 percentiles of the effort where the resampled mean reaches the "
-                     "target, and the share of resamples in which it does where that is not all, and "
-                     "of the break-even; after the verdict, the share of resamples that give it."
-                     if boot else ""), ""]
+                     "target, and the share of resamples in which it does where that is not all; in "
+                     "the break-even cell, its 2.5–97.5 percentiles (resample values, not "
+                     "interpolated) over the resamples where either type reaches the target; after "
+                     "the verdict, the share of resamples that give it." if boot else ""), ""]
         rows = []
         for task, per_q in answer["tasks"].items():
             for q, e in per_q[metric].items():
@@ -266,12 +268,13 @@ def comparison_markdown(results: Results, experts: dict[str, list[dict]], answer
 
 def _break_even(entry: dict) -> str:
     """An entry's break-even label cost in a table cell: ``3.09 [1.5–4]`` (with its bootstrap
-    percentiles), ``0``, ``∞``; ``–`` where neither type reached the target."""
+    percentiles), ``0``, ``∞``, ``1,936``; ``any`` where both types reached the target with no
+    effort (a tie at every cost), ``–`` where neither reached it or there is no target."""
     x = entry.get("break_even_label_cost", nan)
     if math.isnan(x):
-        return "–"
+        return "any" if entry.get("less_effort") == "tie" else "–"
     ci = entry.get("bootstrap", {}).get("break_even_label_cost_ci95")
-    num = lambda v: "∞" if math.isinf(v) else f"{v:.3g}"
+    num = lambda v: "∞" if math.isinf(v) else f"{v:,.0f}" if v >= 1000 else f"{v:.3g}"
     return num(x) + (f" [{num(ci[0])}–{num(ci[1])}]" if ci else "")
 
 

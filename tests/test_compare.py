@@ -149,6 +149,11 @@ def test_answer_per_quality_with_the_label_cost(label_cost, verdict_q1):
     assert end["0.5"]["target"] == pytest.approx(0.2) and end["1"]["target"] == pytest.approx(0.72)
     # rlif q 1 at the end: mean of y / 2 = [0, 0.35, 0.45] never reaches 0.72; neither does PEBBLE
     assert end["1"]["less_effort"] == "neither" and math.isnan(end["1"]["break_even_label_cost"])
+    # an expert that never succeeds at the end sets no target there: no verdict, no break-even
+    zero = {"arm_reach": [{**EXPERTS["arm_reach"][0], "success_at_end": 0.0}, EXPERTS["arm_reach"][1]]}
+    e = compare.answer_question(r, zero, spec)["tasks"]["arm_reach"]["success_at_end"]["0.5"]
+    assert e["less_effort"] == "undefined" and math.isnan(e["break_even_label_cost"])
+    assert "bootstrap" not in e
 
 
 def test_seed_bootstrap_of_the_verdict_against_hand_enumerated_resamples():
@@ -264,6 +269,22 @@ def test_verdict_ties_and_one_sided_answers():
     # reached with no label at all: preference at any cost, unless intervention needed nothing either
     assert compare.break_even_label_cost(4.0, 0.0) == math.inf
     assert math.isnan(compare.break_even_label_cost(0.0, 0.0))
+
+
+def test_break_even_cells():
+    """comparison.md's break-even cell: percentiles that reach ∞, thousands, one-sided answers,
+    and the NaN of neither, of no target and of a tie at no effort."""
+    from pbrl_jax.compare_report import _break_even as cell
+
+    def entry(x, verdict="preference", ci=None):
+        return {"break_even_label_cost": x, "less_effort": verdict,
+                **({"bootstrap": {"break_even_label_cost_ci95": ci}} if ci else {})}
+
+    assert cell(entry(2.0, ci=[0.15, math.inf])) == "2 [0.15–∞]"
+    assert cell(entry(96779 / 50, "intervention")) == "1,936"
+    assert cell(entry(0.0, "intervention")) == "0" and cell(entry(math.inf)) == "∞"
+    assert cell(entry(math.nan, "neither")) == cell(entry(math.nan, "undefined")) == "–"
+    assert cell(entry(math.nan, "tie")) == "any"
 
 
 def test_graded_experts_resolve_bundles_from_their_entries(tmp_path):
@@ -421,6 +442,9 @@ def test_compare_end_to_end_on_finished_arms_trains_nothing(tmp_path, capsys):
     row = (f"| arm_reach | 1 | 1.00 | 0.80 | – (0.75; 1/2) [12–12; {hg:.0%}] | 160 [120–160] (2/2) "
            f"| 80 [80–80] (2/2) | 0 [0–0] (2/2) | preference ({share:.2f}) | 2 [0.15–2] |")
     assert row in lines and share == pytest.approx(1 - hg)
+    said = compare.summary_line(cmp).splitlines()  # what `pbrl compare` prints last
+    assert said[1].startswith("arm_reach success q=1 (target 0.80): less effort → preference [")
+    assert said[1].endswith("; break-even label cost 2 [0.15–2])")
     loaded = Results.load(str(out))  # the joined table round-trips
     assert math.isclose(loaded.summary().set_index("learner").loc["sac", "success_mean"], 0.9)
     # an arm whose recorded config differs is not taken as done

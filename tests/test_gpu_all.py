@@ -154,7 +154,7 @@ def test_plan_lists_a_part_s_steps_and_limits_and_runs_nothing(tmp_path):
     assert len(plan("--full", "8")) == 3  # a step per task, then the sum
     # figure 1's whole runs end with their ratios, read on the host from the runs just collected
     lines = plan("--full", "17")
-    assert lines[-2].split()[:2] == ["fig1_whole_runs", "20"] and "whole_run_ratio.py" in lines[-2]
+    assert lines[-2].split() == ["fig1_whole_runs", "20", "s", "bash", "-c", "whole_runs"]
     assert lines[-1].startswith("part full17: at most 520 s of steps")
     # --compare-set reaches pbrl compare as --set, every pair in order; a word a shell would read is refused
     lines = plan("--full", "8", "--compare-set", "seeds=8", "--compare-set", "pebble.feedback.budget=2000")

@@ -166,6 +166,8 @@ def _verdict(arms: dict[str, dict], label_cost: float = 1.0) -> dict:
         reach = {n: a for n, a in arms.items() if a["feedback"] == ftype and a["reached"]}
         best[ftype] = min(reach, key=lambda n: (reach[n]["cost_to_target"], n)) if reach else None
     b_i, b_p = best["intervention"], best["preference"]
+    ci = arms[b_i]["cost_to_target"] if b_i else nan  # expert steps
+    cp = arms[b_p]["cost_to_target"] if b_p else nan  # labels × label_cost
     if b_i is None and b_p is None:
         winner = "neither"
     elif b_p is None:
@@ -173,12 +175,9 @@ def _verdict(arms: dict[str, dict], label_cost: float = 1.0) -> dict:
     elif b_i is None:
         winner = "preference"
     else:
-        ci, cp = arms[b_i]["cost_to_target"], arms[b_p]["cost_to_target"]
         winner = "tie" if ci == cp else ("intervention" if ci < cp else "preference")
-    steps = arms[b_i]["cost_to_target"] if b_i else nan
-    labels = arms[b_p]["cost_to_target"] / label_cost if b_p else nan
     return {"best": best, "less_effort": winner,
-            "break_even_label_cost": break_even_label_cost(steps, labels)}
+            "break_even_label_cost": break_even_label_cost(ci, cp / label_cost)}
 
 
 def break_even_label_cost(steps: float, labels: float) -> float:

@@ -8,6 +8,10 @@
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
 #                                                 # labels, SURF, QPA (100), RUNE (1,000), RIME (ε 0.3)
 #   ... --limit S                                 # each step's timeout (default: the step's own)
+#   DMC_ENVS=10 bash benchmarks/dmc_gpu.sh ...    # N envs a seed, N updates per vector step: still one
+#                                                 # SAC update per transition and 50 transitions (then 50
+#                                                 # updates) an iteration, but 1/N of the env-step
+#                                                 # latency (a stated deviation from B-Pref's one env)
 #
 # Each step runs under its own `timeout`; its log and run directory go to a scratch directory,
 # and after every step the scratch directory (no checkpoints: checkpoint_every = 0) is packed into
@@ -33,8 +37,12 @@ sweep() {  # sweep NAME LIMIT CONFIG "EXTRA KEY=VALUE ..." ARGS...
   local name=$1 lim=$2 config=$3 extra=$4; shift 4
   # shellcheck disable=SC2086  # $extra: words on purpose
   step "$name" "$lim" $py -m pbrl_jax.cli sweep --config "$config" --no-progress --out "$work/$name" "$@" \
-    --set total_env_steps="$steps" sac.buffer_capacity="$steps" checkpoint_every=0 $extra
+    --set total_env_steps="$steps" sac.buffer_capacity="$steps" checkpoint_every=0 $fast $extra
 }
+envs=${DMC_ENVS:-1}
+# the same iteration as B-Pref's one env (50 transitions, then 50 updates), collected by N envs in
+# 50/N steps; the query window the same 100 episodes (100,000 transitions) in rows of N envs
+[ "$envs" -gt 1 ] && fast="num_envs=$envs sac.utd=$envs rollout_length=$(( 50 / envs )) feedback.query_window=$(( 100000 / envs ))" || fast=""
 teachers=oracle,stochastic,myopic,mistake,skip,equal
 case "$part" in
   probe)
@@ -43,6 +51,11 @@ case "$part" in
   walker)
     sweep walker_gt_sac 170 configs/dmc/walker_walk_sac.py "" --seeds 5
     sweep walker_pebble_oracle 250 configs/dmc/walker_walk_pebble.py "" --seeds 5 ;;
+  gtsac)  # GT-SAC alone, 5 seeds
+    sweep walker_gt_sac ${limit:-570} configs/dmc/walker_walk_sac.py "" --seeds 5 ;;
+  pebble)  # PEBBLE with the oracle alone, 5 seeds, the budget scaled to the run's sessions
+    sweep walker_pebble_oracle ${limit:-570} configs/dmc/walker_walk_pebble.py \
+      "feedback.budget=$(( (steps - 10000 + 19999) / 20000 * 100 ))" --seeds 5 ;;
   pair|trio)  # GT-SAC and PEBBLE with the oracle (trio: and the mistake teacher) side by side, one
               # process each on one GPU (each is bound by the latency of one env's MJX step, so they
               # overlap), each with a share of the GPU's memory; the budget scaled to the run's sessions
@@ -67,5 +80,5 @@ case "$part" in
     sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
     sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
     sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5 ;;
-  *) echo "unknown part $part (probe | envsteps | walker | pair | teachers | methods)"; exit 2 ;;
+  *) echo "unknown part $part (probe | envsteps | walker | gtsac | pebble | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -12,9 +12,12 @@ point of the base class leaves the learner as it is, so a hook overrides only it
 - ``query_segments(pool)``: PrefPPO, the pool segments query candidates come from (``None``: all).
 - ``sample_index(buffer, key, batch_size)``: PEBBLE, the ``(row, env)`` indices ``[B]`` of an agent
   batch (``None``: uniform over the buffer).
-- ``init()`` and ``after_update(state, reward, buffer, hp, key, it)``: after an iteration's agent
-  updates, with a state of the hook's own kept in the train state (``LearnerHook.EMPTY`` if none):
-  returns ``(state, reward-model state, metrics)``.
+- ``init()`` and ``after_update(state, reward, buffer, hp, key, it, learner=...)``: after an
+  iteration's agent updates, with a state of the hook's own kept in the train state
+  (``LearnerHook.EMPTY`` if none): returns ``(state, reward-model state, metrics)``. ``learner`` is
+  the learner's whole train state, read-only (PEBBLE: its agent, preference buffer and label
+  count; the reward the hook returns replaces ``learner.reward``); a hook that needs no more than
+  the buffer may leave it out of its signature (``LearnerHook.reads_learner`` False).
 
 A hook also says whether the reward model reaches its first session already trained
 (``reward_arrives_trained``: the session then keeps its input statistics) and which metrics it adds
@@ -52,6 +55,7 @@ class LearnerContext(NamedTuple):
     pretrain_start: int = 0
     pretrain_end: int = 0
     updates_per_iter: int = 0
+    agent: Any = None  # the learner's agent (PEBBLE: its agents.sac.SAC; None where not given)
 
     @property
     def pretraining(self) -> bool:
@@ -64,6 +68,7 @@ class LearnerHook:
     EMPTY = EmptyState()
     reward_arrives_trained: bool = False
     sparse_metrics: tuple[str, ...] = ()
+    reads_learner: bool = False  # after_update takes the learner's train state (``learner=``)
 
     def __init__(self, ctx: LearnerContext):
         self.ctx = ctx
@@ -93,8 +98,14 @@ class LearnerHook:
         """Whether the hook defines ``after_update`` (the learner calls only those that do)."""
         return type(self).after_update is not LearnerHook.after_update
 
-    def after_update(self, state, reward, buffer, hp, key: jax.Array, it: jax.Array):
+    def after_update(self, state, reward, buffer, hp, key: jax.Array, it: jax.Array, learner=None):
         return state, reward, {}
+
+    def call_after_update(self, state, reward, buffer, hp, key: jax.Array, it: jax.Array, learner):
+        """``after_update``, with ``learner`` (the train state, read-only) where the hook reads it."""
+        if self.reads_learner:
+            return self.after_update(state, reward, buffer, hp, key, it, learner=learner)
+        return self.after_update(state, reward, buffer, hp, key, it)
 
 
 # hook name -> (class, the config block whose ``enabled`` switches it on); registration order is

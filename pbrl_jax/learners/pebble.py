@@ -13,7 +13,8 @@ updates (none during the random phase) → the methods' ``after_update`` hooks.
 Methods change the learner only through its learner hooks (``pbrl_jax.learners.hooks``): the
 reward SAC trains on (``shape_reward``), the replay rows queries come from (``query_rows``), the
 indices of a SAC batch (``sample_index``) and a step after the updates (``after_update``, with a
-state of its own in ``TrainState.hook_states``).
+state of its own in ``TrainState.hook_states``, reading the train state where it asks to:
+``reads_learner``).
 
 The ground-truth baseline (``reward_source = "ground_truth"``) is plain SAC by default — random
 steps, then SAC on the true reward, with no entropy pre-training, critic reset or extra updates
@@ -103,7 +104,7 @@ class PEBBLE(Program):
         self.updates_per_iter = updates_per_iter(c)
         self.hooks = hooks.learner_hooks(hooks.LearnerContext(
             config=c, learner="sac", learned=self.learned, rm=self.rm, pretrain_start=self.random_iters,
-            pretrain_end=self.pretrain_end, updates_per_iter=self.updates_per_iter))
+            pretrain_end=self.pretrain_end, updates_per_iter=self.updates_per_iter, agent=self.agent))
         self.fb = Feedback(self.rm, fcfg, c.reward_model, config=c,
                            warm_started=any(h.reward_arrives_trained for h in self.hooks),
                            obs_dim=self.obs_dim)
@@ -228,7 +229,8 @@ class PEBBLE(Program):
         for i, h in enumerate(self.hooks):
             if h.acts_after_update:
                 key, key_hook = jax.random.split(key)
-                states[i], reward, m = h.after_update(states[i], ts.reward, ts.buffer, hp, key_hook, it)
+                states[i], reward, m = h.call_after_update(states[i], ts.reward, ts.buffer, hp, key_hook,
+                                                           it, ts)
                 ts = ts.replace(key=key, reward=reward, hook_states=tuple(states))
                 metrics.update(m)
         return ts

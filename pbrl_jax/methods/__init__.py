@@ -9,11 +9,12 @@ block with a static ``enabled`` and traced coefficients, declared in the method'
   model from the pre-training bonus (RIME).
 - ``rune``: reward-uncertainty exploration bonus (RUNE).
 - ``qpa``: policy-aligned queries and hybrid replay (QPA).
+- ``mrn``: (PEBBLE) the bi-level step of the reward model through a pseudo-updated critic (MRN).
 
 Presets with each paper's settings: ``configs/methods/*.py``.
 """
 
-from pbrl_jax.methods import crop, qpa, rime, rune, surf  # noqa: F401  (each registers itself)
+from pbrl_jax.methods import crop, mrn, qpa, rime, rune, surf  # noqa: F401  (each registers itself)
 
 
 def _pebble(c):
@@ -53,8 +54,18 @@ def _qpa(c):
     return c
 
 
+def _mrn(c):
+    if c.learner != "sac":
+        raise ValueError(f"MRN steps the reward model through PEBBLE's critic (learner 'sac'); learner "
+                         f"{c.learner!r} has no Q-function")
+    c.mrn.enabled = True
+    # MRN's reward_batch is both its session size and the outer loss's newest labelled pairs
+    c.mrn.reward_batch = min(c.feedback.queries_per_session, c.feedback.budget)
+    return c
+
+
 # name -> the switches it sets on a config (learner and sizes untouched); "a+b" composes
-PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa}
+PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa, "mrn": _mrn}
 
 
 def apply(config, name: str):

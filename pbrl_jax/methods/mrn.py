@@ -168,9 +168,7 @@ class MetaRewardStep(LearnerHook):
         grads = jax.tree.map(lambda g: hp_mrn.outer_weight * g, grads)
         updates, opt_state = self.rm.tx.update(grads, reward.opt_state, reward.params)
         stepped = reward._replace(params=optax.apply_updates(reward.params, updates), opt_state=opt_state)
-        # outer_weight 0: the model as it is (no Adam step on zero gradients, which would still move it)
-        on = hp_mrn.outer_weight > 0
-        return jax.tree.map(lambda a, b: jnp.where(on, a, b), stepped, reward), hp_mrn.outer_weight * loss
+        return stepped, hp_mrn.outer_weight * loss
 
     def after_update(self, state, reward, buffer, hp, key, it, learner=None):
         n = meta_steps_in(it, self.env_steps_per_iter, self.every)
@@ -178,10 +176,13 @@ class MetaRewardStep(LearnerHook):
 
         def body(i, carry):
             reward, total, done = carry
-            remain = (learner.labels_used < self.budget) & (learner.prefs.size > 0)
+            # while labels remain; outer_weight 0 keeps the model as it is (an Adam step on zero
+            # gradients would still move it by its momentum)
+            on = ((learner.labels_used < self.budget) & (learner.prefs.size > 0)
+                  & (hp.extra["mrn"].outer_weight > 0))
             stepped, loss = self.meta_step(reward, learner, hp, jax.random.fold_in(key, i))
-            reward = jax.tree.map(lambda a, b: jnp.where(remain, a, b), stepped, reward)
-            return reward, total + jnp.where(remain, loss, 0.0), done + remain.astype(jnp.float32)
+            reward = jax.tree.map(lambda a, b: jnp.where(on, a, b), stepped, reward)
+            return reward, total + jnp.where(on, loss, 0.0), done + on.astype(jnp.float32)
 
         reward, total, done = jax.lax.fori_loop(0, n, body, (reward, jnp.float32(0.0), jnp.float32(0.0)))
         loss = jnp.where(done > 0, total / jnp.maximum(done, 1.0), jnp.nan)

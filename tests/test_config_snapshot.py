@@ -30,6 +30,7 @@ SNAPSHOT = os.path.join(os.path.dirname(__file__), "data", "config_snapshot.json
 PBRL = ("ppo", "sac")
 INTERVENTION = ("rlif", "hgdagger")
 SWITCHES = ("crop", "surf", "rime", "rune", "qpa")  # the method blocks (each an ``enabled`` switch)
+SAC_SWITCHES = ("mrn",)  # method blocks of PEBBLE only
 
 
 def _typed(value):
@@ -76,14 +77,15 @@ def cases() -> dict:
         out[learner] = cfg.default_config(learner)
     for learner in PBRL:
         base = cfg.default_config(learner)
-        for m in SWITCHES:
+        for m in SWITCHES + (SAC_SWITCHES if learner == "sac" else ()):
             c = cfg.apply_overrides(base, [f"{m}.enabled=True"])
             out[f"{learner}+{m}"] = c
         warm = ["rime.enabled=True", "rime.warm_start=True"]
         out[f"{learner}+rime_warm_start"] = cfg.apply_overrides(base, warm)
         out[f"{learner}+all"] = cfg.apply_overrides(base, [f"{m}.enabled=True" for m in SWITCHES])
         for name in methods.PRESETS:
-            out[f"{learner}:preset:{name}"] = methods.apply(base, name)
+            if methods.preset_applies(name, learner):
+                out[f"{learner}:preset:{name}"] = methods.apply(base, name)
     return out
 
 

@@ -68,6 +68,15 @@ def _mrn(c):
 PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa, "mrn": _mrn}
 
 
+# presets of some learners only (the rest apply to both)
+PRESET_LEARNERS = {"mrn": ("sac",)}
+
+
+def preset_applies(name: str, learner: str) -> bool:
+    """Whether the preset ``name`` exists for ``learner`` (MRN: PEBBLE's only)."""
+    return learner in PRESET_LEARNERS.get(name, (learner,))
+
+
 def apply(config, name: str):
     """A copy of ``config`` with the method preset ``name`` (``PRESETS``; ``"surf+rime"``
     composes presets left to right). ``"pebble"``/``"prefppo"``: the learner as it is."""

@@ -1,0 +1,16 @@
+"""Offline RL: datasets in Minari's format, offline learners trained on them, experts from data.
+
+- ``dataset``: the Minari on-disk format (HDF5 episodes + ``metadata.json``) written and read
+  with h5py, the checks that refuse a bad dataset, flattening to transitions, combining datasets.
+- ``collect``: collecting a dataset with the MJX env vmapped (random, an expert bundle, a run's
+  policy, a SAC run's replay buffer; action noise; D4RL-style mixes) — ``pbrl dataset``.
+- ``base``: what an offline learner's program shares (minibatches of a dataset passed as an
+  argument, chunks, evaluation in the env) and the table of offline learners.
+- ``iql``: IQL (expectile value, advantage-weighted actor) and BC (IQL with β = 0).
+- ``train``: host side: training seeds × traced hyperparameters in one program, exporting an
+  expert bundle (``pbrl expert --offline DATASET``).
+
+Offline learners have their own table (``base.register_offline_learner``), next to the online
+one (``learners.register_learner``): an online ``Program`` owns its data in its train state; an
+offline one takes the dataset as an argument shared by every vmapped run (``base`` says why).
+"""

@@ -1,0 +1,178 @@
+"""Training offline learners on a dataset and exporting the result as an expert bundle (host code).
+
+    config = offline_config("arm_push", "iql", ["num_updates=20000", "beta=3.0"])
+    result = train_offline(config, "data/push-medium-replay")        # num_seeds runs, one program
+    result.table()                                                   # final eval per run
+    pbrl expert --offline data/push-expert --out runs/push-iql       # the command line
+    run = make_offline_expert(config, DATASET, out_dir=DIR)          # DIR/expert, DIR/experts.json
+
+``train_offline`` runs ``num_seeds`` seeds, times a grid of traced fields if given (``grid`` =
+``{"beta": [0.0, 3.0]}``: BC and IQL in one compile), as ``jax.vmap`` over (key, hp) with the
+dataset broadcast. ``make_offline_expert`` trains, picks the seed with the highest final success
+(ties by return), measures it over ``eval_episodes`` fresh episodes and writes the same bundle
+``pbrl expert`` writes (``intervention/bundle.py``), with ``experts.json`` beside it, so RLIF and
+HG-DAgger load an expert made from data as they load an online one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from pbrl_jax.offline import dataset as ds
+from pbrl_jax.offline import iql  # noqa: F401  (registers iql and bc)
+from pbrl_jax.offline.base import OfflineProgram, device_data, learner_class
+
+
+def offline_config(env_name: str, learner: str = "iql", overrides: list[str] | None = None) -> ml_collections.ConfigDict:
+    """The offline learner's defaults on ``env_name`` with ``key=value`` overrides (unknown keys
+    and wrong types refused, as ``pbrl train --set``)."""
+    from pbrl_jax.config import ConfigError, apply_overrides
+
+    try:
+        cls = learner_class(learner)
+    except KeyError as e:
+        raise ConfigError(str(e.args[0])) from None
+    c = cls.defaults(env_name)
+    c = apply_overrides(c, overrides or [])
+    if c.env != env_name or c.learner != learner:
+        raise ConfigError("env and learner are chosen by --env / --learner, not --set")
+    for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length"):
+        if not (isinstance(c[name], int) and c[name] > 0):
+            raise ConfigError(f"{name} must be a positive integer, got {c[name]!r}")
+    if c.num_updates % c.eval_every:
+        raise ConfigError(f"num_updates ({c.num_updates}) must be a multiple of eval_every ({c.eval_every})")
+    if not 0.0 < c.expectile < 1.0:
+        raise ConfigError(f"expectile must be in (0, 1), got {c.expectile!r}")
+    return c
+
+
+@dataclasses.dataclass
+class OfflineResult:
+    config: ml_collections.ConfigDict
+    program: OfflineProgram
+    runs: list[dict]  # per run: seed and the grid point's values
+    state: object  # final states, every leaf [R, ...]
+    metrics: dict  # per-chunk metrics, NumPy [R, num_chunks]
+    wall_s: float
+
+    def table(self):
+        """One row per run: its grid values, seed and final ``eval_*`` metrics (pandas)."""
+        import pandas as pd
+
+        rows = [{**r, **{k: float(v[i, -1]) for k, v in self.metrics.items() if k.startswith("eval_")}}
+                for i, r in enumerate(self.runs)]
+        return pd.DataFrame(rows)
+
+    def curves(self):
+        """Every run's per-chunk metrics, long format (run, chunk, updates, metric columns)."""
+        import pandas as pd
+
+        rows = []
+        for i, r in enumerate(self.runs):
+            for j in range(next(iter(self.metrics.values())).shape[1]):
+                rows.append({"run": i, **r, "chunk": j, "updates": (j + 1) * self.config.eval_every,
+                             **{k: float(v[i, j]) for k, v in self.metrics.items()}})
+        return pd.DataFrame(rows)
+
+
+def load_for(config: ml_collections.ConfigDict, dataset) -> tuple[ds.Dataset, object]:
+    """(the dataset at ``dataset`` or the ``Dataset`` itself, checked against config.env, the env)."""
+    import envs
+
+    env = envs.make(config.env)
+    if not isinstance(dataset, ds.Dataset):
+        return ds.load(dataset, env=env, env_name=config.env), env
+    if dataset.metadata.get("pbrl_env") not in (None, config.env):
+        raise ds.DatasetError(f"the dataset was collected on {dataset.metadata['pbrl_env']!r}, not {config.env!r}")
+    for i, e in enumerate(dataset.episodes):
+        ds.check_episode(e, f"episode {i}", env.observation_size, env.action_size)
+    return dataset, env
+
+
+def train_offline(config: ml_collections.ConfigDict, dataset, grid: dict[str, list] | None = None) -> OfflineResult:
+    """``config.num_seeds`` seeds × ``product(grid)`` runs of the offline learner on ``dataset``
+    (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields."""
+    from pbrl_jax.config import ConfigError
+
+    data, env = load_for(config, dataset)
+    program = learner_class(config.learner)(config, env)
+    base = program.hparams(config)
+    grid = grid or {}
+    traced = {f.name for f in dataclasses.fields(program.hparams_type)}
+    unknown = sorted(set(grid) - traced)
+    if unknown:
+        raise ConfigError(f"grid keys {unknown} are not traced fields of {config.learner}: {sorted(traced)}")
+    runs, hps = [], []
+    for point in itertools.product(*grid.values()):
+        values = dict(zip(grid, point, strict=True))
+        for s in range(config.num_seeds):
+            runs.append({**values, "seed": config.seed + s})
+            hps.append(base.replace(**{k: jnp.float32(v) for k, v in values.items()}))
+    hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+    keys = jnp.stack([jax.random.PRNGKey(r["seed"]) for r in runs])
+    device = device_data(ds.transitions(data))
+    t0 = time.perf_counter()
+    state, metrics = jax.jit(jax.vmap(program.train, in_axes=(0, 0, None)))(keys, hp, device)
+    metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
+    return OfflineResult(config=config, program=program, runs=runs, state=state, metrics=metrics,
+                         wall_s=time.perf_counter() - t0)
+
+
+def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir: str | None = None,
+                        eval_episodes: int = 128) -> tuple[str, dict, OfflineResult]:
+    """Train ``config`` on ``dataset``, export the best seed's policy and critics as the expert
+    bundle ``out_dir/expert`` and write ``out_dir/experts.json`` (one entry, as ``pbrl expert``
+    without checkpoints), ``out_dir/offline_metrics.csv`` and ``out_dir/summary.json``.
+    Returns (bundle path, its experts.json entry, the training result)."""
+    from pbrl_jax.engine import run_lock
+    from pbrl_jax.intervention.bundle import NETWORK_META, Expert, ExpertParams, save_expert
+    from pbrl_jax.intervention.expert import FINAL_DIR, INDEX, evaluate_expert
+    from pbrl_jax.report.outputs import to_jsonable, write_json
+
+    out_dir = os.path.abspath(out_dir or os.path.join(
+        "runs", f"{config.env}-offline-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"))
+    os.makedirs(out_dir, exist_ok=True)
+    with run_lock.hold(out_dir):
+        result = train_offline(config, dataset)
+        table = result.table()
+        order = table.sort_values(["eval_success", "eval_gt_return"] if "eval_success" in table else
+                                  ["eval_gt_return"], ascending=False)
+        best = int(order.index[0])
+        program = result.program
+        agent = jax.tree.map(lambda x: x[best], result.state)
+        params = ExpertParams(actor=agent.actor, critic=agent.critic)
+        key = jax.random.PRNGKey(config.seed + 1)
+        measured = evaluate_expert(Expert(sac=program.sac, params=params, meta={}), program.env, key,
+                                   eval_episodes, config.episode_length)
+        sizes = {"obs_dim": program.obs_dim, "act_dim": program.act_dim, "hidden": list(config.hidden),
+                 "activation": config.activation, "log_std_min": config.log_std_min,
+                 "log_std_max": config.log_std_max}
+        assert set(sizes) == set(NETWORK_META)
+        data_path = os.path.abspath(dataset) if isinstance(dataset, str) else None
+        meta = {**sizes, "env": config.env, "seed": result.runs[best]["seed"], "chunk": result.program.num_chunks,
+                "env_steps": 0, "final": True, "success": measured.get("success", float("nan")),
+                "success_at_end": measured.get("success_at_end", float("nan")),
+                "gt_return": measured["gt_return"], "eval_episodes": eval_episodes,
+                "train_eval_success": float(table.loc[best].get("eval_success", float("nan"))),
+                "run_dir": out_dir, "offline": {"learner": config.learner, "dataset": data_path,
+                                                "updates": config.num_updates},
+                "config": to_jsonable(config.to_dict())}
+        path = save_expert(os.path.join(out_dir, FINAL_DIR), program.sac, params, meta)
+        entry = {k: meta[k] for k in ("chunk", "env_steps", "seed", "success", "success_at_end", "gt_return",
+                                       "final")} | {"path": path, "fraction_of_final": 1.0}
+        write_json(os.path.join(out_dir, INDEX), [entry])
+        result.curves().to_csv(os.path.join(out_dir, "offline_metrics.csv"), index=False)
+        write_json(os.path.join(out_dir, "summary.json"),
+                   {"learner": config.learner, "env": config.env, "dataset": data_path,
+                    "runs": json.loads(table.to_json(orient="records")), "best_run": best,
+                    "wall_s": result.wall_s, "expert": entry})
+    return path, entry, result

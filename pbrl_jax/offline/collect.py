@@ -64,7 +64,8 @@ def _rollout_fn(env, policy, episode_length: int):
             nxt = jax.vmap(env.step)(s, a)
             return nxt, (s.obs, a, nxt.reward, nxt.done > 0, nxt.obs)
 
-        _, (obs, act, rew, term, last) = jax.lax.scan(step, state, jax.random.split(key_steps, episode_length))
+        keys = jax.random.split(key_steps, episode_length)
+        _, (obs, act, rew, term, last) = jax.lax.scan(step, state, keys)
         return jnp.concatenate([obs, last[-1:]]), act, rew, term  # obs [T + 1, n, o]: obs_{t+1} = last_t
 
     return run
@@ -79,19 +80,20 @@ def _cut(obs, act, rew, term) -> list[ds.Episode]:
         t = int(ends[0]) + 1 if len(ends) else act.shape[0]
         terminated = np.zeros(t, bool)
         terminated[t - 1] = bool(len(ends))
-        out.append(ds.episode(obs[: t + 1, n], act[:t, n], rew[:t, n], terminated, ~terminated & (np.arange(t) == t - 1)))
+        truncated = ~terminated & (np.arange(t) == t - 1)
+        out.append(ds.episode(obs[: t + 1, n], act[:t, n], rew[:t, n], terminated, truncated))
     return out
 
 
 # --- policies ------------------------------------------------------------------------------------
 def random_policy(act_dim: int):
-    return lambda params, key, obs: jax.random.uniform(key, obs.shape[:-1] + (act_dim,), minval=-1.0, maxval=1.0)
+    return lambda params, key, obs: jax.random.uniform(key, obs.shape[:-1] + (act_dim,), minval=-1.0,
+                                                       maxval=1.0)
 
 
 def resolve_policy(spec: str, env_name: str):
     """(policy, params, description) for ``random``, an expert bundle or a run directory."""
     import envs
-
     from pbrl_jax.config import ConfigError
 
     if spec == "random":
@@ -103,7 +105,8 @@ def resolve_policy(spec: str, env_name: str):
         if expert.meta.get("env") not in (None, env_name):
             raise ConfigError(f"the expert bundle {spec!r} is for {expert.meta['env']!r}, not {env_name!r}")
         sac = expert.sac
-        return (lambda p, k, o: expert_action(sac, p, o)), expert.params, f"expert bundle {os.path.abspath(spec)}"
+        what = f"expert bundle {os.path.abspath(spec)}"
+        return (lambda p, k, o: expert_action(sac, p, o)), expert.params, what
     if os.path.isdir(spec):  # a run directory
         config, program, state = _run_state(spec, env_name)
         agent = program.agent
@@ -172,5 +175,6 @@ def collect(env_name: str, policies: list[str], episodes: int, noise: float = 0.
         out += eps
     meta = {"pbrl_env": env_name, "pbrl_episode_length": length, "pbrl_policy": described,
             "pbrl_noise": float(noise), "pbrl_seed": seed,
-            "description": f"{env_name}: " + "; ".join(described) + (f", action noise {noise}" if noise else "")}
+            "description": f"{env_name}: " + "; ".join(described)
+                           + (f", action noise {noise}" if noise else "")}
     return ds.Dataset(episodes=out, metadata=meta)

@@ -110,7 +110,8 @@ def data_dir(path: str) -> str:
     ``~/.minari/datasets``), as ``minari.load_dataset`` would, never downloaded."""
     candidates = [os.path.join(path, DATA), path]
     if not os.path.isabs(path) and not os.path.exists(path):
-        root = os.environ.get("MINARI_DATASETS_PATH", os.path.join(os.path.expanduser("~"), ".minari", "datasets"))
+        root = os.environ.get("MINARI_DATASETS_PATH",
+                              os.path.join(os.path.expanduser("~"), ".minari", "datasets"))
         candidates.append(os.path.join(root, path, DATA))
     for c in candidates:
         if os.path.isfile(os.path.join(c, METADATA)):
@@ -218,7 +219,8 @@ def load(path: str, env=None, env_name: str | None = None) -> Dataset:
         raise DatasetError(f"{path!r} was collected on {meta['pbrl_env']!r}, not {env_name!r}")
     if env is not None and (env.observation_size, env.action_size) != (obs_dim, act_dim):
         raise DatasetError(f"{path!r} has observations of {obs_dim} and actions of {act_dim}; the env "
-                           f"{env_name or type(env).__name__} has {env.observation_size} and {env.action_size}")
+                           f"{env_name or type(env).__name__} has {env.observation_size} and "
+                           f"{env.action_size}")
     main = os.path.join(folder, MAIN)
     if not os.path.isfile(main):
         raise DatasetError(f"{path!r} has no {MAIN} beside its {METADATA}")
@@ -252,10 +254,10 @@ def combine(datasets: list[Dataset], metadata: dict | None = None) -> Dataset:
     first = datasets[0]
     for d in datasets[1:]:
         if (d.obs_dim, d.act_dim) != (first.obs_dim, first.act_dim):
-            raise DatasetError(f"datasets of sizes {(first.obs_dim, first.act_dim)} and {(d.obs_dim, d.act_dim)} "
-                               "cannot be combined")
+            raise DatasetError(f"datasets of sizes {(first.obs_dim, first.act_dim)} and "
+                               f"{(d.obs_dim, d.act_dim)} cannot be combined")
         if d.metadata.get("pbrl_env") != first.metadata.get("pbrl_env"):
-            raise DatasetError(f"datasets of {first.metadata.get('pbrl_env')!r} and {d.metadata.get('pbrl_env')!r} "
-                               "cannot be combined")
+            raise DatasetError(f"datasets of {first.metadata.get('pbrl_env')!r} and "
+                               f"{d.metadata.get('pbrl_env')!r} cannot be combined")
     keep = {k: v for k, v in first.metadata.items() if k.startswith("pbrl_env") or k == "pbrl_episode_length"}
     return Dataset(episodes=[e for d in datasets for e in d.episodes], metadata={**keep, **(metadata or {})})

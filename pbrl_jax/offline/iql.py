@@ -166,7 +166,8 @@ class IQL(OfflineProgram):
         la, g = jax.value_and_grad(actor_loss)(state.actor)
         actor, actor_opt = self._step(state.actor, state.actor_opt, g)
 
-        target = hp.reward_scale * batch.reward + hp.gamma * (1.0 - batch.terminal) * self.v(value, batch.next_obs)
+        next_v = self.v(value, batch.next_obs)
+        target = hp.reward_scale * batch.reward + hp.gamma * (1.0 - batch.terminal) * next_v
 
         def critic_loss(critic):
             q = self.sac.q_values(critic, batch.obs, batch.action)

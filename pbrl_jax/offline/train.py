@@ -32,7 +32,8 @@ from pbrl_jax.offline import iql  # noqa: F401  (registers iql and bc)
 from pbrl_jax.offline.base import OfflineProgram, device_data, learner_class
 
 
-def offline_config(env_name: str, learner: str = "iql", overrides: list[str] | None = None) -> ml_collections.ConfigDict:
+def offline_config(env_name: str, learner: str = "iql",
+                   overrides: list[str] | None = None) -> ml_collections.ConfigDict:
     """The offline learner's defaults on ``env_name`` with ``key=value`` overrides (unknown keys
     and wrong types refused, as ``pbrl train --set``)."""
     from pbrl_jax.config import ConfigError, apply_overrides
@@ -92,13 +93,15 @@ def load_for(config: ml_collections.ConfigDict, dataset) -> tuple[ds.Dataset, ob
     if not isinstance(dataset, ds.Dataset):
         return ds.load(dataset, env=env, env_name=config.env), env
     if dataset.metadata.get("pbrl_env") not in (None, config.env):
-        raise ds.DatasetError(f"the dataset was collected on {dataset.metadata['pbrl_env']!r}, not {config.env!r}")
+        raise ds.DatasetError(f"the dataset was collected on {dataset.metadata['pbrl_env']!r}, "
+                              f"not {config.env!r}")
     for i, e in enumerate(dataset.episodes):
         ds.check_episode(e, f"episode {i}", env.observation_size, env.action_size)
     return dataset, env
 
 
-def train_offline(config: ml_collections.ConfigDict, dataset, grid: dict[str, list] | None = None) -> OfflineResult:
+def train_offline(config: ml_collections.ConfigDict, dataset,
+                  grid: dict[str, list] | None = None) -> OfflineResult:
     """``config.num_seeds`` seeds × ``product(grid)`` runs of the offline learner on ``dataset``
     (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields."""
     from pbrl_jax.config import ConfigError
@@ -158,7 +161,7 @@ def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir
                  "log_std_max": config.log_std_max}
         assert set(sizes) == set(NETWORK_META)
         data_path = os.path.abspath(dataset) if isinstance(dataset, str) else None
-        meta = {**sizes, "env": config.env, "seed": result.runs[best]["seed"], "chunk": result.program.num_chunks,
+        meta = {**sizes, "env": config.env, "seed": result.runs[best]["seed"], "chunk": program.num_chunks,
                 "env_steps": 0, "final": True, "success": measured.get("success", float("nan")),
                 "success_at_end": measured.get("success_at_end", float("nan")),
                 "gt_return": measured["gt_return"], "eval_episodes": eval_episodes,

@@ -1,0 +1,220 @@
+"""Offline RL (pbrl_jax/offline): Minari's format both ways through ``minari``'s own API, bad
+datasets refused, collection checked against point_mass's dynamics by hand, IQL's losses against
+NumPy on hand-sized cases, and a tiny IQL run on a mixed dataset against BC."""
+
+import json
+import os
+import shutil
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from pbrl_jax.offline import collect, iql, train
+from pbrl_jax.offline import dataset as ds
+
+minari = pytest.importorskip("minari")
+
+
+def _episodes(rng, lengths, o=3, a=2):
+    out = []
+    for i, t in enumerate(lengths):
+        term = np.zeros(t, bool)
+        term[-1] = i % 2 == 0  # even episodes end by the env, odd ones by the time limit
+        out.append(ds.episode(rng.normal(size=(t + 1, o)), rng.uniform(-1, 1, (t, a)), rng.normal(size=t), term))
+    return out
+
+
+def _same(e, obs, act, rew, term, trunc):
+    for got, want in ((obs, e.observations), (act, e.actions), (rew, e.rewards), (term, e.terminations),
+                      (trunc, e.truncations)):
+        np.testing.assert_array_equal(np.asarray(got), want)
+
+
+# --- the format ------------------------------------------------------------------------------------
+def test_a_dataset_written_here_loads_in_minari(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    eps = _episodes(np.random.default_rng(0), [5, 1, 7])
+    ds.write(str(tmp_path / "pbrl" / "toy-v0"), eps, {"pbrl_env": "toy"}, dataset_id="pbrl/toy-v0")
+    m = minari.load_dataset("pbrl/toy-v0")
+    assert (m.total_episodes, m.total_steps) == (3, 13)
+    assert m.observation_space.shape == (3,) and m.action_space.shape == (2,)
+    assert float(m.action_space.low[0]) == -1.0 and np.isinf(m.observation_space.high).all()
+    for e, got in zip(eps, m.iterate_episodes(), strict=True):
+        _same(e, got.observations, got.actions, got.rewards, got.terminations, got.truncations)
+    # and back here, by id under MINARI_DATASETS_PATH, as minari.load_dataset finds it
+    back = ds.load("pbrl/toy-v0")
+    for e, got in zip(eps, back.episodes, strict=True):
+        _same(e, got.observations, got.actions, got.rewards, got.terminations, got.truncations)
+    assert back.metadata["pbrl_env"] == "toy"
+
+
+def test_a_dataset_written_by_minari_loads_here(tmp_path, monkeypatch):
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    eps = _episodes(np.random.default_rng(1), [4, 6])
+    buffers = [EpisodeBuffer(observations=e.observations, actions=e.actions, rewards=e.rewards,
+                             terminations=e.terminations, truncations=e.truncations) for e in eps]
+    minari.create_dataset_from_buffers(
+        "elsewhere/toy-v1", buffers, observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
+        action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32), algorithm_name="test", author="t",
+        author_email="t@example.org", code_permalink="none", description="toy")
+    got = ds.load(str(tmp_path / "elsewhere" / "toy-v1"))
+    assert "pbrl_env" not in got.metadata  # from elsewhere: checked by shapes only
+    for e, g in zip(eps, got.episodes, strict=True):
+        _same(e, g.observations, g.actions, g.rewards, g.terminations, g.truncations)
+    tr = ds.transitions(got)  # flattened: s' of step t is s of step t + 1, terminal only where the env ended
+    np.testing.assert_array_equal(tr.next_obs[:4], eps[0].observations[1:])
+    np.testing.assert_array_equal(tr.obs[4:], eps[1].observations[:-1])
+    np.testing.assert_array_equal(tr.terminal, [0, 0, 0, 1, 0, 0, 0, 0, 0, 0])
+
+
+@pytest.fixture
+def good(tmp_path):
+    path = str(tmp_path / "good")
+    ds.write(path, _episodes(np.random.default_rng(2), [3, 4], o=6, a=2), {"pbrl_env": "point_mass"})
+    return path
+
+
+def _edit(path, fn):
+    with h5py.File(os.path.join(path, "data", "main_data.hdf5"), "a") as f:
+        fn(f)
+
+
+@pytest.mark.parametrize("break_it, message", [
+    (lambda f: f["episode_1"].__delitem__("rewards"), r"episode_1 lacks \['rewards'\]"),
+    (lambda f: (f["episode_0"].__delitem__("observations"),
+                f["episode_0"].create_dataset("observations", data=np.zeros((3, 6)))),
+     r"episode_0: observations has shape \(3, 6\), expected \(4, 6\)"),
+    (lambda f: f["episode_1"]["actions"].__setitem__((2, 1), np.nan),
+     r"episode_1: actions holds 1 non-finite values \(first at \[2, 1\]\)"),
+    (lambda f: f["episode_0"]["observations"].__setitem__((0, 0), np.inf), r"observations holds 1 non-finite"),
+])
+def test_bad_datasets_are_refused_saying_where(good, break_it, message):
+    _edit(good, break_it)
+    with pytest.raises(ds.DatasetError, match=message):
+        ds.load(good)
+
+
+def test_env_mismatch_missing_files_and_spaces_are_refused(good, tmp_path):
+    with pytest.raises(ds.DatasetError, match="collected on 'point_mass', not 'arm_reach'"):
+        ds.load(good, env_name="arm_reach")
+    with pytest.raises(ds.DatasetError, match="has observations of 6 and actions of 2; the env ArmReach has"):
+        ds.load(good, env=envs.make("arm_reach"))  # a dataset from elsewhere is checked by its sizes
+    ds.load(good, env=envs.make("point_mass"), env_name="point_mass")  # the right env passes
+    with pytest.raises(ds.DatasetError, match="no dataset at"):
+        ds.load(str(tmp_path / "nowhere"))
+    meta_path = os.path.join(good, "data", "metadata.json")
+    meta = json.load(open(meta_path))
+    json.dump({**meta, "total_episodes": 5}, open(meta_path, "w"))
+    with pytest.raises(ds.DatasetError, match="says 5 episodes"):
+        ds.load(good)
+    json.dump({k: v for k, v in meta.items() if k != "action_space"}, open(meta_path, "w"))
+    with pytest.raises(ds.DatasetError, match="has no 'action_space'"):
+        ds.load(good)
+    os.remove(os.path.join(good, "data", "main_data.hdf5"))
+    json.dump(meta, open(meta_path, "w"))
+    with pytest.raises(ds.DatasetError, match="has no main_data.hdf5"):
+        ds.load(good)
+    with pytest.raises(ds.DatasetError, match="a dataset already exists"):
+        ds.write(good, _episodes(np.random.default_rng(0), [2]))
+    shutil.rmtree(good)
+
+
+# --- IQL's pieces against NumPy --------------------------------------------------------------------
+def test_expectile_loss_by_hand_and_its_minimiser():
+    diff = jnp.array([-2.0, -0.5, 0.0, 1.0, 3.0])
+    # weights 1 − τ below zero, τ at and above: (0.3·4 + 0.3·0.25 + 0.7·0 + 0.7·1 + 0.7·9) / 5
+    assert float(iql.expectile_loss(diff, 0.7)) == pytest.approx(8.275 / 5, rel=1e-6)
+    assert float(iql.expectile_loss(diff, 0.5)) == pytest.approx(0.5 * float((diff**2).mean()), rel=1e-6)
+    # the v minimising E[L₂^τ(x − v)] is the τ-expectile: the mean at τ = 0.5, above it for τ > 0.5,
+    # and it solves τ Σ_{x>v}(x − v) = (1 − τ) Σ_{x<v}(v − x) (NumPy bisection)
+    x = np.random.default_rng(0).normal(size=200).astype(np.float32)
+    grad = jax.grad(lambda v, tau: iql.expectile_loss(jnp.asarray(x) - v, tau))
+
+    def expectile(tau):
+        lo, hi = x.min(), x.max()
+        for _ in range(60):
+            v = (lo + hi) / 2
+            g = tau * np.clip(x - v, 0, None).sum() - (1 - tau) * np.clip(v - x, 0, None).sum()
+            lo, hi = (v, hi) if g > 0 else (lo, v)
+        return v
+
+    assert expectile(0.5) == pytest.approx(x.mean(), abs=1e-5)
+    for tau in (0.5, 0.7, 0.9):
+        assert abs(float(grad(jnp.float32(expectile(tau)), tau))) < 1e-4
+    assert x.mean() < expectile(0.7) < expectile(0.9) < x.max()
+
+
+def test_advantage_weights_by_hand():
+    adv = jnp.array([-1.0, 0.0, 0.5, 2.0])
+    np.testing.assert_allclose(iql.advantage_weights(adv, 3.0), [np.exp(-3.0), 1.0, np.exp(1.5), 100.0],
+                               rtol=1e-6)  # exp(6) = 403 is clipped at 100
+    np.testing.assert_array_equal(iql.advantage_weights(adv, 0.0), np.ones(4))  # β = 0: BC
+
+
+def test_gaussian_log_prob_by_hand():
+    mean, log_std = jnp.array([[0.0, 0.5]]), jnp.log(jnp.array([[1.0, 2.0]]))
+    x = jnp.array([[1.0, -1.5]])
+    # −½(1² + (−2/2)²) − log 2 − log 2π
+    want = -0.5 * (1.0 + 1.0) - np.log(2.0) - np.log(2 * np.pi)
+    assert float(iql.gaussian_log_prob(mean, log_std, x)[0]) == pytest.approx(want, rel=1e-6)
+
+
+# --- collection ------------------------------------------------------------------------------------
+ENV = envs.make("point_mass")
+
+
+def _scripted(params, key, obs):  # point_mass: head straight for the goal, as fast as allowed
+    return jnp.clip((obs[..., 4:6] - obs[..., 0:2]) * 10.0, -1.0, 1.0)
+
+
+def test_collected_episodes_follow_point_mass_dynamics():
+    eps = collect.rollout_episodes(ENV, collect.random_policy(2), None, jax.random.PRNGKey(3), 5, 12,
+                                   noise=0.2, batch=2)  # 3 batches: 2 + 2 + 1
+    assert len(eps) == 5 and all(len(e) == 12 for e in eps)
+    cfg = ENV.config
+    for e in eps:
+        pos, vel, goal = e.observations[:, 0:2], e.observations[:, 2:4], e.observations[:, 4:6]
+        a = e.actions
+        assert np.abs(a).max() <= 1.0
+        # vel_{t+1} = max_speed · a_t, pos_{t+1} = clip(pos_t + dt · vel_{t+1}, −1, 1); the goal stays
+        np.testing.assert_allclose(vel[1:], cfg["max_speed"] * a, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(pos[1:], np.clip(pos[:-1] + cfg["dt"] * vel[1:], -1, 1), atol=1e-5)
+        np.testing.assert_array_equal(goal, np.broadcast_to(goal[0], goal.shape))
+        dist = np.linalg.norm(goal[1:] - pos[1:], axis=-1)
+        np.testing.assert_allclose(e.rewards, -dist - cfg["ctrl_cost_weight"] * (a**2).sum(-1), atol=1e-5)
+        assert not e.terminations.any() and e.truncations.tolist() == [False] * 11 + [True]
+
+
+# --- a tiny IQL run on a mixed dataset, against BC --------------------------------------------------
+@pytest.fixture(scope="module")
+def mixed():
+    good = collect.rollout_episodes(ENV, _scripted, None, jax.random.PRNGKey(0), 10, 50, noise=0.3)
+    rand = collect.rollout_episodes(ENV, collect.random_policy(2), None, jax.random.PRNGKey(1), 90, 50)
+    return ds.Dataset(good + rand, {"pbrl_env": "point_mass"}), good, rand
+
+
+def test_iql_learns_from_a_mostly_random_dataset_where_bc_copies_it(mixed):
+    data, good, rand = mixed
+    c = train.offline_config("point_mass", "iql", ["num_updates=3000", "eval_every=1500", "hidden=(64, 64)",
+                                                   "batch_size=128", "num_seeds=3"])
+    assert (c.expectile, c.beta) == iql.FAMILIES["locomotion"]
+    result = train.train_offline(c, data, grid={"beta": [0.0, 3.0]})  # BC and IQL, one program
+    table = result.table()
+    print(table)
+    bc, iq = (table[table.beta == b].eval_gt_return.to_numpy() for b in (0.0, 3.0))
+    random_return = np.mean([e.rewards.sum() for e in rand])
+    good_return = np.mean([e.rewards.sum() for e in good])
+    # BC imitates a dataset that is 90 % random; IQL's advantage weights pick the good 10 %:
+    # over 3 seeds IQL's mean return is above BC's, and above the random episodes' mean
+    assert iq.mean() > bc.mean(), (iq, bc)
+    assert iq.mean() > random_return
+    assert good_return > iq.max()  # the scripted controller is still the better policy
+    curves = result.curves()
+    assert curves.updates.max() == 3000 and np.isfinite(curves.critic_loss).all()

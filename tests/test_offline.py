@@ -24,7 +24,8 @@ def _episodes(rng, lengths, o=3, a=2):
     for i, t in enumerate(lengths):
         term = np.zeros(t, bool)
         term[-1] = i % 2 == 0  # even episodes end by the env, odd ones by the time limit
-        out.append(ds.episode(rng.normal(size=(t + 1, o)), rng.uniform(-1, 1, (t, a)), rng.normal(size=t), term))
+        obs, act = rng.normal(size=(t + 1, o)), rng.uniform(-1, 1, (t, a))
+        out.append(ds.episode(obs, act, rng.normal(size=t), term))
     return out
 
 
@@ -93,7 +94,8 @@ def _edit(path, fn):
      r"episode_0: observations has shape \(3, 6\), expected \(4, 6\)"),
     (lambda f: f["episode_1"]["actions"].__setitem__((2, 1), np.nan),
      r"episode_1: actions holds 1 non-finite values \(first at \[2, 1\]\)"),
-    (lambda f: f["episode_0"]["observations"].__setitem__((0, 0), np.inf), r"observations holds 1 non-finite"),
+    (lambda f: f["episode_0"]["observations"].__setitem__((0, 0), np.inf),
+     r"observations holds 1 non-finite"),
 ])
 def test_bad_datasets_are_refused_saying_where(good, break_it, message):
     _edit(good, break_it)

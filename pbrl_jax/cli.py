@@ -9,6 +9,9 @@
     pbrl agreement --db PATH [--run ID] --out DIR [--teachers oracle,mistake] [--seed N]
     pbrl expert --env NAME [--config FILE] [--set key=value ...] [--checkpoints N] [--out DIR]
     pbrl expert --from-run DIR            # export the experts of an existing GT-SAC run directory
+    pbrl expert --offline DATASET --env NAME [--learner iql|bc] [--set key=value ...] [--out DIR]
+    pbrl dataset --env NAME --policy random|RUN_DIR|BUNDLE|replay:RUN_DIR [--policy …] [--noise σ]
+                 --episodes N --out DIR   # a Minari-format dataset (pbrl_jax/offline/collect.py)
     pbrl compare CONFIG [--out DIR] [--tasks T ...] [--set key=value ...]   # RLIF vs RLHF (compare.py)
     pbrl plot DIR[=LABEL] ... --out FILE.png [--metrics a,b] [--at STEPS] [--baseline LABEL]  # plot_runs.py
 
@@ -245,6 +248,20 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument("--out", help="run directory (default runs/<env>-expert-<time>)")
     x.add_argument("--from-run", metavar="DIR", help="export the experts of an existing ground-truth "
                                                      "SAC run directory instead of training")
+    x.add_argument("--offline", metavar="DATASET", help="train the expert offline on a Minari-format dataset "
+                                                        "(IQL, or --learner bc) instead of online SAC")
+    x.add_argument("--learner", default="iql", help="with --offline: iql (default) or bc")
+    d = sub.add_parser("dataset", help="collect a Minari-format offline dataset with the MJX env vmapped")
+    d.add_argument("--env", required=True, help="registered env name")
+    d.add_argument("--policy", action="append", required=True,
+                   help="random, an expert bundle, a run directory, or replay:RUN_DIR (a SAC run's replay "
+                        "buffer); repeat for a mix (each gets --episodes)")
+    d.add_argument("--episodes", type=int, default=100, help="episodes per policy")
+    d.add_argument("--noise", type=float, default=0.0, help="σ of Gaussian noise added to each action")
+    d.add_argument("--episode-length", type=int, help="steps per episode (default: the env's recommended)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", required=True, help="dataset directory (DIR/data/metadata.json, main_data.hdf5)")
+    d.add_argument("--dataset-id", help="Minari dataset id (default pbrl/<basename of --out>-v0)")
     cmp = sub.add_parser("compare", help="RLIF vs RLHF: graded experts, intervention and preference "
                                          "feedback and GT-SAC per task, one table, plot and answer")
     cmp.add_argument("config", help="comparison spec file with get_config() (configs/rlif_vs_rlhf.py, "
@@ -273,7 +290,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "agreement":
         return _agreement(args)
     if args.command == "expert":
-        return _expert(args)
+        return _offline_expert(args) if args.offline else _expert(args)
+    if args.command == "dataset":
+        return _dataset(args)
     if getattr(args, "distributed", False):
         import jax
 
@@ -392,6 +411,55 @@ def _expert(args) -> int:
     print(f"expert: success {final['success']:.2f} (any step; {final['success_at_end']:.2f} at the last "
           f"step), return {final['gt_return']:.1f} over {args.eval_episodes} episodes after "
           f"{final['env_steps']} env steps; {len(experts) - 1} intermediate experts → {final['path']}")
+    return 0
+
+
+def _dataset(args) -> int:
+    from pbrl_jax.offline import collect
+    from pbrl_jax.offline import dataset as ds
+
+    try:
+        if args.episodes < 1:
+            raise ConfigError(f"--episodes must be ≥ 1, got {args.episodes}")
+        data = collect.collect(args.env, args.policy, args.episodes, noise=args.noise, seed=args.seed,
+                               episode_length=args.episode_length)
+        folder = ds.write(args.out, data.episodes, data.metadata, dataset_id=args.dataset_id)
+    except (ConfigError, ds.DatasetError) as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    r = data.returns()
+    print(f"{len(data.episodes)} episodes, {data.total_steps} steps, return {r.mean():.2f} ± {r.std():.2f} "
+          f"(min {r.min():.2f}, max {r.max():.2f}) → {folder}")
+    return 0
+
+
+def _offline_expert(args) -> int:
+    from pbrl_jax.engine import compile_cache
+    from pbrl_jax.offline import dataset as ds
+    from pbrl_jax.offline import train as offline
+
+    compile_cache.enable(not args.no_compile_cache)
+    try:
+        if args.config or args.teacher or args.from_run or args.checkpoints:
+            raise ConfigError("--offline takes --env, --learner, --set, --out and --eval-episodes only")
+        env = args.env or ds.load(args.offline).metadata.get("pbrl_env")
+        if not env:
+            raise ConfigError(f"{args.offline!r} names no env (a dataset from elsewhere): give --env NAME")
+        config = offline.offline_config(env, args.learner, args.set or [])
+        if args.print_config:
+            print(config)
+            return 0
+        path, entry, result = offline.make_offline_expert(config, args.offline, out_dir=args.out,
+                                                          eval_episodes=args.eval_episodes)
+    except (ConfigError, ds.DatasetError) as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    except RunIOError as e:
+        return io_failure(e)
+    print(result.table().to_string(index=False))
+    print(f"offline {config.learner} expert: success {entry['success']:.2f} (any step; "
+          f"{entry['success_at_end']:.2f} at the last step), return {entry['gt_return']:.1f} over "
+          f"{args.eval_episodes} episodes after {config.num_updates} updates, {result.wall_s:.0f} s → {path}")
     return 0
 
 

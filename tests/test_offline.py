@@ -220,3 +220,76 @@ def test_iql_learns_from_a_mostly_random_dataset_where_bc_copies_it(mixed):
     assert good_return > iq.max()  # the scripted controller is still the better policy
     curves = result.curves()
     assert curves.updates.max() == 3000 and np.isfinite(curves.critic_loss).all()
+
+
+# --- the replay buffer as episodes (a hand-made ring buffer; no run is trained) ----------------------
+def test_a_replay_buffer_becomes_episodes_in_write_order(monkeypatch):
+    import types
+
+    from pbrl_jax.feedback.buffers import ReplayBuffer
+
+    rows, n = 5, 2
+    # env 0 wrote steps 0..6 (7 > 5 rows: wrapped, ptr = 2); done after steps 1 and 4, step 4 terminated
+    obs = np.arange(7, dtype=np.float32)[:, None, None] * np.ones((1, n, 1), np.float32)
+    obs[:, 1] += 100.0
+    done = np.zeros((7, n), bool)
+    done[[1, 4], 0] = True
+    term = np.zeros((7, n), bool)
+    term[4, 0] = True
+    order = np.arange(7) % rows  # step s sits in row s % rows; steps 5, 6 overwrote rows 0, 1
+    buf = ReplayBuffer.create(rows, n, 1, 1)
+    z = lambda x: np.zeros((rows,) + x.shape[1:], x.dtype)
+    fields = {k: z(v) for k, v in dict(obs=obs, next_obs=obs, action=obs, gt_reward=obs[..., 0], done=done,
+                                        terminated=term).items()}
+    for s in range(7):
+        for k, v in dict(obs=obs, next_obs=obs + 0.5, action=obs * 0.1, gt_reward=obs[..., 0], done=done,
+                         terminated=term).items():
+            fields[k][order[s]] = v[s]
+    buf = buf.replace(**{k: jnp.asarray(v) for k, v in fields.items()}, ptr=jnp.int32(7 % rows),
+                      count=jnp.int32(rows))
+    state = types.SimpleNamespace(buffer=buf)
+    monkeypatch.setattr(collect, "_run_state", lambda path, env: (None, None, state))
+    eps = collect.replay_episodes("RUN", "point_mass")
+    # rows in write order are steps 2..6; env 0: [2 3 4] (terminated at 4), [5 6] (running: truncated);
+    # env 1 never ended: [2 .. 6] truncated at its last step
+    got = [(e.observations[:-1, 0].tolist(), e.observations[-1, 0], e.terminations.tolist(),
+            e.truncations.tolist()) for e in eps]
+    assert got == [([2, 3, 4], 4.5, [False, False, True], [False, False, False]),
+                   ([5, 6], 6.5, [False, False], [False, True]),
+                   ([102, 103, 104, 105, 106], 106.5, [False] * 5, [False] * 4 + [True])]
+    np.testing.assert_allclose(eps[0].actions[:, 0], [0.2, 0.3, 0.4], rtol=1e-6)
+    np.testing.assert_array_equal(eps[1].rewards, [5, 6])
+
+
+# --- an expert bundle made from data, used as a collection policy -----------------------------------
+def test_an_offline_expert_is_a_bundle_that_acts_as_its_policy(mixed, tmp_path):
+    from pbrl_jax import cli
+    from pbrl_jax.intervention.bundle import load_expert
+
+    data, _, _ = mixed
+    path = str(tmp_path / "mixed")
+    ds.write(path, data.episodes[:20], data.metadata)
+    c = train.offline_config("point_mass", "bc", ["num_updates=20", "eval_every=10", "hidden=(16, 16)",
+                                                  "batch_size=16", "num_seeds=2"])
+    assert c.beta == 0.0
+    bundle, entry, result = train.make_offline_expert(c, path, out_dir=str(tmp_path / "run"), eval_episodes=4)
+    expert = load_expert(bundle)
+    best = json.load(open(tmp_path / "run" / "summary.json"))["best_run"]
+    state = jax.tree.map(lambda x: x[best], result.state)
+    obs = jnp.asarray(data.episodes[0].observations)
+    np.testing.assert_array_equal(expert.act(obs), result.program.mean_action(state, obs))
+    np.testing.assert_array_equal(expert.q(obs[:-1], jnp.asarray(data.episodes[0].actions)),
+                                  result.program.sac.q_values(state.critic, obs[:-1],
+                                                              jnp.asarray(data.episodes[0].actions)).min(0))
+    assert expert.meta["offline"]["learner"] == "bc" and expert.meta["env"] == "point_mass"
+    assert json.load(open(tmp_path / "run" / "experts.json"))[0]["path"] == bundle
+    # `pbrl dataset` with the bundle as policy, no noise: each action is the expert's at its observation
+    out = str(tmp_path / "by-expert")
+    argv = ["dataset", "--env", "point_mass", "--policy", bundle, "--episodes", "3", "--out", out]
+    assert cli.main(argv) == 0
+    got = ds.load(out, env_name="point_mass")
+    assert len(got.episodes) == 3 and got.metadata["pbrl_policy"] == [f"expert bundle {bundle}"]
+    for e in got.episodes:
+        np.testing.assert_allclose(e.actions, expert.act(jnp.asarray(e.observations[:-1])), atol=1e-6)
+    assert cli.main(["dataset", "--env", "arm_reach", "--policy", bundle, "--episodes", "1",
+                     "--out", str(tmp_path / "x")]) == 2  # a bundle of another env is refused

@@ -293,3 +293,68 @@ def test_an_offline_expert_is_a_bundle_that_acts_as_its_policy(mixed, tmp_path):
         np.testing.assert_allclose(e.actions, expert.act(jnp.asarray(e.observations[:-1])), atol=1e-6)
     assert cli.main(["dataset", "--env", "arm_reach", "--policy", bundle, "--episodes", "1",
                      "--out", str(tmp_path / "x")]) == 2  # a bundle of another env is refused
+
+
+# --- offline preference labels and the IPL / CPL losses against NumPy -------------------------------
+def _np_softplus(x):
+    return np.log1p(np.exp(-np.abs(x))) + np.maximum(x, 0)
+
+
+def test_bradley_terry_cpl_and_ipl_losses_against_numpy():
+    from pbrl_jax.offline import prefs
+
+    s = jnp.array([[0.0, 1.0], [2.0, -1.0], [0.5, 0.5]])
+    y = jnp.array([1.0, 0.0, 0.5])
+    # by hand: −log σ(1) ; −log σ(3) ; ½(−log σ(0)) + ½(−log σ(0)) = log 2
+    want = np.mean([np.log1p(np.exp(-1.0)), np.log1p(np.exp(-3.0)), np.log(2.0)])
+    assert float(prefs.bradley_terry_loss(s, y)) == pytest.approx(want, rel=1e-6)
+    assert float(prefs.bradley_terry_loss(s, y, jnp.array([True, False, False]))) == pytest.approx(
+        np.log1p(np.exp(-1.0)), rel=1e-6)  # masked pairs count for nothing
+
+    rng = np.random.default_rng(0)
+    logp = rng.normal(size=(4, 2, 5)).astype(np.float32)
+    yy = np.array([1.0, 0.0, 0.5, 1.0], np.float32)
+    alpha, gamma, bias = 0.1, 0.9, 0.5
+    score = alpha * (logp * gamma ** np.arange(5)).sum(-1)
+    ref = np.mean(yy * _np_softplus(-(score[:, 1] - bias * score[:, 0]))
+                  + (1 - yy) * _np_softplus(-(score[:, 0] - bias * score[:, 1])))
+    assert float(prefs.cpl_loss(jnp.asarray(logp), jnp.asarray(yy), alpha, gamma, bias)) == pytest.approx(
+        ref, rel=1e-5)
+
+    q, v_next = rng.normal(size=(4, 2, 5)), rng.normal(size=(4, 2, 5))
+    term = np.zeros((4, 2, 5))
+    term[0, 1, -1] = 1.0  # no bootstrap after a termination
+    r = q - 0.99 * (1 - term) * v_next
+    assert r[0, 1, -1] == q[0, 1, -1]
+    score = r.sum(-1)
+    ref = np.mean(yy * _np_softplus(-(score[:, 1] - score[:, 0]))
+                  + (1 - yy) * _np_softplus(-(score[:, 0] - score[:, 1])))
+    ref += 0.5 * (r**2).mean()
+    got = prefs.ipl_loss(*(jnp.asarray(a, jnp.float32) for a in (q, v_next, term, yy)), 0.99, 0.5)
+    assert float(got) == pytest.approx(ref, rel=1e-5)
+
+
+def test_segment_pairs_come_from_within_episodes_and_the_oracle_prefers_the_higher_return():
+    from pbrl_jax.feedback import teachers
+    from pbrl_jax.offline import prefs
+
+    eps = _episodes(np.random.default_rng(4), [6, 2, 4])  # the 2-step episode holds no 3-step segment
+    data = ds.Dataset(eps, {})
+    pairs = prefs.segment_pairs(data, 50, 3, seed=1)
+    assert pairs["obs"].shape == (50, 2, 3, 3) and pairs["action"].shape == (50, 2, 3, 2)
+    for q in range(50):
+        for j in range(2):
+            seg = pairs["obs"][q, j]
+            hits = [(i, t) for i, e in enumerate(eps) for t in range(len(e) - 2)
+                    if np.array_equal(e.observations[t:t + 3], seg)]
+            assert len(hits) == 1 and hits[0][0] != 1
+            i, t = hits[0]
+            np.testing.assert_array_equal(pairs["next_obs"][q, j], eps[i].observations[t + 1:t + 4])
+            np.testing.assert_array_equal(pairs["reward"][q, j], eps[i].rewards[t:t + 3])
+    reward = jnp.asarray(pairs["reward"])
+    y, labelled = prefs.label_pairs(jax.random.PRNGKey(0), teachers.preset("oracle"), reward)
+    np.testing.assert_array_equal(y, (pairs["reward"][:, 1].sum(-1) > pairs["reward"][:, 0].sum(-1)))
+    assert bool(labelled.all())
+    y, _ = prefs.label_pairs(jax.random.PRNGKey(0), teachers.preset("mistake"), reward)
+    rational = pairs["reward"][:, 1].sum(-1) > pairs["reward"][:, 0].sum(-1)
+    assert 0 < int((np.asarray(y) != rational).sum()) < 25  # ε = 0.1 flips some of 50, far from half

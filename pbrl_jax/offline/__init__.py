@@ -7,6 +7,8 @@
 - ``base``: what an offline learner's program shares (minibatches of a dataset passed as an
   argument, chunks, evaluation in the env) and the table of offline learners.
 - ``iql``: IQL (expectile value, advantage-weighted actor) and BC (IQL with β = 0).
+- ``prefs``: offline preference labels (segment pairs of a dataset labelled by the B-Pref
+  teachers) and the offline-PbRL losses: Bradley–Terry, IPL's implicit-reward loss, CPL's loss.
 - ``train``: host side: training seeds × traced hyperparameters in one program, exporting an
   expert bundle (``pbrl expert --offline DATASET``).
 

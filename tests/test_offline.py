@@ -4,6 +4,7 @@ NumPy on hand-sized cases, and a tiny IQL run on a mixed dataset against BC."""
 
 import json
 import os
+import re
 import shutil
 
 import h5py
@@ -358,3 +359,20 @@ def test_segment_pairs_come_from_within_episodes_and_the_oracle_prefers_the_high
     y, _ = prefs.label_pairs(jax.random.PRNGKey(0), teachers.preset("mistake"), reward)
     rational = pairs["reward"][:, 1].sum(-1) > pairs["reward"][:, 0].sum(-1)
     assert 0 < int((np.asarray(y) != rational).sum()) < 25  # ε = 0.1 flips some of 50, far from half
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["expert", "--offline", "GOOD", "--checkpoints", "2"], "--offline takes --env, --learner"),
+    (["expert", "--offline", "NOWHERE"], "no dataset at"),
+    (["expert", "--offline", "GOOD", "--set", "bogus=1"], "unknown config key 'bogus'"),
+    (["expert", "--offline", "GOOD", "--learner", "sac"],
+     r"no offline learner 'sac'; registered: \['bc', 'iql'\]"),
+    (["expert", "--offline", "GOOD", "--set", "eval_every=3"], r"num_updates \(20000\) must be a multiple"),
+    (["dataset", "--env", "point_mass", "--policy", "NOWHERE", "--out", "OUT"], "is neither 'random'"),
+])
+def test_cli_refuses_what_it_cannot_do_before_compiling(good, tmp_path, capsys, argv, message):
+    from pbrl_jax import cli
+
+    subst = {"GOOD": good, "NOWHERE": str(tmp_path / "nowhere"), "OUT": str(tmp_path / "out")}
+    assert cli.main([subst.get(a, a) for a in argv]) == 2
+    assert re.search(message, capsys.readouterr().err)

@@ -23,6 +23,7 @@ observation and action sizes default to walker_walk's (24, 6). Writes one JSON r
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
@@ -44,9 +45,10 @@ def _buffer(key, size: int, obs: int, act: int) -> Batch:
                  discount=jnp.full((size,), 0.99))
 
 
-def build(runs: int, obs: int, act: int, hidden: tuple[int, ...], batch: int, updates: int, buffer: int):
+def build(runs: int, obs: int, act: int, hidden: tuple[int, ...], batch: int, updates: int, buffer: int,
+          compute_dtype: str = "float32"):
     """(jitted ``updates`` steps of ``runs`` vmapped runs, its inputs, jitted single step, its inputs)."""
-    sac = SAC(obs, act, hidden=hidden, activation="relu")
+    sac = SAC(obs, act, hidden=hidden, activation="relu", compute_dtype=compute_dtype)
     hp = SACHParams(actor_lr=jnp.float32(5e-4), critic_lr=jnp.float32(5e-4), alpha_lr=jnp.float32(1e-4))
     buf = _buffer(jax.random.PRNGKey(3), buffer, obs, act)
     states = jax.vmap(lambda k: sac.init(k, hp))(jax.random.split(jax.random.PRNGKey(0), runs))
@@ -101,8 +103,8 @@ def flops(jitted, args) -> float:
     return float(cost.get("flops", float("nan")))
 
 
-def matmul_tflops(n: int, repeats: int) -> float:
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n))
+def matmul_tflops(n: int, repeats: int, dtype=jnp.float32) -> float:
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n)).astype(dtype)
     f = jax.jit(lambda x: x @ x)
     return 2 * n**3 / _best(f, (a,), repeats) / 1e12
 
@@ -111,6 +113,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", type=int, nargs="+", default=[1, 4])
     p.add_argument("--precisions", nargs="+", default=["float32", "tensorfloat32", "bfloat16"])
+    p.add_argument("--dtypes", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
+                   help="the SAC networks' compute dtype (sac.compute_dtype): bfloat16 computes the "
+                        "layers in bf16 with float32 parameters; its reference matmul is bf16 too")
     p.add_argument("--obs", type=int, default=24)
     p.add_argument("--act", type=int, default=6)
     p.add_argument("--hidden", type=int, nargs="+", default=[1024, 1024])
@@ -124,25 +129,26 @@ def main(argv=None) -> int:
     dev = jax.devices()[0]
     command = "python " + " ".join([os.path.relpath(__file__)] + sys.argv[1:])
     records = []
-    for prec in a.precisions:
+    for dtype, prec in itertools.product(a.dtypes, a.precisions):
         with jax.default_matmul_precision(prec):
-            mm = matmul_tflops(a.matmul_n, a.repeats)
+            mm = matmul_tflops(a.matmul_n, a.repeats, jnp.bfloat16 if dtype == "bfloat16" else jnp.float32)
             for runs in a.runs:
                 loop, args, one, one_args = build(runs, a.obs, a.act, tuple(a.hidden), a.batch, a.updates,
-                                                  a.buffer)
+                                                  a.buffer, dtype)
                 t0 = time.perf_counter()
                 jax.block_until_ready(loop(*args))
                 first = time.perf_counter() - t0
                 dt = _best(loop, args, a.repeats) / a.updates
                 f = runs * update_matmul_flops(a.obs, a.act, tuple(a.hidden), a.batch)
-                rec = {"precision": prec, "runs": runs, "ms_per_update_step": dt * 1e3,
+                rec = {"compute_dtype": dtype, "precision": prec, "runs": runs,
+                       "ms_per_update_step": dt * 1e3,
                        "updates_per_s_per_run": 1.0 / dt, "updates_per_s_all_runs": runs / dt,
                        "update_matmul_flops": f, "xla_flop_per_update_step": flops(one, one_args),
                        "tflops": f / dt / 1e12, "matmul_tflops": mm,
                        "share_of_matmul_rate": f / dt / 1e12 / mm, "first_call_s": first,
                        "hidden": a.hidden, "batch": a.batch, "obs": a.obs, "act": a.act}
                 records.append(rec)
-                print(f"{prec:14s} runs {runs:3d}: {dt * 1e3:7.3f} ms/update step, "
+                print(f"{dtype} {prec:14s} runs {runs:3d}: {dt * 1e3:7.3f} ms/update step, "
                       f"{runs / dt:9.0f} updates/s, {f / dt / 1e12:6.1f} TFLOP/s "
                       f"(matmul {mm:6.1f}), first call {first:5.1f} s", flush=True)
                 if a.out:  # after every record: a cut run keeps what it measured

@@ -60,6 +60,38 @@ def test_sac_update_polyak_targets_and_temperature():
     assert np.isfinite(float(metrics["critic_loss"])) and np.isfinite(float(metrics["actor_loss"]))
 
 
+def test_bfloat16_compute_keeps_float32_state_and_tracks_the_float32_update():
+    """``compute_dtype="bfloat16"``: the layers compute in bf16 (their outputs are rounded to bf16's
+    8-bit mantissa), but parameters, optimiser state and every output stay float32, and one update
+    from the same state lands within bf16's rounding of the float32 update."""
+    from pbrl_jax.agents.sac import Batch
+
+    f32, bf16 = SAC(3, 2, hidden=(16, 16)), SAC(3, 2, hidden=(16, 16), compute_dtype="bfloat16")
+    hp = SACHParams()
+    state = f32.init(jax.random.PRNGKey(0), hp)
+    assert jax.tree.structure(state) == jax.tree.structure(bf16.init(jax.random.PRNGKey(0), hp))
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    batch = Batch(obs=jax.random.normal(k[0], (64, 3)), action=jnp.tanh(jax.random.normal(k[1], (64, 2))),
+                  reward=jax.random.normal(k[2], (64,)), next_obs=jax.random.normal(k[0], (64, 3)),
+                  discount=jnp.ones(64))
+    q32 = f32.q_values(state.critic, batch.obs, batch.action)
+    q16 = bf16.q_values(state.critic, batch.obs, batch.action)
+    assert q16.dtype == jnp.float32
+    assert not np.array_equal(np.asarray(q32), np.asarray(q16))  # bf16 really computed
+    # bf16 keeps 8 bits of mantissa: relative rounding 2^-8 a layer, three layers
+    scale = float(jnp.abs(q32).max())
+    np.testing.assert_allclose(np.asarray(q16), np.asarray(q32), rtol=0.05, atol=0.05 * scale)
+    new32, m32 = jax.jit(f32.update)(state, hp, batch, jax.random.PRNGKey(3))
+    new16, m16 = jax.jit(bf16.update)(state, hp, batch, jax.random.PRNGKey(3))
+    leaves = jax.tree.leaves(new16.critic) + jax.tree.leaves(new16.actor) + jax.tree.leaves(new16.critic_opt)
+    assert all(leaf.dtype in (jnp.float32, jnp.int32) for leaf in leaves)
+    # one Adam step moves each weight by about lr = 3e-4, whatever the gradient's size: the two
+    # updates differ by less than that step
+    for a, b in zip(jax.tree.leaves(new16.critic), jax.tree.leaves(new32.critic), strict=True):
+        assert float(jnp.abs(a - b).max()) <= 3e-4 * 2.01
+    np.testing.assert_allclose(float(m16["critic_loss"]), float(m32["critic_loss"]), rtol=0.05)
+
+
 def test_targets_take_a_polyak_step_every_second_update():
     """PEBBLE's critic_target_update_frequency = 2: updates 0, 2, 4 move the targets by τ
     towards the critics of that moment; updates 1, 3 leave them (hand-computed recursion)."""

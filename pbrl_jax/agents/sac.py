@@ -1,9 +1,10 @@
 """SAC: tanh-Gaussian actor, twin Q critics with Polyak-averaged targets, learned temperature.
 
 Pure functions over a frozen ``SACState``. Static: widths, activation, log-std range, target
-entropy (−|A|), target-update period. Traced (``SACHParams``): learning rates, initial
-temperature, τ, γ. Every update steps the critics, the actor and the temperature; the targets
-take a Polyak step on updates 0, k, 2k, … (k = ``target_update_every``; PEBBLE's SAC: k = 2).
+entropy (−|A|), target-update period, the networks' ``compute_dtype``. Traced (``SACHParams``):
+learning rates, initial temperature, τ, γ. Every update steps the critics, the actor and the
+temperature; the targets take a Polyak step on updates 0, k, 2k, … (k = ``target_update_every``;
+PEBBLE's SAC: k = 2).
 
 The twin critics are one MLP's parameters stacked on a leading axis of 2 and applied with
 ``jax.vmap`` (one call returns ``[2, B]``).
@@ -54,9 +55,13 @@ class SACConfig(Block, hparams_type=SACHParams):
     tau: float = traced(0.005)
     gamma: float = traced(0.99)
     target_update_every: int = static(2)  # gradient updates per Polyak step of the target critics (PEBBLE: 2)
+    # the networks' matmuls: "bfloat16" computes every layer in bf16 (parameters, optimiser state,
+    # losses and the networks' outputs stay float32: mixed precision, as flax's ``dtype``)
+    compute_dtype: str = static("float32")
 
 
 TRACED = SACConfig.traced_fields  # SACHParams' fields
+COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}  # name -> the MLPs' ``dtype``
 
 
 def sac_config() -> ml_collections.ConfigDict:
@@ -73,6 +78,8 @@ def check_sac_config(c, v, block: str = "sac") -> None:
     v.unit(f"{block}.gamma", f"{block}.tau")
     v.rule(f"{block}.activation", lambda a: a in ACTIVATIONS,
            "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
+    v.rule(f"{block}.compute_dtype", lambda d: d in COMPUTE_DTYPES,
+           "{name} must be one of " + repr(sorted(COMPUTE_DTYPES)) + ", got {v!r}")
     v.number(f"{block}.log_std_min")
     v.rel((f"{block}.log_std_min", f"{block}.log_std_max"), lambda: s.log_std_min >= s.log_std_max,
           lambda: f"{block}.log_std_min ({s.log_std_min}) must be smaller than {block}.log_std_max "
@@ -110,11 +117,12 @@ class Batch(NamedTuple):
 class SAC:
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (256, 256),
                  activation: str = "relu", log_std_min: float = -5.0, log_std_max: float = 2.0,
-                 target_update_every: int = 1):
+                 target_update_every: int = 1, compute_dtype: str = "float32"):
         act = ACTIVATIONS[activation]
+        dtype = COMPUTE_DTYPES[compute_dtype]
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.actor = MLP(hidden=tuple(hidden), out_dim=2 * act_dim, activation=act)
-        self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act)
+        self.actor = MLP(hidden=tuple(hidden), out_dim=2 * act_dim, activation=act, dtype=dtype)
+        self.critic = MLP(hidden=tuple(hidden), out_dim=1, activation=act, dtype=dtype)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
         self.target_entropy = -float(act_dim)
         self.target_update_every = target_update_every
@@ -145,7 +153,7 @@ class SAC:
 
     # --- acting ----------------------------------------------------------------------------
     def _dist(self, actor_params, obs):
-        out = self.actor.apply(actor_params, obs)
+        out = self.actor.apply(actor_params, obs).astype(jnp.float32)
         mean, log_std = jnp.split(out, 2, axis=-1)
         # Smooth squash of log σ into [min, max] (as PEBBLE's SAC).
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(log_std) + 1)
@@ -174,7 +182,7 @@ class SAC:
     def q_values(self, critic_params, obs: jax.Array, action: jax.Array) -> jax.Array:
         """Both critics' Q ``[2, B]`` for ``obs [B, o]``, ``action [B, a]``."""
         x = jnp.concatenate([obs, action], axis=-1)
-        return jax.vmap(lambda p: self.critic.apply(p, x)[..., 0])(critic_params)
+        return jax.vmap(lambda p: self.critic.apply(p, x)[..., 0].astype(jnp.float32))(critic_params)
 
     # --- losses ----------------------------------------------------------------------------
     def critic_loss(self, critic_params, state: SACState, hp: SACHParams, batch: Batch, key):

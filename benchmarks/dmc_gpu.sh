@@ -8,6 +8,7 @@
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
 #                                                 # labels, SURF, QPA (100), RUNE (1,000), RIME (ε 0.3)
 #   ... --limit S                                 # each step's timeout (default: the step's own)
+#   DMC_SET="sac.compute_dtype=bfloat16" bash ... # extra --set overrides for every run of the call
 #   DMC_ENVS=10 bash benchmarks/dmc_gpu.sh ...    # N envs a seed, N updates per vector step: still one
 #                                                 # SAC update per transition and 50 transitions (then 50
 #                                                 # updates) an iteration, but 1/N of the env-step
@@ -37,7 +38,7 @@ sweep() {  # sweep NAME LIMIT CONFIG "EXTRA KEY=VALUE ..." ARGS...
   local name=$1 lim=$2 config=$3 extra=$4; shift 4
   # shellcheck disable=SC2086  # $extra: words on purpose
   step "$name" "$lim" $py -m pbrl_jax.cli sweep --config "$config" --no-progress --out "$work/$name" "$@" \
-    --set total_env_steps="$steps" sac.buffer_capacity="$steps" checkpoint_every=0 $fast $extra
+    --set total_env_steps="$steps" sac.buffer_capacity="$steps" checkpoint_every=0 $fast ${DMC_SET:-} $extra
 }
 envs=${DMC_ENVS:-1}
 # the same iteration as B-Pref's one env (50 transitions, then 50 updates), collected by N envs in
@@ -46,7 +47,7 @@ envs=${DMC_ENVS:-1}
 teachers=oracle,stochastic,myopic,mistake,skip,equal
 case "$part" in
   probe)
-    step sac_update_rate 110 $py benchmarks/sac_update_rate.py --runs 1 5 30 --precisions default bfloat16 \
+    step sac_update_rate 110 $py benchmarks/sac_update_rate.py --runs 1 5 30 --precisions default --dtypes float32 bfloat16 \
       --updates 50 --repeats 2 --out "$work/sac_update_rate.json" ;;
   walker)
     sweep walker_gt_sac 170 configs/dmc/walker_walk_sac.py "" --seeds 5

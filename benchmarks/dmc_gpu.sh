@@ -4,6 +4,7 @@
 #   bash benchmarks/dmc_gpu.sh OUT probe          # SAC update rate at B-Pref's sizes (1 / 5 / 30 runs)
 #   bash benchmarks/dmc_gpu.sh OUT walker STEPS   # walker_walk: GT-SAC and PEBBLE with the oracle, 5 seeds
 #                                                 # each, STEPS env steps a seed
+#   bash benchmarks/dmc_gpu.sh OUT prefppo STEPS  # B-Pref's PrefPPO with the oracle, 5 seeds
 #   bash benchmarks/dmc_gpu.sh OUT teachers STEPS # PEBBLE with B-Pref's six teachers × 5 seeds (one program)
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
 #                                                 # labels, SURF, QPA (100), RUNE (1,000), RIME (ε 0.3)
@@ -69,6 +70,12 @@ case "$part" in
         "$budget teacher.eps_mistake=0.1" --seeds 5 ) &
     wait
     echo "{\"step\": \"pair\", \"s\": $(( $(date +%s) - t0 ))}" >> "$out/steps.jsonl"; pack ;;
+  prefppo)  # B-Pref's PrefPPO (32 envs × 500 steps an iteration), 5 seeds; budget: 100 a session
+            # every 16k steps after the 32k pre-training steps, at most 1,000
+    n=$(( (steps - 32000) / 16000 )); [ $n -gt 10 ] && n=10
+    step walker_prefppo ${limit:-570} $py -m pbrl_jax.cli sweep --config configs/dmc/walker_walk_prefppo.py \
+      --no-progress --out "$work/walker_prefppo" --seeds 5 --set total_env_steps="$steps" checkpoint_every=0 \
+      feedback.budget=$(( n * 100 )) ${DMC_SET:-} ;;
   envsteps)
     step env_steps_per_sec 80 $py benchmarks/env_steps_per_sec.py --num-envs 1 32 1024 --steps 100 --repeats 2 \
       --tasks dmc_walker_walk --out "$work/env_steps_per_sec.json" ;;
@@ -81,5 +88,5 @@ case "$part" in
     sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
     sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
     sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5 ;;
-  *) echo "unknown part $part (probe | envsteps | walker | gtsac | pebble | pair | trio | teachers | methods)"; exit 2 ;;
+  *) echo "unknown part $part (probe | envsteps | walker | gtsac | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -228,7 +228,10 @@ def test_every_shipped_config_validates():
     from pbrl_jax.cli import load_module
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    for path in sorted(glob.glob(os.path.join(root, "configs", "*.py"))):
+    paths = sorted(glob.glob(os.path.join(root, "configs", "*.py"))
+                   + glob.glob(os.path.join(root, "configs", "*", "*.py")))
+    assert any("/dmc/" in p for p in paths) and any("/methods/" in p for p in paths)
+    for path in paths:
         config = load_module(path).get_config()
         if "arms" in config:  # a `pbrl compare` spec: its own checks, then every run config it makes
             _validate_comparison_spec(config, root)

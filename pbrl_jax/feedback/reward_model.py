@@ -27,6 +27,13 @@ neither blow up nor silently change the learned reward:)
 optimiser state, inputs' standardisation, segment sums and the loss stay float32): mixed
 precision for the GPU, where the fit's small sequential Adam steps dominate a PrefPPO session.
 
+``architecture`` "fusion" (REED's, ``pbrl_jax.methods.reed``) splits a step's features into the
+observation and the action: a state encoder (one dense layer to ``state_embed`` units) and an
+action encoder (to ``action_embed``), both with the model's activation and **shared by every
+member** (one copy of their parameters, ``params["shared"]``), feed each member's own trunk and
+tanh head (``params["members"]``, leaves ``[E, ...]``). The default "mlp" is the one MLP per
+member above, its parameters and outputs unchanged.
+
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).
 Loss = cross-entropy against a soft label y ∈ [0, 1] (y = 1: σ¹ preferred, 0.5: equal).
 """
@@ -47,6 +54,45 @@ from pbrl_jax.config.components import PBRL_LEARNERS, Block, block, static, trac
 STD_FLOOR = 1e-2  # features with a smaller std (in their own units) are centred, not scaled
 INPUT_CLIP = 10.0  # standardised inputs are clipped to ± this
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}  # reward_model.compute_dtype
+ARCHITECTURES = ("mlp", "fusion")  # reward_model.architecture
+_DENSE_INIT = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")  # as agents.networks.MLP's layers
+
+
+class StateActionEncoder(nn.Module):
+    """The fusion architecture's shared input layer: ``x = obs ⊕ action`` (normalised) →
+    act(Dense(obs)) ⊕ act(Dense(action)), ``[..., state_embed + action_embed]``."""
+
+    obs_dim: int
+    state_embed: int
+    action_embed: int
+    activation: Any = nn.leaky_relu
+    dtype: Any = None
+
+    def setup(self):
+        self.state = nn.Dense(self.state_embed, kernel_init=_DENSE_INIT, dtype=self.dtype)
+        self.action = nn.Dense(self.action_embed, kernel_init=_DENSE_INIT, dtype=self.dtype)
+
+    def encode_state(self, obs: jax.Array) -> jax.Array:
+        return self.activation(self.state(obs))
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        o = self.obs_dim
+        return jnp.concatenate([self.encode_state(x[..., :o]), self.activation(self.action(x[..., o:]))], -1)
+
+
+class FusionMember(nn.Module):
+    """One member of the fusion architecture on an embedding ``e``: the trunk (``hidden`` dense
+    layers) and the tanh head. Returns (reward ``[...]``, the trunk's last activation ``h``)."""
+
+    hidden: tuple[int, ...]
+    activation: Any = nn.leaky_relu
+    dtype: Any = None
+
+    @nn.compact
+    def __call__(self, e: jax.Array) -> tuple[jax.Array, jax.Array]:
+        for width in self.hidden:
+            e = self.activation(nn.Dense(width, kernel_init=_DENSE_INIT, dtype=self.dtype)(e))
+        return nn.tanh(nn.Dense(1, kernel_init=_DENSE_INIT, dtype=self.dtype)(e))[..., 0], e
 
 
 def step_features(obs: jax.Array, action: jax.Array) -> jax.Array:
@@ -75,39 +121,86 @@ class RewardModel:
     """Pure-function ensemble: ``init``, ``apply``, ``predict``, ``loss``, ``update``.
 
     Static: ensemble size, widths, activation, batch size, std floor, input clip, compute dtype
-    (``COMPUTE_DTYPES``; every member's output is float32 whatever it is). Traced: the
+    (``COMPUTE_DTYPES``; every member's output is float32 whatever it is), architecture
+    (``ARCHITECTURES``; "fusion" needs ``obs_dim`` and takes ``state_embed``, ``action_embed``). Traced: the
     learning rate (``update`` takes it as an argument; the optimiser state carries it via
     ``optax.inject_hyperparams``).
     """
 
     def __init__(self, input_dim: int, ensemble_size: int = 3, hidden: tuple[int, ...] = (256, 256, 256),
                  activation: str = "leaky_relu", batch_size: int = 128, std_floor: float = STD_FLOOR,
-                 input_clip: float = INPUT_CLIP, compute_dtype: str = "float32"):
+                 input_clip: float = INPUT_CLIP, compute_dtype: str = "float32", architecture: str = "mlp",
+                 obs_dim: int | None = None, state_embed: int = 20, action_embed: int = 10):
         self.input_dim = input_dim
         self.ensemble_size = ensemble_size
         self.batch_size = batch_size
         self.std_floor, self.input_clip = std_floor, input_clip
         if compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, got {compute_dtype!r}")
-        self.net = nn.Sequential([MLP(hidden=tuple(hidden), out_dim=1, activation=ACTIVATIONS[activation],
-                                      dtype=COMPUTE_DTYPES[compute_dtype]), nn.tanh])
+        if architecture not in ARCHITECTURES:
+            raise ValueError(f"architecture must be one of {ARCHITECTURES}, got {architecture!r}")
+        self.fusion = architecture == "fusion"
+        self.obs_dim = obs_dim
+        act, dtype = ACTIVATIONS[activation], COMPUTE_DTYPES[compute_dtype]
+        if self.fusion:
+            if obs_dim is None or not 0 < obs_dim < input_dim:
+                raise ValueError(f"the fusion architecture needs 0 < obs_dim < input_dim ({input_dim}), "
+                                 f"got {obs_dim}")
+            self.encoder = StateActionEncoder(obs_dim, state_embed, action_embed, activation=act, dtype=dtype)
+            self.member = FusionMember(tuple(hidden), activation=act, dtype=dtype)
+            self.embed_dim = state_embed + action_embed
+            self.feature_dim = hidden[-1] if hidden else self.embed_dim  # the trunk's output width
+        else:
+            mlp = MLP(hidden=tuple(hidden), out_dim=1, activation=act, dtype=dtype)
+            self.net = nn.Sequential([mlp, nn.tanh])
         self.tx = optax.inject_hyperparams(optax.adam)(learning_rate=3e-4)
 
     @classmethod
-    def from_config(cls, input_dim: int, c) -> RewardModel:
-        """The model of a config's ``reward_model`` block."""
+    def from_config(cls, input_dim: int, c, obs_dim: int | None = None) -> RewardModel:
+        """The model of a config's ``reward_model`` block (``obs_dim``: how many of the
+        ``input_dim`` features are the observation; the fusion architecture needs it)."""
         return cls(input_dim, ensemble_size=c.ensemble_size, hidden=tuple(c.hidden), activation=c.activation,
                    batch_size=c.batch_size, std_floor=c.std_floor, input_clip=c.input_clip,
-                   compute_dtype=c.compute_dtype)
+                   compute_dtype=c.compute_dtype, architecture=c.get("architecture", "mlp"), obs_dim=obs_dim,
+                   state_embed=c.get("state_embed", 20), action_embed=c.get("action_embed", 10))
 
     def rewards(self, params: Any, x: jax.Array) -> jax.Array:
-        """One member's per-step rewards (float32) of normalised features ``x [N, d]`` → ``[N]``."""
+        """One member's per-step rewards (float32) of normalised features ``x [N, d]`` → ``[N]``
+        (``params``: one member's, as ``map_members`` passes them)."""
+        if self.fusion:
+            return self.member_features(params, x)[0]
         return self.net.apply(params, x)[..., 0].astype(jnp.float32)
 
+    def member_features(self, params: Any, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Fusion only: one member's (rewards ``[N]`` float32, trunk output ``[N, feature_dim]``)
+        of normalised features ``x [N, d]``."""
+        r, h = self.member.apply(params["member"], self.encoder.apply(params["shared"], x))
+        return r.astype(jnp.float32), h
+
+    def encode_state(self, params: Any, obs: jax.Array) -> jax.Array:
+        """Fusion only: the shared state encoder on normalised observations ``[N, o]``."""
+        return self.encoder.apply(params["shared"], obs, method=StateActionEncoder.encode_state)
+
+    def map_members(self, fn, params: Any, *args):
+        """``fn(member params, *args)`` of every member, ``jax.vmap``-ed over the member axis of
+        ``params`` and of ``args`` (their leading axis). With the fusion architecture a member's
+        params are ``{"shared": …, "member": …}``: the shared encoder is one copy, broadcast (its
+        gradient sums every member's)."""
+        if not self.fusion:
+            return jax.vmap(fn)(params, *args)
+        shared = params["shared"]
+        return jax.vmap(lambda m, *a: fn({"shared": shared, "member": m}, *a))(params["members"], *args)
+
     def init(self, key: jax.Array, learning_rate: jax.Array) -> RewardModelState:
-        keys = jax.random.split(key, self.ensemble_size)
         dummy = jnp.zeros((1, self.input_dim))
-        params = jax.vmap(lambda k: self.net.init(k, dummy))(keys)
+        if self.fusion:
+            key_shared, key = jax.random.split(key)
+            members = jax.vmap(lambda k: self.member.init(k, jnp.zeros((1, self.embed_dim))))(
+                jax.random.split(key, self.ensemble_size))
+            params = {"shared": self.encoder.init(key_shared, dummy), "members": members}
+        else:
+            keys = jax.random.split(key, self.ensemble_size)
+            params = jax.vmap(lambda k: self.net.init(k, dummy))(keys)
         opt_state = with_learning_rate(self.tx.init(params), learning_rate)
         return RewardModelState(params=params, opt_state=opt_state,
                                 x_mean=jnp.zeros(self.input_dim), x_std=jnp.ones(self.input_dim))
@@ -130,6 +223,9 @@ class RewardModel:
         mean = (x * w).sum(axes) / total
         std = jnp.sqrt((((x - mean) ** 2) * w).sum(axes) / total)
         std = jnp.where(std < self.std_floor, 1.0, std)
+        if self.fusion:
+            params = self._preserve_fusion(state, mean, std, preserve)
+            return state._replace(params=params, x_mean=mean, x_std=std)
         first = state.params["params"]["layers_0"]["Dense_0"]  # kernel [E, d, h], bias [E, h]
         scale = std / state.x_std  # [d]
         shift = (mean - state.x_mean) / state.x_std  # [d]
@@ -140,6 +236,18 @@ class RewardModel:
         params = {**state.params, "params": {**state.params["params"], "layers_0": layers}}
         return state._replace(params=params, x_mean=mean, x_std=std)
 
+    def _preserve_fusion(self, state: RewardModelState, mean, std, preserve):
+        """``set_normalizer``'s rescaling for the fusion architecture: the shared state and action
+        encoders' kernels ``[o, ·]``, ``[a, ·]`` are the first layer."""
+        scale, shift, o = std / state.x_std, (mean - state.x_mean) / state.x_std, self.obs_dim
+        enc = state.params["shared"]["params"]
+        new = {}
+        for name, part in (("state", slice(0, o)), ("action", slice(o, None))):
+            k, b = enc[name]["kernel"], enc[name]["bias"]
+            new[name] = {"kernel": jnp.where(preserve, k * scale[part][:, None], k),
+                         "bias": jnp.where(preserve, b + shift[part] @ k, b)}
+        return {**state.params, "shared": {**state.params["shared"], "params": {**enc, **new}}}
+
     def normalize(self, state: RewardModelState, x: jax.Array) -> jax.Array:
         """Standardised, clipped features ``[..., d]``."""
         return jnp.clip((x - state.x_mean) / state.x_std, -self.input_clip, self.input_clip)
@@ -147,7 +255,7 @@ class RewardModel:
     def apply(self, state: RewardModelState, x: jax.Array) -> jax.Array:
         """Per-step rewards of every member. ``x [..., d]`` (raw features) → ``[E, ...]``."""
         flat = self.normalize(state, x.reshape(-1, x.shape[-1]))
-        out = jax.vmap(lambda p: self.rewards(p, flat))(state.params)
+        out = self.map_members(lambda p: self.rewards(p, flat), state.params)
         return out.reshape((self.ensemble_size,) + x.shape[:-1])
 
     def predict(self, state: RewardModelState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -172,7 +280,7 @@ class RewardModel:
             r = self.rewards(p, xe.reshape(-1, xe.shape[-1])).reshape(xe.shape[:-1])
             return (r if se is None else r * se).sum(-1)
 
-        return jax.vmap(returns)(params, x, steps)  # steps None: an empty pytree, not mapped
+        return self.map_members(returns, params, x, steps)  # steps None: an empty pytree, not mapped
 
     def loss(self, params: Any, pairs: jax.Array, labels: jax.Array, weights: jax.Array,
              steps: jax.Array | None = None):
@@ -222,7 +330,7 @@ class RewardModel:
     def regression_loss(self, params: Any, x: jax.Array, targets: jax.Array) -> jax.Array:
         """Sum over members of each member's mean squared error onto per-step ``targets [B]``
         on normalised features ``x [B, d]`` (RIME's warm start regresses every member so)."""
-        r = jax.vmap(lambda p: self.rewards(p, x))(params)  # [E, B]
+        r = self.map_members(lambda p: self.rewards(p, x), params)  # [E, B]
         return jnp.mean((r - targets) ** 2, axis=-1).sum()
 
     def regress(self, state: RewardModelState, x: jax.Array, targets: jax.Array):
@@ -260,6 +368,8 @@ def _check(c, v) -> None:
     v.choice("reward_model.fit", FIT_MODES)
     v.choice("reward_model.renormalize", RENORMALIZE)
     v.choice("reward_model.compute_dtype", tuple(COMPUTE_DTYPES))
+    v.choice("reward_model.architecture", ARCHITECTURES)
+    v.positive("reward_model.state_embed", "reward_model.action_embed")
     v.rule("reward_model.activation", lambda a: a in ACTIVATIONS,
            "{name} must be one of " + repr(sorted(ACTIVATIONS)) + ", got {v!r}")
     # reward_model.fit_hooks names entries of feedback.REWARD_FIT_HOOKS: checked by feedback's rules
@@ -296,6 +406,11 @@ class RewardModelConfig(Block, traced_order=("learning_rate", "stop_accuracy")):
     input_clip: float = static(10.0)  # standardised inputs are clipped to ± this
     learning_rate: float = traced(3e-4)
     compute_dtype: str = static("float32")  # "bfloat16": mixed-precision matmuls (COMPUTE_DTYPES; for GPUs)
+    # "mlp": one MLP per member on obs ⊕ action; "fusion": state and action encoders shared by the
+    # members feed each member's trunk (REED's StateActionFusionRewardModel; ARCHITECTURES)
+    architecture: str = static("mlp")
+    state_embed: int = static(20)  # fusion: the state encoder's width (REED's DMC/Meta-World: 20)
+    action_embed: int = static(10)  # fusion: the action encoder's width (REED: 10)
 
 
 reward_model_config = RewardModelConfig.defaults  # learner -> the block's defaults

@@ -14,7 +14,8 @@ point of the base class leaves the learner as it is, so a hook overrides only it
   batch (``None``: uniform over the buffer).
 - ``init()`` and ``after_update(state, reward, buffer, hp, key, it)``: after an iteration's agent
   updates, with a state of the hook's own kept in the train state (``LearnerHook.EMPTY`` if none):
-  returns ``(state, reward-model state, metrics)``.
+  returns ``(state, reward-model state, metrics)``. ``buffer``: PEBBLE's replay buffer, PrefPPO's
+  segment pool.
 
 A hook also says whether the reward model reaches its first session already trained
 (``reward_arrives_trained``: the session then keeps its input statistics) and which metrics it adds

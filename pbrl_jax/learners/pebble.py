@@ -93,7 +93,7 @@ class PEBBLE(Program):
         self.agent = SAC(self.obs_dim, self.act_dim, hidden=tuple(c.sac.hidden), activation=c.sac.activation,
                          log_std_min=c.sac.log_std_min, log_std_max=c.sac.log_std_max,
                          target_update_every=c.sac.target_update_every)
-        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
+        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model, obs_dim=self.obs_dim)
         self.random_iters, self.pretrain_end = pebble_phases(c)  # equal without pre-training
         self.pretraining = self.pretrain_end > self.random_iters
         self.num_iterations = num_iterations(c)

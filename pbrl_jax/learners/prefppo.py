@@ -9,7 +9,7 @@ One PPO iteration: unroll ``rollout_length`` steps of ``num_envs`` envs → cut
 ``segments_per_iter`` segments into the recent-segment pool → if a feedback session is due:
 sample candidate pairs, select queries, ask the teacher, train the reward ensemble → reward the
 rollout with the ensemble mean (or the ground truth, when ``reward_source="ground_truth"``:
-same code path) → PPO update.
+same code path) → PPO update → the methods' ``after_update`` hooks (on the segment pool).
 
 B-Pref's unsupervised pre-training (``prefppo.pretrain_steps`` env steps, rounded up to P whole
 iterations; learned-reward runs only unless ``prefppo.ground_truth_pretrain``): in iterations
@@ -72,6 +72,7 @@ class TrainState:
     pretrain_obs: jax.Array  # [P·T, N, o] observations of the P pre-training rollouts (0 rows: none)
     entropy_stats: exploration.RunningMeanStd  # of the raw k-NN bonus
     fit_state: tuple  # the fit hooks' persistent states (FeedbackState.hooks; () without hooks)
+    hook_states: tuple = ()  # one per learner hook (``self.hooks``), in order; () without hooks
 
 
 def cut_segments(key: jax.Array, tr: rollout.Transition, num: int, horizon: int):
@@ -110,16 +111,18 @@ class PrefPPO(Program):
                          activation=c.ppo.activation, epochs=c.ppo.epochs,
                          num_minibatches=c.ppo.num_minibatches, max_grad_norm=c.ppo.max_grad_norm,
                          reward_scale=c.ppo.reward_scale)
-        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model)
+        self.rm = RewardModel.from_config(self.obs_dim + self.act_dim, c.reward_model, obs_dim=self.obs_dim)
         self.num_iterations = num_iterations(c)
         self.num_chunks = self.num_iterations // c.eval_every
         self.num_sessions = num_sessions(c)
         self.env_steps_per_iter = c.num_envs * c.rollout_length
-        self.fb = Feedback(self.rm, fcfg, c.reward_model, config=c, obs_dim=self.obs_dim)
         self.pretrain_iters = prefppo_pretrain_iters(c)  # P
         self.first_session = first_session(c)
         self.hooks = hooks.learner_hooks(hooks.LearnerContext(
             config=c, learner="ppo", learned=self.learned, rm=self.rm, pretrain_end=self.pretrain_iters))
+        self.fb = Feedback(self.rm, fcfg, c.reward_model, config=c, obs_dim=self.obs_dim,
+                           warm_started=any(h.reward_arrives_trained for h in self.hooks))
+        self.sparse_metrics = (*type(self).sparse_metrics, *(m for h in self.hooks for m in h.sparse_metrics))
 
     # --- init ------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: PrefPPOHParams) -> TrainState:
@@ -133,7 +136,8 @@ class PrefPPO(Program):
             prefs=self.fb.create_prefs(d), fit_state=self.fb.init_hook_states(),
             labels_used=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             pretrain_obs=jnp.zeros((self.pretrain_iters * c.rollout_length, c.num_envs, self.obs_dim)),
-            entropy_stats=exploration.RunningMeanStd.create())
+            entropy_stats=exploration.RunningMeanStd.create(),
+            hook_states=tuple(h.init() for h in self.hooks))
 
     # --- unsupervised pre-training ---------------------------------------------------------
     def reference_index(self, key: jax.Array, it: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -215,7 +219,21 @@ class PrefPPO(Program):
         metrics["train_gt_reward"] = tr.gt_reward.mean()
         metrics["train_reward"] = reward.mean()  # what PPO was trained on: bonus, learned or true
         metrics["train_reward_corr"] = pearson(reward, tr.gt_reward)  # … and how it tracks the true one
-        return ts.replace(agent=agent), metrics
+        return self.after_update_hooks(ts.replace(agent=agent), hp, key, it, metrics), metrics
+
+    def after_update_hooks(self, ts: TrainState, hp: PrefPPOHParams, key: jax.Array, it: jax.Array,
+                           metrics: dict) -> TrainState:
+        """The hooks' ``after_update`` in turn, on the segment pool (their ``buffer``), each on a
+        key split off ``key`` (the state's key; without an acting hook nothing is split); their
+        metrics go into ``metrics``."""
+        states = list(ts.hook_states)
+        for i, h in enumerate(self.hooks):
+            if h.acts_after_update:
+                key, key_hook = jax.random.split(key)
+                states[i], reward, m = h.after_update(states[i], ts.reward, ts.pool, hp, key_hook, it)
+                ts = ts.replace(key=key, reward=reward, hook_states=tuple(states))
+                metrics.update(m)
+        return ts
 
 
 # --- config: PrefPPO's components (pbrl_jax.config.components) -----------------------------------------

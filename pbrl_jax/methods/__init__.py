@@ -9,11 +9,13 @@ block with a static ``enabled`` and traced coefficients, declared in the method'
   model from the pre-training bonus (RIME).
 - ``rune``: reward-uncertainty exploration bonus (RUNE).
 - ``qpa``: policy-aligned queries and hybrid replay (QPA).
+- ``reed``: self-predictive (next-state) representations of the reward model's shared state and
+  action encoders, trained on unlabelled transitions before the sessions (REED).
 
 Presets with each paper's settings: ``configs/methods/*.py``.
 """
 
-from pbrl_jax.methods import crop, qpa, rime, rune, surf  # noqa: F401  (each registers itself)
+from pbrl_jax.methods import crop, qpa, reed, rime, rune, surf  # noqa: F401  (each registers itself)
 
 
 def _pebble(c):
@@ -53,8 +55,14 @@ def _qpa(c):
     return c
 
 
+def _reed(c):
+    c.reed.enabled = True
+    c.reward_model.architecture = "fusion"  # REED's shared state and action encoders feed the trunks
+    return c
+
+
 # name -> the switches it sets on a config (learner and sizes untouched); "a+b" composes
-PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa}
+PRESETS = {"pebble": _pebble, "surf": _surf, "rune": _rune, "rime": _rime, "qpa": _qpa, "reed": _reed}
 
 
 def apply(config, name: str):

@@ -91,10 +91,15 @@ REEDHParams = REEDConfig.HParams  # learning_rate, temperature: float32 scalars
 
 
 # --- the two objectives ---------------------------------------------------------------------------
+def _safe_norm(x: jax.Array, floor: float) -> jax.Array:
+    """max(‖x‖, floor) over the last axis, with a finite gradient at x = 0 (``jnp.linalg.norm``'s
+    is NaN there)."""
+    return jnp.sqrt(jnp.maximum(jnp.sum(x * x, axis=-1), floor**2))
+
+
 def negative_cosine(p: jax.Array, z: jax.Array) -> jax.Array:
     """−mean over rows of cos(p, z) for ``[B, D]`` arrays (the distill loss; ``z`` the target)."""
-    norms = jnp.maximum(jnp.linalg.norm(p, axis=-1), _EPS) * jnp.maximum(jnp.linalg.norm(z, axis=-1), _EPS)
-    return -jnp.mean(jnp.sum(p * z, axis=-1) / norms)
+    return -jnp.mean(jnp.sum(p * z, axis=-1) / (_safe_norm(p, _EPS) * _safe_norm(z, _EPS)))
 
 
 def nt_xent(p: jax.Array, z: jax.Array, temperature: jax.Array) -> jax.Array:
@@ -104,7 +109,7 @@ def nt_xent(p: jax.Array, z: jax.Array, temperature: jax.Array) -> jax.Array:
     rows."""
     b = p.shape[0]
     f = jnp.concatenate([p, z], 0)
-    f = f / jnp.maximum(jnp.linalg.norm(f, axis=-1, keepdims=True), 1e-12)
+    f = f / _safe_norm(f, 1e-12)[:, None]  # torch.nn.functional.normalize's floor
     logits = (f @ f.T) / temperature
     logits = jnp.where(jnp.eye(2 * b, dtype=bool), -jnp.inf, logits)  # a row is not its own candidate
     partner = jnp.concatenate([jnp.arange(b) + b, jnp.arange(b)])

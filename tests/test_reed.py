@@ -20,13 +20,13 @@ from pbrl_jax.feedback.reward_model import RewardModel
 from pbrl_jax.learners.hooks import LearnerContext
 from pbrl_jax.methods import reed
 
-O, A = 3, 2  # obs and action dims of the hand-sized cases
+OBS, A = 3, 2  # obs and action dims of the hand-sized cases
 E = 3
 
 
 def _fusion(**kw):
-    return RewardModel(O + A, ensemble_size=E, hidden=(8, 6), batch_size=4, architecture="fusion", obs_dim=O,
-                       state_embed=4, action_embed=2, **kw)
+    return RewardModel(OBS + A, ensemble_size=E, hidden=(8, 6), batch_size=4, architecture="fusion",
+                       obs_dim=OBS, state_embed=4, action_embed=2, **kw)
 
 
 # --- the two objectives against numpy -------------------------------------------------------------
@@ -82,10 +82,11 @@ def _setup(variant="distill"):
     rm = _fusion()
     state = rm.init(jax.random.PRNGKey(0), 3e-4)
     head = reed.SPRHead(4, 8, predictor=variant == "distill")
-    heads = jax.vmap(lambda k: head.init(k, jnp.zeros((2, 6)), jnp.zeros((2, 4))))(jax.random.split(jax.random.PRNGKey(1), E))
+    init = lambda k: head.init(k, jnp.zeros((2, 6)), jnp.zeros((2, 4)))
+    heads = jax.vmap(init)(jax.random.split(jax.random.PRNGKey(1), E))
     key_x, key_n = jax.random.split(jax.random.PRNGKey(2))
-    x = jax.random.normal(key_x, (E, 5, O + A))
-    nxt = jax.random.normal(key_n, (E, 5, O))
+    x = jax.random.normal(key_x, (E, 5, OBS + A))
+    nxt = jax.random.normal(key_n, (E, 5, OBS))
     return rm, state, head, heads, x, nxt
 
 
@@ -96,7 +97,7 @@ def _member(params, m):
 def test_the_members_share_one_encoder_and_its_gradient_sums_every_members():
     rm, state, head, heads, x, nxt = _setup()
     shapes = jax.tree.map(lambda a: a.shape, state.params)
-    assert shapes["shared"]["params"]["state"]["kernel"] == (O, 4)  # one copy: no member axis
+    assert shapes["shared"]["params"]["state"]["kernel"] == (OBS, 4)  # one copy: no member axis
     assert shapes["shared"]["params"]["action"]["kernel"] == (A, 2)
     assert shapes["members"]["params"]["Dense_0"]["kernel"] == (E, 6, 8)  # each member its trunk
     t = jnp.float32(0.5)
@@ -105,8 +106,10 @@ def test_the_members_share_one_encoder_and_its_gradient_sums_every_members():
 
     def member_grad(m):
         hm = jax.tree.map(lambda a: a[m], heads)
-        f = lambda shared: reed.member_loss(rm, head, "distill", {**_member(state.params, m), "shared": shared},
-                                            hm, x[m], nxt[m], t)
+        def f(shared):
+            params = {**_member(state.params, m), "shared": shared}
+            return reed.member_loss(rm, head, "distill", params, hm, x[m], nxt[m], t)
+
         return jax.grad(f)(state.params["shared"])
 
     per = [member_grad(m) for m in range(E)]
@@ -116,20 +119,22 @@ def test_the_members_share_one_encoder_and_its_gradient_sums_every_members():
     for a, b in zip(jax.tree.leaves(g_total), jax.tree.leaves(summed), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
     # the total is the sum of the members' losses, each on its own batch
-    want = sum(float(reed.member_loss(rm, head, "distill", _member(state.params, m), jax.tree.map(lambda a: a[m], heads),
-                                      x[m], nxt[m], t)) for m in range(E))
+    head_of = lambda m: jax.tree.map(lambda a: a[m], heads)
+    member = lambda m: reed.member_loss(rm, head, "distill", _member(state.params, m), head_of(m), x[m],
+                                        nxt[m], t)
+    want = sum(float(member(m)) for m in range(E))
     assert float(total(state.params)) == pytest.approx(want, rel=1e-6)
 
 
 def test_the_fusion_rewards_are_the_shared_encoder_then_each_members_trunk():
     rm, state, *_ = _setup()
-    x = jax.random.normal(jax.random.PRNGKey(5), (7, O + A)) * 2.0
+    x = jax.random.normal(jax.random.PRNGKey(5), (7, OBS + A)) * 2.0
     p = jax.tree.map(np.asarray, state.params)
     leaky = lambda v: np.where(v > 0, v, 0.01 * v)
     enc = p["shared"]["params"]
     xn = np.clip(np.asarray(x), -10, 10)  # the initial normaliser: mean 0, std 1
-    e = np.concatenate([leaky(xn[:, :O] @ enc["state"]["kernel"] + enc["state"]["bias"]),
-                        leaky(xn[:, O:] @ enc["action"]["kernel"] + enc["action"]["bias"])], -1)
+    e = np.concatenate([leaky(xn[:, :OBS] @ enc["state"]["kernel"] + enc["state"]["bias"]),
+                        leaky(xn[:, OBS:] @ enc["action"]["kernel"] + enc["action"]["bias"])], -1)
     out = []
     for m in range(E):
         layers = p["members"]["params"]
@@ -142,7 +147,7 @@ def test_the_fusion_rewards_are_the_shared_encoder_then_each_members_trunk():
 
 def test_preserving_renormalisation_keeps_the_fusion_rewards():
     rm, state, *_ = _setup()
-    x = jax.random.normal(jax.random.PRNGKey(6), (50, O + A)) * jnp.array([0.1, 2.0, 5.0, 1.0, 0.5]) + 1.0
+    x = jax.random.normal(jax.random.PRNGKey(6), (50, OBS + A)) * jnp.array([0.1, 2.0, 5.0, 1.0, 0.5]) + 1.0
     a = rm.set_normalizer(state, x, jnp.ones(50), preserve=False)
     moved = x * 1.3 - 0.2
     b = rm.set_normalizer(a, moved, jnp.ones(50), preserve=True)
@@ -193,7 +198,7 @@ def test_the_contrast_variant_has_no_predictor_head():
 
 # --- schedule and data ---------------------------------------------------------------------------------
 def _hook(config, learner="sac", pretrain_end=5):
-    rm = RewardModel.from_config(O + A, config.reward_model, obs_dim=O)
+    rm = RewardModel.from_config(OBS + A, config.reward_model, obs_dim=OBS)
     return reed.REED(LearnerContext(config=config, learner=learner, learned=True, rm=rm,
                                     pretrain_end=pretrain_end))
 
@@ -210,8 +215,8 @@ def test_reed_trains_in_the_iteration_before_every_interval_th_session():
     c = _reed_config(train_interval=2, transitions=16, batch_size=4, epochs=1)
     c.feedback.session_every, c.feedback.budget, c.feedback.queries_per_session = 3, 50, 10  # 5 sessions
     hook = _hook(c, pretrain_end=5)  # sessions at iterations 5, 8, 11, 14, 17
-    buf = ReplayBuffer.create(20, 2, O, A)
-    data = (jax.random.normal(jax.random.PRNGKey(n), (20, 2, d)) for n, d in enumerate((O, A, O)))
+    buf = ReplayBuffer.create(20, 2, OBS, A)
+    data = (jax.random.normal(jax.random.PRNGKey(n), (20, 2, d)) for n, d in enumerate((OBS, A, OBS)))
     buf = buf.add(*data, jnp.zeros((20, 2)), jnp.zeros((20, 2), bool), jnp.zeros((20, 2), bool))
     hp = hparams_from_config(c)
     reward = hook.rm.init(jax.random.PRNGKey(0), 3e-4)
@@ -235,25 +240,25 @@ def test_transitions_come_from_the_buffer_and_from_consecutive_steps_of_valid_po
     c = _reed_config(transitions=64)
     hook = _hook(c, learner="ppo")
     # pool: 6 slots of 4 steps, step features encode (slot, t); slots 1 and 4 invalid, 5 unused
-    x = np.zeros((6, 4, O + A), np.float32)
+    x = np.zeros((6, 4, OBS + A), np.float32)
     for s in range(6):
         for t in range(4):
             x[s, t] = [s, t, 100 * s + t, -s, -t]
-    pool = SegmentPool.create(6, 4, O + A).add(jnp.asarray(x[:5]), jnp.zeros((5, 4)),
+    pool = SegmentPool.create(6, 4, OBS + A).add(jnp.asarray(x[:5]), jnp.zeros((5, 4)),
                                               jnp.array([True, False, True, True, False]))
     sa, nxt = hook.transitions(pool, jax.random.PRNGKey(0))
     sa, nxt = np.asarray(sa), np.asarray(nxt)
     assert set(sa[:, 0].astype(int)) <= {0, 2, 3} and len(set(sa[:, 0].astype(int))) == 3
     assert set(sa[:, 1].astype(int)) == {0, 1, 2}  # t ≤ S − 2: the next step is in the segment
-    np.testing.assert_array_equal(nxt, x[sa[:, 0].astype(int), sa[:, 1].astype(int) + 1, :O])
+    np.testing.assert_array_equal(nxt, x[sa[:, 0].astype(int), sa[:, 1].astype(int) + 1, :OBS])
     # replay buffer: (obs, action, next_obs) of one row
-    buf = ReplayBuffer.create(8, 2, O, A)
-    obs = jnp.arange(8 * 2 * O, dtype=jnp.float32).reshape(8, 2, O)
+    buf = ReplayBuffer.create(8, 2, OBS, A)
+    obs = jnp.arange(8 * 2 * OBS, dtype=jnp.float32).reshape(8, 2, OBS)
     buf = buf.add(obs, obs[..., :A] + 0.5, obs + 1000.0, jnp.zeros((8, 2)), jnp.zeros((8, 2), bool),
                   jnp.zeros((8, 2), bool))
     sa, nxt = _hook(c).transitions(buf, jax.random.PRNGKey(1))
-    np.testing.assert_array_equal(nxt, sa[:, :O] + 1000.0)
-    np.testing.assert_array_equal(sa[:, O:], sa[:, :A] + 0.5)
+    np.testing.assert_array_equal(nxt, sa[:, :OBS] + 1000.0)
+    np.testing.assert_array_equal(sa[:, OBS:], sa[:, :A] + 0.5)
 
 
 def test_reed_needs_the_fusion_model_and_validates():
@@ -307,4 +312,5 @@ def test_prefppo_with_reed_on_its_pool_trains_finite():
     _, m = jax.jit(program.train)(jax.random.PRNGKey(0), hparams_from_config(c))
     loss = np.asarray(m["reed_loss"])  # sessions at 1, 3, 5: REED at 0, 2, 4 (chunks of 4)
     assert np.isfinite(loss).all()
-    assert np.isfinite(np.asarray(m["eval_gt_return"])).all() and np.isfinite(np.asarray(m["reward_acc"])).all()
+    assert np.isfinite(np.asarray(m["eval_gt_return"])).all()
+    assert np.isfinite(np.asarray(m["reward_acc"])).all()

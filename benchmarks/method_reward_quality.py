@@ -1,7 +1,8 @@
-"""The reward models that RIME and SURF learn, against plain PEBBLE's, on the same data and labels.
+"""The reward models that RIME, SURF and REED learn, against plain PEBBLE's, on the same data and labels.
 
     python benchmarks/method_reward_quality.py --experiment rime   # mistake ε = 0.3, 400 labels
     python benchmarks/method_reward_quality.py --experiment surf   # oracle, 100 and 200 labels
+    python benchmarks/method_reward_quality.py --experiment reed --queries 10   # oracle, 50 and 100
 
 Data: segments of ``--env`` (default arm_reach) under a uniform-random policy, the same for every
 variant of a seed (PEBBLE's first sessions see exactly such data; a random arm reaches the goal in
@@ -26,6 +27,11 @@ correlation of the ensemble-mean r̂ with the true reward. Mean ± sample std ov
   sessions.
 - ``surf``: oracle teacher, few labels (``--budgets``); plain vs SURF's preset (``surf`` +
   ``crop``), the default steps fit.
+- ``reed``: oracle teacher, few labels (``--budgets``, default 50 and 100, ``--queries`` 10);
+  plain vs ``fusion`` (REED's reward network, no self-predictive training: the architecture
+  alone) vs REED's preset (``reed``: before every session, ``REED.train`` — the learner hook's
+  update — on a replay buffer of ``--pretrain-steps`` random-policy transitions of the env, the
+  buffer PEBBLE's first session sees), the default steps fit.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
+from pbrl_jax.feedback.buffers import ReplayBuffer  # noqa: E402
 from pbrl_jax.feedback.reward_model import RewardModel  # noqa: E402
 from pbrl_jax.feedback.session import Feedback, FeedbackState, Segments  # noqa: E402
 from pbrl_jax.learners import (
@@ -53,6 +60,7 @@ from pbrl_jax.learners import (
     rollout,
 )
 from pbrl_jax.learners.prefppo import cut_segments  # noqa: E402
+from pbrl_jax.methods import reed as reed_lib  # noqa: E402
 from pbrl_jax.methods import rime as rime_lib  # noqa: E402
 from pbrl_jax.report.outputs import write_json  # noqa: E402
 
@@ -82,6 +90,10 @@ def variants(args, experiment: str, budget: int) -> dict[str, ml_collections.Con
             out["rime_warm"] = warm
         return out
     plain = base_config(args, budget, "oracle")
+    if experiment == "reed":
+        fusion = ml_collections.ConfigDict(plain.to_dict())
+        fusion.reward_model.architecture = "fusion"
+        return {"pebble": plain, "fusion": fusion, "reed": pbrl_jax.methods.apply(plain, "reed")}
     surf = ml_collections.ConfigDict(plain.to_dict())
     surf.surf.enabled = surf.crop.enabled = True
     return {"pebble": plain, "surf": surf}
@@ -121,6 +133,23 @@ def transitions(env, key, num_envs: int, length: int, steps: int) -> tuple[jax.A
     _, tr = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, per, length))(carry, k_roll)
     obs = tr.obs.reshape(-1, tr.obs.shape[-1])[:steps]
     return obs, jnp.concatenate([tr.obs, tr.action], -1).reshape(-1, obs.shape[-1] + a)[:steps]
+
+
+def replay_buffer(env, key, num_envs: int, length: int, steps: int) -> ReplayBuffer:
+    """A replay buffer of ``steps`` random-policy transitions (``num_envs`` columns)."""
+    a = env.action_size
+    policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
+    per = -(-steps // num_envs)
+    k_reset, k_roll = jax.random.split(key)
+    carry = rollout.reset(env, k_reset, num_envs, length, stagger=True)
+    _, tr = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, per, length))(carry, k_roll)
+    buf = ReplayBuffer.create(per, num_envs, env.observation_size, a)
+    return buf.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, tr.done & ~tr.truncated)
+
+
+def jitted_reed_update(hook, buf: ReplayBuffer, hp):
+    """``hook.train`` (one REED update) on ``buf``, jitted: (reward, heads, key, first) -> its outputs."""
+    return jax.jit(lambda r, h, k, first: hook.train(r, h, buf, hp.extra["reed"], k, first))
 
 
 def warm_start(rm: RewardModel, reward, c, hp, obs, x, key, num_steps: int):
@@ -180,9 +209,10 @@ def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
     out = {}
     for name, c in configs.items():
         d = env.observation_size + env.action_size
-        rm = RewardModel.from_config(d, c.reward_model)
+        rm = RewardModel.from_config(d, c.reward_model, obs_dim=env.observation_size)
         warm = rime_lib.warm_starts(c)
-        fb = Feedback(rm, c.feedback, c.reward_model, config=c, warm_started=warm)
+        reed_on = c.reed.enabled
+        fb = Feedback(rm, c.feedback, c.reward_model, config=c, warm_started=warm or reed_on)
         hp = hparams_from_config(c)
         reward, extra = rm.init(key_init, hp.reward_lr), {}
         if warm:  # the same pre-training transitions for every seed's variant
@@ -202,9 +232,24 @@ def run_seed(args, experiment: str, budget: int, seed: int) -> dict[str, dict]:
         else:
             run_pools, run_held = pools, held
         session = jax.jit(fb.session)
+        if reed_on:  # REED's learner hook, as PEBBLE builds it, on the stand-in pre-training buffer
+            from pbrl_jax.learners.hooks import LearnerContext
+
+            hook = reed_lib.REED(LearnerContext(config=c, learner="sac", learned=True, rm=rm, pretrain_end=1))
+            buf = replay_buffer(env, jax.random.fold_in(key_data, 2), args.num_envs, args.episode_length,
+                                args.pretrain_steps)
+            reed_train = jitted_reed_update(hook, buf, hp)
+            heads, reed_losses = hook._init_heads(jax.random.fold_in(key_init, 2)), []
         t0 = time.time()
         for k, (pool, ks) in enumerate(zip(run_pools, jax.random.split(key_sessions, sessions), strict=True)):
+            if reed_on and k % c.reed.train_interval == 0:
+                reward, heads, loss, valid = reed_train(st.reward, heads, jax.random.fold_in(ks, 7), k == 0)
+                st = st._replace(reward=reward)
+                reed_losses.append((float(loss), float(valid)))
             st, m = session(st, pool, hp, ks, jnp.int32(k))
+        if reed_on:
+            extra = {**extra, "reed_loss_first": reed_losses[0][0], "reed_loss_last": reed_losses[-1][0],
+                     "reed_valid_loss_first": reed_losses[0][1], "reed_valid_loss_last": reed_losses[-1][1]}
         jax.block_until_ready(st)
         out[name] = {**quality(rm, fb, st.reward, run_held, key_eval), "labels": int(st.labels_used),
                      "train_acc_noisy_labels": float(m["reward_acc"]), "wall_s": round(time.time() - t0, 1),
@@ -226,7 +271,7 @@ def summarise(records: list[dict]) -> dict:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--experiment", choices=["rime", "surf"], required=True)
+    p.add_argument("--experiment", choices=["rime", "surf", "reed"], required=True)
     p.add_argument("--env", default="arm_reach")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--budgets", type=int, nargs="+", default=None,
@@ -246,7 +291,7 @@ def main():
     p.add_argument("--only", nargs="+", default=None, help="run only these variants (e.g. rime_warm)")
     p.add_argument("--out", default="")
     args = p.parse_args()
-    budgets = args.budgets or ([400] if args.experiment == "rime" else [100, 200])
+    budgets = args.budgets or {"rime": [400], "surf": [100, 200], "reed": [50, 100]}[args.experiment]
     result = {"experiment": args.experiment, "env": args.env, "device": jax.devices()[0].device_kind,
               "jax": jax.__version__, "command": " ".join(["python"] + sys.argv), "runs": {}}
     for budget in budgets:

@@ -102,7 +102,7 @@ def test_the_members_share_one_encoder_and_its_gradient_sums_every_members():
     assert shapes["members"]["params"]["Dense_0"]["kernel"] == (E, 6, 8)  # each member its trunk
     t = jnp.float32(0.5)
     total = lambda p: reed.total_loss(rm, head, "distill", p, heads, x, nxt, t)
-    g_total = jax.grad(total)(state.params)["shared"]
+    g_total = jax.jit(jax.grad(total))(state.params)["shared"]
 
     def member_grad(m):
         hm = jax.tree.map(lambda a: a[m], heads)
@@ -110,7 +110,7 @@ def test_the_members_share_one_encoder_and_its_gradient_sums_every_members():
             params = {**_member(state.params, m), "shared": shared}
             return reed.member_loss(rm, head, "distill", params, hm, x[m], nxt[m], t)
 
-        return jax.grad(f)(state.params["shared"])
+        return jax.jit(jax.grad(f))(state.params["shared"])
 
     per = [member_grad(m) for m in range(E)]
     for g in per:  # every member's loss reaches the shared encoder

@@ -14,7 +14,8 @@ point of the base class leaves the learner as it is, so a hook overrides only it
   batch (``None``: uniform over the buffer).
 - ``init()`` and ``after_update(state, reward, buffer, hp, key, it, learner=...)``: after an
   iteration's agent updates, with a state of the hook's own kept in the train state
-  (``LearnerHook.EMPTY`` if none): returns ``(state, reward-model state, metrics)``. ``learner`` is
+  (``LearnerHook.EMPTY`` if none): returns ``(state, reward-model state, metrics)``. ``buffer``:
+  PEBBLE's replay buffer, PrefPPO's segment pool. ``learner`` is
   the learner's whole train state, read-only (PEBBLE: its agent, preference buffer and label
   count; the reward the hook returns replaces ``learner.reward``); a hook that needs no more than
   the buffer may leave it out of its signature (``LearnerHook.reads_learner`` False).

@@ -7,7 +7,8 @@
 #   bash benchmarks/dmc_gpu.sh OUT prefppo STEPS  # B-Pref's PrefPPO with the oracle, 5 seeds
 #   bash benchmarks/dmc_gpu.sh OUT teachers STEPS # PEBBLE with B-Pref's six teachers × 5 seeds (one program)
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
-#                                                 # labels, SURF, QPA (100), RUNE (1,000), RIME (ε 0.3)
+#                                                 # labels, SURF, QPA, MRN (100), RUNE (1,000), RIME
+#                                                 # (ε 0.3), REED (50, 500)
 #   ... --limit S                                 # each step's timeout (default: the step's own)
 #   DMC_SET="sac.compute_dtype=bfloat16" bash ... # extra --set overrides for every run of the call
 #   DMC_ENVS=10 bash benchmarks/dmc_gpu.sh ...    # N envs a seed, N updates per vector step: still one
@@ -37,9 +38,14 @@ step() {  # step NAME LIMIT COMMAND...
 }
 sweep() {  # sweep NAME LIMIT CONFIG "EXTRA KEY=VALUE ..." ARGS...
   local name=$1 lim=$2 config=$3 extra=$4; shift 4
-  # shellcheck disable=SC2086  # $extra: words on purpose
+  local sets="total_env_steps=$steps sac.buffer_capacity=$steps checkpoint_every=0 $fast ${DMC_SET:-} $extra"
+  # the labels the shortened run's sessions can ask (the paper's budget when the run is full length)
+  local budget
+  # shellcheck disable=SC2086  # $sets: words on purpose
+  budget=$($py benchmarks/fit_budget.py "$config" $sets) || { echo "{\"step\": \"$name\", \"rc\": \"no budget fits\"}" | tee -a "$out/steps.jsonl"; return; }
+  # shellcheck disable=SC2086
   step "$name" "$lim" $py -m pbrl_jax.cli sweep --config "$config" --no-progress --out "$work/$name" "$@" \
-    --set total_env_steps="$steps" sac.buffer_capacity="$steps" checkpoint_every=0 $fast ${DMC_SET:-} $extra
+    --set $sets $budget
 }
 envs=${DMC_ENVS:-1}
 # the same iteration as B-Pref's one env (50 transitions, then 50 updates), collected by N envs in
@@ -87,6 +93,9 @@ case "$part" in
     sweep walker_qpa_100 150 configs/dmc/walker_walk_qpa.py "" --seeds 5
     sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
     sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
-    sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5 ;;
+    sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5
+    sweep walker_mrn_100 150 configs/dmc/walker_walk_mrn.py "" --seeds 5
+    sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
+    sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5 ;;
   *) echo "unknown part $part (probe | envsteps | walker | gtsac | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -507,6 +507,8 @@ def _render(args) -> int:
     except ConfigError as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
+    except RunIOError as e:  # the GIF could not be written
+        return io_failure(e)
     print(f"seed {args.seed}: ground-truth return {ret:.2f} over one episode, {frames} frames → {path}")
     return 0
 
@@ -520,6 +522,8 @@ def _label(args) -> int:
     except ConfigError as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2
+    except RunIOError as e:  # the label store could not be opened for writing
+        return io_failure(e)
     return 0
 
 

@@ -306,12 +306,13 @@ def _read_item(out_dir: str, step: int, item: str):
         manager.close()
 
 
-def newest_intact(out_dir: str, say=None) -> dict[str, Any] | None:
+def newest_intact(out_dir: str, say=None, doing: str = "resume") -> dict[str, Any] | None:
     """``{"step", "meta", "arrays", "skipped"}`` of the newest checkpoint in ``out_dir`` that
     reads whole (its ``meta`` and every array: see the module docstring); None if there is no
-    complete checkpoint. ``say(line)`` gets one line per checkpoint skipped (default: stderr);
-    ``skipped`` lists ``(step, reason)``. ``ConfigError`` (a checkpoint of another format
-    version) is raised, not skipped; so is the last checkpoint's error when none reads."""
+    complete checkpoint. ``say(line)`` gets one line per checkpoint skipped (default: stderr),
+    ``doing`` (``resume``, ``render``) heads it; ``skipped`` lists ``(step, reason)``.
+    ``ConfigError`` (a checkpoint of another format version) is raised, not skipped; so is the
+    last checkpoint's error when none reads."""
     from pbrl_jax.config import ConfigError
 
     say = say or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -326,7 +327,7 @@ def newest_intact(out_dir: str, say=None) -> dict[str, Any] | None:
         except Exception as e:
             why = unreadable(e)
             skipped.append((step, why))
-            say(f"pbrl: resume: skipping checkpoint {step} ({os.path.join(directory(out_dir), str(step))}): "
+            say(f"pbrl: {doing}: skipping checkpoint {step} ({os.path.join(directory(out_dir), str(step))}): "
                 f"{why}")
             continue
         return {"step": step, "meta": meta, "arrays": arrays, "skipped": skipped}

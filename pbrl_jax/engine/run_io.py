@@ -40,15 +40,19 @@ class RunIOError(OSError):
     """A run's file or checkpoint could not be written. ``what``: which (``"checkpoint 2"``,
     ``"metrics.csv"``); ``path``: where; ``reason``: the OS's reason; ``run_dir``: the run
     directory, whose newest complete checkpoint the message names as kept (read when the message
-    is formatted, so it is what survived the failure)."""
+    is formatted, so it is what survived the failure); ``kept``: what was kept, said otherwise
+    (a label store: the labels committed before)."""
 
     def __init__(self, what: str, path: str, reason: str, run_dir: str | None = None,
-                 code: int | None = None):
+                 code: int | None = None, kept: str | None = None):
         super().__init__(code, reason)
         self.what, self.path, self.reason, self.run_dir = what, path, reason, run_dir
+        self._kept = kept
 
     def kept(self) -> str:
         """What the run directory still holds to continue from (``describe_kept``)."""
+        if self._kept is not None:
+            return self._kept
         if not self.run_dir:
             return "nothing (no run directory)"
         try:
@@ -91,9 +95,10 @@ def _with_code(text: str, code: int | None) -> str:
 
 
 @contextlib.contextmanager
-def writing(what: str, path: str, run_dir: str | None = None, on_failure=None):
+def writing(what: str, path: str, run_dir: str | None = None, on_failure=None, kept: str | None = None):
     """Run the block as the write of ``what`` to ``path`` (in ``run_dir``): an I/O failure
-    becomes ``RunIOError`` (after ``on_failure()``, a clean-up, if given); anything else passes."""
+    becomes ``RunIOError`` (after ``on_failure()``, a clean-up, if given; ``kept``: what the
+    message says was kept, default the run directory's newest checkpoint); anything else passes."""
     try:
         yield
     except RunIOError:
@@ -108,7 +113,7 @@ def writing(what: str, path: str, run_dir: str | None = None, on_failure=None):
         if on_failure is not None:
             with contextlib.suppress(Exception):
                 on_failure()
-        raise RunIOError(what, path, found[0], run_dir, found[1]) from e
+        raise RunIOError(what, path, found[0], run_dir, found[1], kept=kept) from e
 
 
 class _OrbaxIOErrors(logging.Filter):

@@ -39,6 +39,7 @@ import pandas as pd
 from pbrl_jax.config import ConfigError
 from pbrl_jax.engine import checkpoint, hostloop, run_io, run_lock
 from pbrl_jax.engine import compile_cache as _compile_cache
+from pbrl_jax.report import outputs as plog
 from pbrl_jax.report import rows, writers
 from pbrl_jax.report.results import Results
 
@@ -97,6 +98,9 @@ def _sweep(plan: hostloop.Plan, progress: bool, t_start: float) -> Results:
     if out_dir and jax.process_index() == 0:  # a killed sweep still leaves its curves
         outputs = writers.outputs_for(plan.config, "sweep")
         outputs.open(out_dir, plan.config, runs)  # before anything compiles
+        if "csv" in outputs.names:
+            describe_start(out_dir, plan.config.to_dict(), plan.axes, runs, plan.seeds,
+                           resumed_from=plan.resume_from["step"] if plan.resume_from else None)
     batch = hostloop.run_batch(plan, progress=progress, desc=f"sweep {len(runs)} runs", t_start=t_start,
                                on_chunk=outputs.write_rows if outputs is not None else None)
     results = Results(metrics=rows.labelled(batch.rows, runs),
@@ -105,6 +109,33 @@ def _sweep(plan: hostloop.Plan, progress: bool, t_start: float) -> Results:
     if outputs is not None:
         outputs.close(results)  # csv: Results.save and curves.png
     return results
+
+
+def describe_start(out_dir: str, config: dict, grid: dict | None, runs: pd.DataFrame | None, seeds,
+                   resumed_from: int | None = None, **known) -> None:
+    """What a sweep directory says of itself from the start, so that a sweep cut short (a
+    timeout, a kill) is self-describing: ``config.json`` and ``grid.json`` as the end writes
+    them (``Results.save``), ``runs.csv`` (run, grid values, seed: the end adds each run's
+    random-policy baseline) and an ``info.json`` of what is known before training (``complete``:
+    false; the end replaces it with the full info). ``grid`` / ``runs`` None: not written (a
+    method sweep's joined grid is known at its end). With ``metrics.csv`` (rewritten after every
+    chunk) a cut directory reads back with ``Results.load``."""
+    devices = jax.devices()
+    info = {"complete": False, "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "num_runs": None if runs is None else len(runs), "seeds": seeds,
+            "device": devices[0].device_kind, "platform": devices[0].platform,
+            "num_devices": len(devices), "num_processes": jax.process_count(),
+            "jax_version": jax.__version__, "resumed_from_chunk": resumed_from, **known,
+            "note": "written at the start of the sweep; its end replaces this file with the full info"}
+    files = [("config.json", plog.write_json, config), ("info.json", plog.write_json, info)]
+    if grid is not None:
+        files.insert(1, ("grid.json", plog.write_json, grid))
+    if runs is not None:
+        files.insert(2, ("runs.csv", lambda path, df: plog.write_csv(df, path), runs))
+    for name, write, obj in files:
+        path = os.path.join(out_dir, name)
+        with run_io.writing(name, path, out_dir):
+            write(path, obj)
 
 
 def _save(results: Results, out_dir: str) -> None:
@@ -130,6 +161,11 @@ def _method_sweep(config, seeds, grid, env, out_dir, progress, resume, compile_c
     except ValueError as e:
         raise ConfigError(str(e)) from None
     with run_lock.hold(out_dir):
+        if out_dir and jax.process_index() == 0 and "csv" in writers.outputs_for(config, "sweep").names:
+            with run_io.writing("the run directory", out_dir, out_dir):
+                os.makedirs(out_dir, exist_ok=True)
+            describe_start(out_dir, config.to_dict(), None, None, seeds, methods=names,
+                           method_dirs=[f"method-{n}" for n in names])
         return _method_sweeps(configs, config, seeds, rest, names, env, out_dir, progress, compile_cache)
 
 

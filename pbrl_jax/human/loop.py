@@ -294,7 +294,8 @@ class HumanRun:
 
         states = self.program.layout.unflatten(flat_states)
         frames = segment_frames(self.env, states, self.h.width, self.h.height, self.h.camera)
-        write_webm(frames, path, self.h.fps)
+        with run_io.writing(f"the query video {os.path.basename(path)}", path, self.out_dir):
+            write_webm(frames, path, self.h.fps)  # a failure: RunIOError, the session not published
 
     # --- server and summary ------------------------------------------------------------------------
     def start_server(self) -> None:
@@ -305,7 +306,8 @@ class HumanRun:
                        goal=task_goal(self.env))
         self.server = Server(app, self.h.host, self.h.port)
         url = self.server.announce("pbrl human", self.h.token)
-        with open(os.path.join(self.out_dir, SUBDIR, "url.txt"), "w") as f:
+        path = os.path.join(self.out_dir, SUBDIR, "url.txt")
+        with run_io.writing("url.txt", path, self.out_dir), open(path, "w") as f:
             f.write(url + "\n")
 
     def summary(self) -> dict:

@@ -25,7 +25,9 @@ label or a closed session (or nothing to undo), 401 / 403 a missing / wrong toke
 rebinding). With ``token`` set, every request must carry it (``Authorization: Bearer <token>``,
 header ``X-Token`` or ``?token=``; the page passes on the one in its own URL). ``Server`` binds
 127.0.0.1 unless told otherwise, and refuses a bind beyond loopback for an app without a token
-(``net.check_bind``).
+(``net.check_bind``). A label or undo the disk refuses (the store's ``RunIOError``: full,
+read-only) gets 503 JSON with that one line, printed on stderr as well; nothing was recorded
+(the page shows the error; the answer can be given again once there is room).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import urllib.parse
 from flask import Flask, Response, jsonify, request, send_file
 from werkzeug.exceptions import HTTPException, RequestEntityTooLarge
 
+from pbrl_jax.engine.run_io import RunIOError
 from pbrl_jax.human import net
 from pbrl_jax.human.store import VALUES, Store, StoreError
 
@@ -105,6 +108,11 @@ def make_app(store: Store, run_id: str, video_dir: str, metrics_path: str | None
         if isinstance(e, RequestEntityTooLarge):
             return error(413, f"the request body is over {MAX_BODY} bytes")
         return error(e.code or 500, f"{e.name}: {e.description}")
+
+    @app.errorhandler(RunIOError)
+    def io_error(e: RunIOError):  # the disk refused the store's write: nothing was recorded
+        print(f"pbrl label server: {e}", file=sys.stderr, flush=True)
+        return error(503, f"{e}: nothing was recorded, answer again once the disk has room")
 
     @app.errorhandler(Exception)
     def internal_error(e: Exception):  # a bug, never a client's input: still JSON

@@ -22,7 +22,10 @@ Tables:
 Every write is one transaction committed before the method returns, so a label the server has
 acknowledged is on disk: a killed trainer or server loses none. A second label for an answered
 query changes nothing: the same value is acknowledged again (idempotent retry), a different one is
-refused (``LabelConflict``).
+refused (``LabelConflict``). A write the disk refuses (full, read-only, an I/O error) raises
+``engine.run_io.RunIOError`` — one line: the store, its path, the OS's or SQLite's reason — after
+rolling back its transaction, so every label committed before is kept and the store takes the next
+write as before (``Store.failed``).
 
 Schema versions (``PRAGMA user_version``): 0 — the first, without ``sessions.margin`` and the
 ``queries`` columns from ``key_left`` on; 1 — with them. Opening a version-0 database adds the
@@ -41,6 +44,8 @@ import time
 from typing import Any
 
 import numpy as np
+
+from pbrl_jax.engine import run_io
 
 VALUES = ("left", "right", "equal", "skip")  # skip: "can't tell" (counts against the budget)
 # P(σ¹ ≻ σ⁰) of each answer: the left video shows segment 0, the right one segment 1.
@@ -72,6 +77,10 @@ ADDED_IN_1 = (("sessions", "margin", "REAL"), ("queries", "key_left", "TEXT"),
               ("queries", "key_right", "TEXT"),
               ("queries", "horizon", "INTEGER"), ("queries", "dim", "INTEGER"), ("queries", "x", "BLOB"),
               ("queries", "gt", "BLOB"))
+# SQLite's result codes (primary, ``sqlite_errorcode & 0xff``) of a write the disk refused
+IO_CODES = {"SQLITE_PERM": 3, "SQLITE_READONLY": 8, "SQLITE_IOERR": 10, "SQLITE_FULL": 13,
+            "SQLITE_CANTOPEN": 14}
+KEPT = "every label acknowledged before it (committed; this write was rolled back)"
 RECORD_FIELDS = ("key_left", "key_right", "horizon", "dim", "x", "gt")  # queries' columns from segment_record
 
 
@@ -106,38 +115,99 @@ class Store:
     def __init__(self, path: str, timeout_s: float = 30.0):
         self.path, self.timeout_s = os.path.abspath(path), timeout_s
         self._local = threading.local()
-        self._db().executescript(SCHEMA)  # idempotent (IF NOT EXISTS); commits itself
+        db = self._db()
+        try:
+            db.executescript(SCHEMA)  # idempotent (IF NOT EXISTS); commits itself
+        except sqlite3.OperationalError as e:
+            failed = self.failed(e, "open")
+            if failed is None:
+                raise
+            raise failed from e
         self._migrate()
 
     # --- connections ---------------------------------------------------------------------
     def _db(self) -> sqlite3.Connection:
         db = getattr(self._local, "db", None)
         if db is None:
-            os.makedirs(os.path.dirname(self.path), exist_ok=True)
-            db = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
-            db.row_factory = sqlite3.Row
-            mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            if mode.lower() != "wal":
-                raise RuntimeError(f"{self.path}: SQLite refused WAL mode ({mode})")
-            db.execute("PRAGMA synchronous=FULL")  # a commit is on disk before it returns
-            db.execute("PRAGMA foreign_keys=ON")
+            try:
+                os.makedirs(os.path.dirname(self.path), exist_ok=True)
+                db = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+                db.row_factory = sqlite3.Row
+                mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+                if mode.lower() != "wal":
+                    raise RuntimeError(f"{self.path}: SQLite refused WAL mode ({mode})")
+                db.execute("PRAGMA synchronous=FULL")  # a commit is on disk before it returns
+                db.execute("PRAGMA foreign_keys=ON")
+            except (sqlite3.OperationalError, OSError) as e:
+                if db is not None:
+                    db.close()
+                failed = self.failed(e, "open")
+                if failed is None:
+                    raise
+                raise failed from e
             self._local.db = db
         return db
 
+    def failed(self, e: BaseException, doing: str = "write") -> run_io.RunIOError | None:
+        """``e`` as the store's ``RunIOError`` if it is the disk refusing a write (an ``OSError``,
+        or SQLite's full / read-only / I/O error / cannot-open result: SQLite's words), else None.
+        ``doing``: "write" (a transaction, rolled back) or "open"."""
+        if isinstance(e, sqlite3.OperationalError):
+            name = getattr(e, "sqlite_errorname", None)
+            if name is None or (e.sqlite_errorcode & 0xFF) not in IO_CODES.values():
+                return None
+            found = run_io.io_reason(e)
+            reason, code = f"{e} [{name}]", found[1] if found else None
+        else:
+            found = run_io.io_reason(e)
+            if found is None:
+                return None
+            reason, code = found
+        kept = KEPT if doing == "write" else "the store as it was (nothing was written)"
+        return run_io.RunIOError("the label store", self.path, reason, code=code, kept=kept)
+
     class _Tx:
-        def __init__(self, db):
-            self.db = db
+        """One write transaction: committed on success, rolled back on any failure (also a failed
+        COMMIT: SQLite may leave the transaction open, or may have rolled it back itself); a
+        failure the disk caused is raised as ``RunIOError``."""
+
+        def __init__(self, store):
+            self.store, self.db = store, store._db()
 
         def __enter__(self):
-            self.db.execute("BEGIN IMMEDIATE")  # take the write lock now: no upgrade deadlocks
+            try:
+                self.db.execute("BEGIN IMMEDIATE")  # take the write lock now: no upgrade deadlocks
+            except sqlite3.OperationalError as e:
+                self._end(e)
+                raise
             return self.db
 
         def __exit__(self, exc_type, exc, tb):
-            self.db.execute("ROLLBACK" if exc_type else "COMMIT")
+            if exc_type is None:
+                try:
+                    self.db.execute("COMMIT")
+                    return False
+                except sqlite3.Error as e:
+                    self._end(e)
+                    raise
+            self._end(exc)
             return False
 
+        def _end(self, e: BaseException) -> None:
+            """Roll back what is left of the transaction; raise ``e`` as ``RunIOError`` if the
+            disk caused it (else return: the caller lets ``e`` pass as it was)."""
+            if self.db.in_transaction:
+                try:
+                    self.db.execute("ROLLBACK")
+                except sqlite3.Error:  # the connection is unusable: the next call opens another
+                    self.db.close()
+                    self.store._local.db = None
+            failed = self.store.failed(e) if isinstance(e, (sqlite3.OperationalError, OSError)) else None
+            if failed is not None:
+                raise failed from e
+
     def _tx(self):
-        return Store._Tx(self._db())
+        return Store._Tx(self)
 
     def _migrate(self) -> None:
         """Bring a database of an older schema version to ``SCHEMA_VERSION`` (one transaction)."""

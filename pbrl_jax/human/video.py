@@ -32,23 +32,29 @@ def segment_frames(env: Any, states: dict[str, np.ndarray], width: int, height: 
 
 def write_webm(frames: np.ndarray, path: str, fps: float) -> None:
     """Encode uint8 frames ``[T, H, W, 3]`` (H, W even) as a WebM/VP8 file, atomically (a temporary
-    file renamed when complete, so the server never sends half a video)."""
+    file renamed when complete, so the server never sends half a video; a failed write removes it
+and raises as it was: an ``OSError`` for a full disk)."""
     import av
 
     frames = np.asarray(frames, np.uint8)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.shape[1] % 2 or frames.shape[2] % 2:
         raise ValueError(f"frames must be [T, H, W, 3] uint8 with even H and W, got {frames.shape}")
     tmp = path + ".part"
-    with av.open(tmp, mode="w", format="webm") as container:
-        stream = container.add_stream(CODEC, rate=round(fps))
-        stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], PIX_FMT
-        stream.options = {"crf": "10", "b": "1M", "deadline": "realtime"}
-        for f in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+    try:
+        with av.open(tmp, mode="w", format="webm") as container:
+            stream = container.add_stream(CODEC, rate=round(fps))
+            stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], PIX_FMT
+            stream.options = {"crf": "10", "b": "1M", "deadline": "realtime"}
+            for f in frames:
+                for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                    container.mux(packet)
+            for packet in stream.encode():
                 container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    os.replace(tmp, path)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, say (av.error.OSError): no half video is left behind
+        if os.path.lexists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def read_frames(path: str) -> np.ndarray:

@@ -217,7 +217,7 @@ def test_render_skips_a_broken_newest_checkpoint_and_refuses_when_none_is_intact
     shutil.rmtree(by_hand / "checkpoints" / "2")
     lines = []
     want_path, want_ret, want_n = render_run(str(by_hand), seed=1, width=32, height=32, say=lines.append)
-    assert lines == [f"pbrl render: checkpoint 1 of {by_hand / 'checkpoints'}"]
+    assert lines == [f"pbrl: render: checkpoint 1 ({by_hand / 'checkpoints' / '1'})"]
     # The newest checkpoint's metadata cut mid-write: render says it skips it and uses checkpoint 1.
     broken = tmp_path / "broken"
     shutil.copytree(trained, broken)
@@ -226,11 +226,9 @@ def test_render_skips_a_broken_newest_checkpoint_and_refuses_when_none_is_intact
     captured = capsys.readouterr()
     assert rc == 0
     err = captured.err.strip().splitlines()
-    assert len(err) == 3, captured.err
+    assert len(err) == 2, captured.err
     assert err[0].startswith(f"pbrl: render: skipping checkpoint 2 ({broken / 'checkpoints' / '2'}): ")
-    assert err[1] == (f"pbrl: render: using checkpoint 1 ({broken / 'checkpoints' / '1'}), "
-                      "the newest intact one")
-    assert err[2] == f"pbrl render: checkpoint 1 of {broken / 'checkpoints'}"
+    assert err[1] == f"pbrl: render: checkpoint 1 ({broken / 'checkpoints' / '1'}), the newest intact one"
     assert f"ground-truth return {want_ret:.2f}" in captured.out
     np.testing.assert_array_equal(_gif_frames(broken / "seed1.gif"), _gif_frames(want_path))
     assert (broken / "checkpoints" / "2").is_dir()  # a render only reads: nothing moved
@@ -252,7 +250,8 @@ def test_render_to_a_full_disk_is_one_line(trained, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == (f"pbrl: could not write the video policy.gif ({gif}): No space left on device "
                        "[ENOSPC]; kept: the run directory as it was (a render writes only its video)")
-    assert len(err) == 2 and err[0].startswith("pbrl render: checkpoint 2 of")  # no traceback
+    assert err[0] == f"pbrl: render: checkpoint 2 ({trained / 'checkpoints' / '2'})"
+    assert len(err) == 2  # no traceback
     assert sorted(os.listdir(trained)) == before
     # An --out that is no GIF (the only format written) is refused before anything is read.
     assert main(["render", "--run", str(trained), "--out", str(tmp_path / "policy.mp4")]) == 2

@@ -61,7 +61,9 @@ def sweep(config: ml_collections.ConfigDict | None = None, seeds: int | None = N
         points ``[{field: value, ...}, ...]`` with the same keys (those points only, in that
         order); empty or None: one grid point.
       env: optional brax ``Env`` instance instead of ``envs.make(config.env)``.
-      out_dir: if given, ``metrics.csv`` is rewritten there after every chunk, checkpoints go
+      out_dir: if given, ``config.json``, ``grid.json``, ``runs.csv`` and a first ``info.json``
+        are written there at the start (``describe_start``: a cut sweep is self-describing),
+        ``metrics.csv`` is rewritten there after every chunk, checkpoints go
         to ``out_dir/checkpoints`` (every ``config.checkpoint_every`` chunks and at the end),
         and at the end the results (``Results.save``) and ``curves.png`` are written
         (``config.outputs`` "csv"; "tensorboard" / "wandb" add ``out_dir/tb`` / W&B runs, a run

@@ -24,27 +24,28 @@ def load_run_state(path: str, run: int = 0, env: Any = None, say=None, doing: st
     directory (``checkpoint.newest_intact``: a newer one that does not read whole is skipped,
     saying why through ``say``, default stderr, under ``doing``). A run directory's run ``r`` is
     seed ``r``; a sweep's is row ``r`` of runs.csv. No intact checkpoint: ``ConfigError``."""
-    config, program, state, _ = _load(path, run, env, say, doing)
+    config, program, state, step, skipped = _load(path, run, env, say, doing)
+    if skipped:
+        (say or _stderr)(f"pbrl: {doing}: using checkpoint {step} "
+                         f"({os.path.join(checkpoint.directory(path), str(step))}), the newest intact one")
     return config, program, state
 
 
 def _load(path, run, env, say, doing):
-    """``load_run_state``'s (config, program, state) and the step of the checkpoint read."""
+    """``load_run_state``'s (config, program, state), the step of the checkpoint read and
+    whether a newer one was skipped."""
     found = checkpoint.newest_intact(path, say=say, doing=doing)
     if found is None:
         raise ConfigError(f"no complete checkpoint in {checkpoint.directory(path)!r}: train with an "
                           "output directory first (every train writes a final checkpoint)")
     step, meta = found["step"], found["meta"]
-    if found["skipped"]:
-        (say or _stderr)(f"pbrl: {doing}: using checkpoint {step} "
-                         f"({os.path.join(checkpoint.directory(path), str(step))}), the newest intact one")
     config = config_from_dict(meta["config"])
     num_runs = meta["num_runs"]
     if not 0 <= run < num_runs:
         raise ConfigError(f"run {run} is not in {path!r}: it holds runs 0 … {num_runs - 1}")
     program = make_train(config, env)
     state, _, _ = restore_runs(path, step, program, num_runs, arrays=found["arrays"])
-    return config, program, jax.tree.map(lambda x: x[run], state), step
+    return config, program, jax.tree.map(lambda x: x[run], state), step, bool(found["skipped"])
 
 
 def _stderr(line: str) -> None:
@@ -82,8 +83,9 @@ def render_run(path: str, seed: int = 0, out: str | None = None, width: int = 32
     if out is not None and not out.lower().endswith(".gif"):
         raise ConfigError(f"--out must name a .gif file (a render writes an animated GIF), got {out!r}")
     say = say or _stderr
-    config, program, state, step = _load(path, seed, None, say, "render")
-    say(f"pbrl render: checkpoint {step} of {checkpoint.directory(path)}")
+    config, program, state, step, skipped = _load(path, seed, None, say, "render")
+    say(f"pbrl: render: checkpoint {step} ({os.path.join(checkpoint.directory(path), str(step))})"
+        + (", the newest intact one" if skipped else ""))
     states, ret = policy_episode(program, state.agent, jax.random.PRNGKey(seed), config.episode_length)
     if hasattr(program.env, "mj_model"):
         cams = [program.env.mj_model.camera(i).name for i in range(program.env.mj_model.ncam)]

@@ -15,7 +15,8 @@ A host loop (``api.train``, ``engine.sweep``, ``human.loop``) drives every selec
 
 - ``csv`` (``Files``): the run directory's own files, as ever — a train's ``config.json``,
   ``metrics.csv`` (rewritten after every chunk), ``summary.json`` and ``curve.png``; a sweep's
-  ``metrics.csv`` and, at the end, ``Results.save`` and ``curves.png``; a human run's
+  ``metrics.csv`` and, at the end, ``Results.save`` and ``curves.png`` (its start files:
+  ``engine.sweep.describe_start``); a human run's
   ``config.json``, ``metrics.csv`` and ``summary.json``.
 - ``tensorboard`` (``TensorBoard``, tensorboardX): event files under ``RUN_DIR/tb/<run name>/``,
   one TensorBoard run per pbrl run (``run_names``: ``seed=0`` for a train, the grid point and seed

@@ -21,6 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import ml_collections
+import numpy as np
 from flax import struct
 
 from pbrl_jax.learners import rollout
@@ -50,21 +51,58 @@ def registered_offline_learners() -> list[str]:
 
 
 @struct.dataclass
+class Prefs:
+    """Labelled segment pairs on the device (``prefs.pairs_of``): steps ``[Q, 2, H, ...]``."""
+
+    obs: jax.Array
+    action: jax.Array
+    next_obs: jax.Array
+    terminal: jax.Array  # [Q, 2, H]
+    reward: jax.Array  # [Q, 2, H] true rewards: diagnostics only, never trained on
+    y: jax.Array  # [Q] P(σ¹ ≻ σ⁰)
+    labelled: jax.Array  # [Q] 1.0 where the teacher answered
+
+
+@struct.dataclass
 class Data:
-    """Transitions on the device, ``[N, ...]`` (``dataset.transitions`` of a dataset)."""
+    """Transitions on the device, ``[N, ...]`` (``dataset.transitions`` of a dataset), and the
+    labelled pairs of a preference learner (``prefs``; None for IQL and BC)."""
 
     obs: jax.Array
     action: jax.Array
     reward: jax.Array
     next_obs: jax.Array
     terminal: jax.Array  # 1.0 where the env ended the episode
+    episode: jax.Array  # int32 episode index of every step
+    prefs: Prefs | None = None
 
 
-def device_data(tr) -> Data:
-    """A ``dataset.Transitions`` as device ``Data`` (float32)."""
+TRANSITION_FIELDS = ("obs", "action", "reward", "next_obs", "terminal", "episode")
+
+
+def device_data(tr, pairs: dict | None = None) -> Data:
+    """A ``dataset.Transitions`` (and ``prefs.pairs_of``'s pairs) as device ``Data`` (float32)."""
     f = lambda x: jnp.asarray(x, jnp.float32)
+    episode = jnp.asarray(tr.episode if tr.episode is not None else np.zeros(len(tr.reward)), jnp.int32)
+    prefs = None if pairs is None else Prefs(**{k: f(pairs[k]) for k in (
+        "obs", "action", "next_obs", "terminal", "reward", "y", "labelled")})
     return Data(obs=f(tr.obs), action=f(tr.action), reward=f(tr.reward), next_obs=f(tr.next_obs),
-                terminal=f(tr.terminal))
+                terminal=f(tr.terminal), episode=episode, prefs=prefs)
+
+
+def usable_pairs(prefs: Prefs, num_labels: jax.Array) -> jax.Array:
+    """``[Q]`` 1.0 for the pairs a run learns from: answered by the teacher and among the first
+    ``num_labels`` (traced; ≤ 0: all of them), so one program runs several label budgets."""
+    q = jnp.arange(prefs.y.shape[0])
+    return prefs.labelled * ((q < num_labels) | (num_labels <= 0))
+
+
+def sample_pairs(prefs: Prefs, usable: jax.Array, key: jax.Array, shape: tuple[int, ...]) -> Prefs:
+    """Pairs drawn uniformly, with replacement, from the ``usable`` ones: every leaf ``shape + […]``."""
+    p = usable / jnp.maximum(usable.sum(), 1.0)
+    p = jnp.where(usable.sum() > 0, p, 1.0 / usable.shape[0])  # none usable: any (their weight is 0)
+    idx = jax.random.choice(key, usable.shape[0], shape, p=p)
+    return jax.tree.map(lambda x: x[idx], prefs).replace(labelled=usable[idx])
 
 
 def base_config(env_name: str, learner: str) -> ml_collections.ConfigDict:
@@ -112,9 +150,22 @@ class OfflineProgram:
         names = [f.name for f in dataclasses.fields(self.hparams_type)]
         return self.hparams_type(**{n: jnp.float32(config[n]) for n in names})
 
-    def sample(self, data: Data, key: jax.Array) -> Data:
+    needs_labels = False  # the preference learners train on ``Data.prefs``
+    pairs_per_update = False  # each update's minibatch holds ``pair_batch`` pairs too (IPL, CPL)
+    has_critic = True  # its state has SAC's twin critics (an expert bundle needs a Q)
+
+    def sample(self, data: Data, key: jax.Array, hp=None) -> Data:
+        """A uniform minibatch of ``batch_size`` transitions; a preference learner's also holds
+        ``pair_batch`` pairs drawn from its usable ones (``usable_pairs``) as ``prefs``."""
+        k_pairs = None
+        if self.pairs_per_update:  # (the transitions' key stays IQL's and BC's own without pairs)
+            key, k_pairs = jax.random.split(key)
         idx = jax.random.randint(key, (self.config.batch_size,), 0, data.obs.shape[0])
-        return jax.tree.map(lambda x: x[idx], data)
+        batch = Data(**{k: getattr(data, k)[idx] for k in TRANSITION_FIELDS})
+        if not self.pairs_per_update:
+            return batch
+        usable = usable_pairs(data.prefs, hp.num_labels)
+        return batch.replace(prefs=sample_pairs(data.prefs, usable, k_pairs, (self.config.pair_batch,)))
 
     def evaluate(self, state, key: jax.Array) -> dict[str, jax.Array]:
         c = self.config
@@ -126,7 +177,7 @@ class OfflineProgram:
 
         def one(s, k):
             k_batch, k_update = jax.random.split(k)
-            return self.update(s, hp, self.sample(data, k_batch), k_update)
+            return self.update(s, hp, self.sample(data, k_batch, hp), k_update)
 
         key, k_updates, k_eval = jax.random.split(key, 3)
         state, m = jax.lax.scan(one, state, jax.random.split(k_updates, self.config.eval_every))

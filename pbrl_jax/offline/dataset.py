@@ -87,15 +87,18 @@ class Transitions:
     reward: np.ndarray
     next_obs: np.ndarray
     terminal: np.ndarray  # float32 1.0 where the env ended the episode (no bootstrap)
+    episode: np.ndarray | None = None  # int32 index of the step's episode
 
 
 def transitions(ds: Dataset) -> Transitions:
-    """Every step of ``ds`` as (s, a, r, s', terminal); a truncated step bootstraps."""
+    """Every step of ``ds`` as (s, a, r, s', terminal, episode); a truncated step bootstraps."""
     cat = lambda f: np.concatenate([f(e) for e in ds.episodes])
+    episode = np.concatenate([np.full(len(e), i, np.int32) for i, e in enumerate(ds.episodes)])
     return Transitions(obs=cat(lambda e: e.observations[:-1]), action=cat(lambda e: e.actions),
                        reward=cat(lambda e: e.rewards).astype(np.float32),
                        next_obs=cat(lambda e: e.observations[1:]),
-                       terminal=cat(lambda e: e.terminations).astype(np.float32))
+                       terminal=cat(lambda e: e.terminations).astype(np.float32),
+                       episode=episode)
 
 
 def box_space(dim: int, low: float = -np.inf, high: float = np.inf) -> str:

@@ -229,6 +229,13 @@ def biased_bradley_terry_loss(score: jax.Array, y: jax.Array, bias: jax.Array | 
     return (loss * mask).sum() / jnp.maximum(mask.sum(), 1.0)
 
 
+def pair_accuracy(score: jax.Array, y: jax.Array, mask: jax.Array) -> jax.Array:
+    """Fraction of the ``mask``ed pairs with a preference (y ≠ ½) whose higher score is the preferred one."""
+    hard = mask * (y != 0.5)
+    right = ((score[:, 1] > score[:, 0]) == (y > 0.5)) * hard
+    return right.sum() / jnp.maximum(hard.sum(), 1.0)
+
+
 def ipl_implicit_reward(q: jax.Array, v_next: jax.Array, terminal: jax.Array, gamma: jax.Array) -> jax.Array:
     """r̂ = Q(s, a) − γ (1 − d) V(s'), elementwise."""
     return q - gamma * (1.0 - terminal) * v_next

@@ -27,8 +27,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from pbrl_jax.offline import cpl, ipl, iql, pt  # noqa: F401  (register iql, bc, pt, ipl, cpl)
 from pbrl_jax.offline import dataset as ds
-from pbrl_jax.offline import iql  # noqa: F401  (registers iql and bc)
+from pbrl_jax.offline import prefs as offline_prefs
 from pbrl_jax.offline.base import OfflineProgram, device_data, learner_class
 
 
@@ -46,12 +47,15 @@ def offline_config(env_name: str, learner: str = "iql",
     c = apply_overrides(c, overrides or [])
     if c.env != env_name or c.learner != learner:
         raise ConfigError("env and learner are chosen by --env / --learner, not --set")
-    for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length"):
+    for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length",
+                 "pair_batch", "reward_batch", "reward_updates", "reward_ensemble"):
+        if name not in c:
+            continue
         if not (isinstance(c[name], int) and c[name] > 0):
             raise ConfigError(f"{name} must be a positive integer, got {c[name]!r}")
     if c.num_updates % c.eval_every:
         raise ConfigError(f"num_updates ({c.num_updates}) must be a multiple of eval_every ({c.eval_every})")
-    if not 0.0 < c.expectile < 1.0:
+    if "expectile" in c and not 0.0 < c.expectile < 1.0:
         raise ConfigError(f"expectile must be in (0, 1), got {c.expectile!r}")
     return c
 
@@ -101,13 +105,24 @@ def load_for(config: ml_collections.ConfigDict, dataset) -> tuple[ds.Dataset, ob
 
 
 def train_offline(config: ml_collections.ConfigDict, dataset,
-                  grid: dict[str, list] | None = None) -> OfflineResult:
+                  grid: dict[str, list] | None = None, labels: offline_prefs.Labels | None = None,
+                  train_fn=None) -> OfflineResult:
     """``config.num_seeds`` seeds × ``product(grid)`` runs of the offline learner on ``dataset``
-    (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields."""
+    (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields. A
+    preference learner (pt, ipl, cpl) needs ``labels`` (``prefs.labels_for`` / ``load_labels``
+    of the same dataset), shared by every run. ``train_fn``: a ``compiled(program)`` to reuse."""
     from pbrl_jax.config import ConfigError
 
     data, env = load_for(config, dataset)
     program = learner_class(config.learner)(config, env)
+    if program.needs_labels and labels is None:
+        raise ConfigError(f"{config.learner} learns from preference labels: give labels (--labels N "
+                          "--teacher T)")
+    pairs = None
+    if program.needs_labels:
+        if labels.fingerprint != offline_prefs.fingerprint(data):
+            raise offline_prefs.LabelsError("the labels were made on another dataset")
+        pairs = offline_prefs.pairs_of(data, labels)
     base = program.hparams(config)
     grid = grid or {}
     traced = {f.name for f in dataclasses.fields(program.hparams_type)}
@@ -122,12 +137,17 @@ def train_offline(config: ml_collections.ConfigDict, dataset,
             hps.append(base.replace(**{k: jnp.float32(v) for k, v in values.items()}))
     hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
     keys = jnp.stack([jax.random.PRNGKey(r["seed"]) for r in runs])
-    device = device_data(ds.transitions(data))
+    device = device_data(ds.transitions(data), pairs)
     t0 = time.perf_counter()
-    state, metrics = jax.jit(jax.vmap(program.train, in_axes=(0, 0, None)))(keys, hp, device)
+    state, metrics = (train_fn or compiled(program))(keys, hp, device)
     metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
     return OfflineResult(config=config, program=program, runs=runs, state=state, metrics=metrics,
                          wall_s=time.perf_counter() - t0)
+
+
+def compiled(program: OfflineProgram):
+    """``jit(vmap(program.train))`` over (key, hp), the dataset broadcast."""
+    return jax.jit(jax.vmap(program.train, in_axes=(0, 0, None)))
 
 
 def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir: str | None = None,
@@ -144,6 +164,11 @@ def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir
     out_dir = os.path.abspath(out_dir or os.path.join(
         "runs", f"{config.env}-offline-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"))
     os.makedirs(out_dir, exist_ok=True)
+    if not learner_class(config.learner).has_critic or learner_class(config.learner).needs_labels:
+        from pbrl_jax.config import ConfigError
+
+        raise ConfigError(f"an expert bundle is made by iql or bc (a policy and its critics), not "
+                          f"{config.learner!r}")
     with run_lock.hold(out_dir):
         result = train_offline(config, dataset)
         table = result.table()

@@ -4,11 +4,14 @@ run of each finite, with two values of a traced coefficient in one compiled prog
 
 import os
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
+from pbrl_jax.offline import base, cpl, ipl, prefs, pt, train
 from pbrl_jax.offline import dataset as ds
-from pbrl_jax.offline import prefs
 
 
 def _episodes(rng, lengths, o=3, a=2):
@@ -67,3 +70,153 @@ def test_labels_of_another_dataset_are_refused_saying_why(tmp_path):
     np.save(str(tmp_path / "junk.npy"), np.zeros(3))
     with pytest.raises(prefs.LabelsError, match="is not a labels file"):
         prefs.load_labels(str(tmp_path / "junk.npy"), data_a)
+
+
+# --- each learner's loss on its real batch path, against NumPy --------------------------------------
+ENV = envs.make("point_mass")  # obs 6, action 2; only the tiny runs step it
+TINY = ["num_updates=20", "eval_every=10", "hidden=(16, 16)", "batch_size=8", "num_seeds=2",
+        "num_eval_envs=2", "episode_length=5"]
+
+
+def _np_softplus(x):
+    return np.log1p(np.exp(-np.abs(x))) + np.maximum(x, 0)
+
+
+def _np_biased_bt(s0, s1, y, bias, mask):
+    loss = y * _np_softplus(-(s1 - bias * s0)) + (1 - y) * _np_softplus(-(s0 - bias * s1))
+    return (loss * mask).sum() / max(mask.sum(), 1.0)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    """A point_mass-shaped dataset (no env steps: random arrays) and 40 oracle labels on it."""
+    eps = _episodes(np.random.default_rng(5), [12, 9, 15, 12], o=6, a=2)
+    data = ds.Dataset(eps, {"pbrl_env": "point_mass"})
+    labels = prefs.make_labels(data, 40, 4, "oracle", seed=3)
+    labels.labelled = labels.labelled.copy()
+    labels.labelled[[2, 7]] = False  # two skipped pairs: never drawn
+    return data, labels, base.device_data(ds.transitions(data), prefs.pairs_of(data, labels))
+
+
+def _np(x):
+    return np.asarray(x, np.float64)
+
+
+def test_ipl_critic_loss_on_its_batch_against_numpy(toy):
+    data, labels, device = toy
+    c = train.offline_config("point_mass", "ipl", TINY + ["pair_batch=5", "chi2=10.0", "gamma=0.5",
+                                                          "replay_weight=0.3", "target_clip=1.0"])
+    prog = ipl.IPL(c, ENV)
+    hp = prog.hparams(c)
+    state = prog.init(jax.random.PRNGKey(0), hp)
+    state = state.replace(value=jax.tree.map(lambda x: 3.0 * x, state.value))  # V(s') beyond the clip
+    batch = prog.sample(device, jax.random.PRNGKey(1), hp)
+    fb = batch.prefs
+    assert fb.obs.shape == (5, 2, 4, 6) and batch.obs.shape == (8, 6)
+    got = float(prog.critic_loss(state.critic, state.value, hp, batch))
+    # NumPy: feedback steps first, then the replay transitions
+    obs = np.concatenate([_np(fb.obs).reshape(-1, 6), _np(batch.obs)])
+    act = np.concatenate([_np(fb.action).reshape(-1, 2), _np(batch.action)])
+    nobs = np.concatenate([_np(fb.next_obs).reshape(-1, 6), _np(batch.next_obs)])
+    term = np.concatenate([_np(fb.terminal).ravel(), _np(batch.terminal)])
+    q = _np(prog.sac.q_values(state.critic, jnp.asarray(obs, jnp.float32), jnp.asarray(act, jnp.float32)))
+    v_next = _np(prog.v(state.value, jnp.asarray(nobs, jnp.float32)))
+    lim = 1.0 / (10.0 * (1 - 0.5))
+    assert np.abs(v_next).max() > lim  # the clip is exercised
+    v_next = np.clip(v_next, -lim, lim)
+    n_fb = 5 * 2 * 4
+    y, mask = _np(fb.y), _np(fb.labelled)
+    want = []
+    for m in range(2):
+        r = q[m] - 0.5 * (1 - term) * v_next
+        seg = r[:n_fb].reshape(5, 2, 4).sum(-1)
+        bt = _np_biased_bt(seg[:, 0], seg[:, 1], y, 1.0, mask)
+        want.append(bt + 10.0 * (0.7 * (r[:n_fb] ** 2).mean() + 0.3 * (r[n_fb:] ** 2).mean()))
+    assert got == pytest.approx(np.mean(want), rel=1e-5)
+    # the pairs drawn are usable ones only: never the two the teacher skipped
+    for q_ in range(5):
+        hits = [i for i in range(40) if np.array_equal(_np(device.prefs.obs[i]), _np(fb.obs[q_]))]
+        assert hits and not set(hits) & {2, 7}
+
+
+def test_cpl_losses_on_their_batch_against_numpy_and_bc_first(toy):
+    data, labels, device = toy
+    c = train.offline_config("point_mass", "cpl", TINY + ["pair_batch=6", "alpha=0.3", "bias=0.5",
+                                                          "gamma=0.9", "bc_coeff=0.25", "bc_fraction=0.5"])
+    prog = cpl.CPL(c, ENV)
+    hp = prog.hparams(c)
+    state = prog.init(jax.random.PRNGKey(0), hp)
+    batch = prog.sample(device, jax.random.PRNGKey(2), hp.replace(num_labels=jnp.float32(10)))
+    fb = batch.prefs
+    got_cpl, got_bc = (float(x) for x in prog.losses(state.actor, hp, batch))
+    mean = lambda o: _np(prog.policy(state.actor, o)[0])
+    lp = -((mean(fb.obs) - _np(fb.action)) ** 2).sum(-1)  # [6, 2, 4]
+    score = 0.3 * (lp * 0.9 ** np.arange(4)).sum(-1)
+    assert got_cpl == pytest.approx(_np_biased_bt(score[:, 0], score[:, 1], _np(fb.y), 0.5, _np(fb.labelled)),
+                                    rel=1e-5)
+    assert got_bc == pytest.approx(((mean(batch.obs) - _np(batch.action)) ** 2).sum(-1).mean(), rel=1e-5)
+    # num_labels = 10: only the first 10 pairs (less the skipped 2 and 7) are drawn
+    for q_ in range(6):
+        hits = [i for i in range(40) if np.array_equal(_np(device.prefs.obs[i]), _np(fb.obs[q_]))]
+        assert hits and all(i < 10 and i not in (2, 7) for i in hits)
+    # BC alone for the first bc_fraction × num_updates = 10 updates, then CPL + bc_coeff · BC
+    _, m = prog.update(state, hp, batch, jax.random.PRNGKey(0))
+    assert float(m["loss"]) == pytest.approx(got_bc, rel=1e-5) and float(m["pretrain"]) == 1.0
+    _, m = prog.update(state.replace(step=jnp.int32(10)), hp, batch, jax.random.PRNGKey(0))
+    assert float(m["loss"]) == pytest.approx(got_cpl + 0.25 * got_bc, rel=1e-5)
+    assert float(m["pretrain"]) == 0.0
+
+
+def test_pt_reward_fit_batch_and_relabelling_against_numpy(toy):
+    data, labels, device = toy
+    c = train.offline_config("point_mass", "pt", TINY + ["reward_batch=7", "reward_hidden=(8,)",
+                                                         "reward_ensemble=2", "reward_updates=3"])
+    prog = pt.PT(c, ENV)
+    hp = prog.hparams(c)
+    rm = prog.reward_model
+    x_all = jnp.concatenate([device.obs, device.action], -1)
+    state = rm.set_normalizer(rm.init(jax.random.PRNGKey(0), hp.reward_lr), x_all, jnp.ones(x_all.shape[0]),
+                              preserve=False)
+    pairs, y, w = prog.reward_batch(device, hp, jax.random.PRNGKey(4))
+    assert pairs.shape == (2, 7, 2, 4, 8) and float(w.min()) == 1.0  # usable pairs only
+    _, metrics = rm.update(state, pairs, y, w)
+    # NumPy: every member's Bradley–Terry loss on its own 7 pairs, member returns from its rewards
+    want = []
+    for e in range(2):
+        r = _np(rm.apply(state, pairs[e])[e])  # [7, 2, 4]
+        ret = r.sum(-1)
+        want.append(_np_biased_bt(ret[:, 0], ret[:, 1], _np(y[e]), 1.0, _np(w[e])))
+    assert float(metrics["reward_loss"]) == pytest.approx(np.mean(want), rel=1e-5)
+    # relabelling: the ensemble mean, rescaled so the dataset's episode returns span T = 5
+    got = _np(prog.relabel(state, device))
+    r = _np(rm.predict(state, x_all)[0])
+    ids = _np(device.episode).astype(int)
+    returns = np.array([r[ids == i].sum() for i in range(4)])
+    np.testing.assert_allclose(got, r * 5 / (returns.max() - returns.min()), rtol=1e-5)
+    rescaled = np.array([got[ids == i].sum() for i in range(4)])
+    assert rescaled.max() - rescaled.min() == pytest.approx(5.0, rel=1e-5)
+
+
+# --- a tiny run of each: finite, and two values of a traced coefficient in one compiled program -----
+@pytest.mark.parametrize("learner, extra, coef, values, again", [
+    ("pt", ["reward_batch=4", "reward_hidden=(8,)", "reward_ensemble=2", "reward_updates=10"],
+     "reward_lr", [3e-4, 3e-2], [1e-3, 1e-2]),
+    ("ipl", ["pair_batch=3"], "chi2", [0.5, 3.0], [1.0, 2.0]),
+    ("cpl", ["pair_batch=3", "bc_fraction=0.25"], "bias", [0.5, 1.0], [0.25, 0.75]),
+])
+def test_a_tiny_run_of_each_is_finite_and_its_coefficient_is_traced(toy, learner, extra, coef, values, again):
+    data, labels, _ = toy
+    c = train.offline_config("point_mass", learner, TINY + extra)
+    prog = base.learner_class(learner)(c, ENV)
+    fn = train.compiled(prog)
+    first = train.train_offline(c, data, grid={coef: values}, labels=labels, train_fn=fn)
+    table = first.table()
+    assert len(table) == 4 and sorted(set(table[coef])) == pytest.approx(values)
+    for k, v in first.metrics.items():
+        assert v.shape == (4, 2) and np.isfinite(v).all(), k
+    # the same seed under the two values trains differently: the coefficient reaches the program
+    loss = {"pt": "reward_loss", "ipl": "critic_loss", "cpl": "loss"}[learner]
+    assert first.metrics[loss][0, -1] != first.metrics[loss][2, -1]
+    second = train.train_offline(c, data, grid={coef: again}, labels=labels, train_fn=fn)
+    assert fn._cache_size() == 1  # other values, no recompile
+    assert np.isfinite(second.metrics[loss]).all()

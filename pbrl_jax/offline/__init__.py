@@ -8,7 +8,11 @@
   argument, chunks, evaluation in the env) and the table of offline learners.
 - ``iql``: IQL (expectile value, advantage-weighted actor) and BC (IQL with β = 0).
 - ``prefs``: offline preference labels (segment pairs of a dataset labelled by the B-Pref
-  teachers) and the offline-PbRL losses: Bradley–Terry, IPL's implicit-reward loss, CPL's loss.
+  teachers, saved beside the dataset and reloaded) and the offline-PbRL losses: Bradley–Terry,
+  IPL's implicit-reward loss, CPL's loss.
+- ``pt``: PT-style offline PbRL: the Bradley–Terry reward ensemble fitted on the labels, then IQL.
+- ``ipl``: IPL: IQL with the preference loss on the implied reward Q − γV, no reward model.
+- ``cpl``: CPL: the contrastive policy loss on α Σ γᵗ log π, BC-regularised; no reward, no RL.
 - ``train``: host side: training seeds × traced hyperparameters in one program, exporting an
   expert bundle (``pbrl expert --offline DATASET``).
 

@@ -12,6 +12,8 @@
     pbrl expert --offline DATASET --env NAME [--learner iql|bc] [--set key=value ...] [--out DIR]
     pbrl dataset --env NAME --policy random|RUN_DIR|BUNDLE|replay:RUN_DIR [--policy …] [--noise σ]
                  --episodes N --out DIR   # a Minari-format dataset (pbrl_jax/offline/collect.py)
+    pbrl offline --dataset DIR --learner iql,bc,pt,ipl,cpl [--labels N --teacher T --horizon H]
+                 [--config FILE] [--set key=value | LEARNER.key=value ...] [--out DIR]   # offline/train.py
     pbrl compare CONFIG [--out DIR] [--tasks T ...] [--set key=value ...]   # RLIF vs RLHF (compare.py)
     pbrl plot DIR[=LABEL] ... --out FILE.png [--metrics a,b] [--at STEPS] [--baseline LABEL]  # plot_runs.py
 
@@ -262,6 +264,28 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, help="dataset directory (DIR/data/metadata.json, main_data.hdf5)")
     d.add_argument("--dataset-id", help="Minari dataset id (default pbrl/<basename of --out>-v0)")
+    off = sub.add_parser("offline", help="train offline learners on a Minari-format dataset, each one's "
+                                         "seeds in one program, and print the table of final returns")
+    off.add_argument("--dataset", help="dataset directory (or a Minari dataset id)")
+    off.add_argument("--config", help="a Python file whose get_config() returns a dict of these options "
+                                      "(dataset, learners, labels, teacher, horizon, label_seed, set, env); "
+                                      "flags given override it")
+    off.add_argument("--learner", action="append", help="iql, bc, pt, ipl, cpl; comma-separated or repeated")
+    off.add_argument("--labels", type=int,
+                     help="preference pairs for pt / ipl / cpl (saved beside the dataset)")
+    off.add_argument("--teacher", help="B-Pref teacher labelling them (default oracle)")
+    off.add_argument("--horizon", type=int, help="steps per segment (default 25)")
+    off.add_argument("--label-seed", type=int, help="seed of the pairs drawn and of the teacher (default 0)")
+    off.add_argument("--env", help="registered env name (default: the dataset's pbrl_env)")
+    off.add_argument("--set", nargs="*", metavar="KEY=VALUE",
+                     help="config overrides for every learner (LEARNER.key=value: that learner's only)")
+    off.add_argument("--grid", nargs="*", metavar="KEY=V1,V2",
+                     help="traced fields' values, run in one program by each learner that has the field, "
+                          "e.g. num_labels=100,500 (label budgets)")
+    off.add_argument("--out", help="write the table, runs, curves and summary.json here")
+    off.add_argument("--print-config", action="store_true", help="print each learner's config and exit")
+    off.add_argument("--no-compile-cache", action="store_true", help="do not use the persistent "
+                                                                     "compilation cache")
     cmp = sub.add_parser("compare", help="RLIF vs RLHF: graded experts, intervention and preference "
                                          "feedback and GT-SAC per task, one table, plot and answer")
     cmp.add_argument("config", help="comparison spec file with get_config() (configs/rlif_vs_rlhf.py, "
@@ -293,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
         return _offline_expert(args) if args.offline else _expert(args)
     if args.command == "dataset":
         return _dataset(args)
+    if args.command == "offline":
+        return _offline(args)
     if getattr(args, "distributed", False):
         import jax
 
@@ -430,6 +456,66 @@ def _dataset(args) -> int:
     r = data.returns()
     print(f"{len(data.episodes)} episodes, {data.total_steps} steps, return {r.mean():.2f} ± {r.std():.2f} "
           f"(min {r.min():.2f}, max {r.max():.2f}) → {folder}")
+    return 0
+
+
+OFFLINE_OPTIONS = {"dataset": None, "learners": None, "labels": 0, "teacher": "oracle", "horizon": 25,
+                   "label_seed": 0, "set": [], "env": None, "out": None, "grid": {}}
+
+
+def _offline(args) -> int:
+    from pbrl_jax.engine import compile_cache
+    from pbrl_jax.offline import dataset as ds
+    from pbrl_jax.offline import train as offline
+
+    compile_cache.enable(not args.no_compile_cache)
+    try:
+        opts = dict(OFFLINE_OPTIONS)
+        if args.config:
+            given = load_module(args.config).get_config()
+            unknown = sorted(set(given) - set(opts))
+            if not isinstance(given, dict) or unknown:
+                raise ConfigError(f"{args.config}: get_config() must return a dict of {sorted(opts)}; "
+                                  f"unknown {unknown}")
+            opts.update(given)
+        learners = [n for item in args.learner for n in item.split(",") if n] if args.learner else None
+        flags = {"dataset": args.dataset, "labels": args.labels, "teacher": args.teacher,
+                 "horizon": args.horizon, "label_seed": args.label_seed, "env": args.env, "out": args.out,
+                 "learners": learners}
+        opts.update({k: v for k, v in flags.items() if v is not None})
+        opts["set"] = list(opts["set"]) + list(args.set or [])
+        for item in args.grid or []:
+            key, eq, values = item.partition("=")
+            if not eq or not values:
+                raise ConfigError(f"--grid takes KEY=V1,V2, got {item!r}")
+            opts["grid"] = {**opts["grid"], key: [float(v) for v in values.split(",")]}
+        if not opts["dataset"]:
+            raise ConfigError("give --dataset DIR (or dataset in the --config file)")
+        if not opts["learners"]:
+            raise ConfigError("give --learner (iql, bc, pt, ipl, cpl)")
+        if isinstance(opts["learners"], str):
+            opts["learners"] = opts["learners"].split(",")
+        if args.print_config:
+            data = ds.load(opts["dataset"])
+            env = opts["env"] or data.metadata.get("pbrl_env")
+            for name, over in offline.split_overrides(opts["set"], opts["learners"]).items():
+                print(f"--- {name}\n{offline.offline_config(env, name, over)}")
+            return 0
+        table, results, info = offline.run_offline(
+            opts["dataset"], opts["learners"], opts["set"], env_name=opts["env"], num_labels=opts["labels"],
+            teacher=opts["teacher"], horizon=opts["horizon"], label_seed=opts["label_seed"],
+            out_dir=opts["out"], grid=opts["grid"])
+    except (ConfigError, ds.DatasetError, ValueError) as e:
+        print(f"pbrl: {e}", file=sys.stderr)
+        return 2
+    lab = info["labels"]
+    line = (f"{info['env']}: {info['episodes']} episodes, {info['transitions']} transitions, return "
+            f"{info['dataset_return_mean']:.1f} ± {info['dataset_return_std']:.1f}")
+    if lab:
+        line += (f"; {lab['pairs']} pairs of {lab['horizon']} steps by {lab['teacher']} ({lab['answered']} "
+                 f"answered, {'made' if lab['made_now'] else 'reloaded'}: {lab['path']})")
+    print(line)
+    print(offline.markdown(table))
     return 0
 
 

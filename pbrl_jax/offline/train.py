@@ -204,3 +204,116 @@ def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir
                     "runs": json.loads(table.to_json(orient="records")), "best_run": best,
                     "wall_s": result.wall_s, "expert": entry})
     return path, entry, result
+
+
+# --- several learners on one dataset: `pbrl offline` ------------------------------------------------
+def split_overrides(overrides: list[str], learners: list[str]) -> dict[str, list[str]]:
+    """``key=value`` for every learner, ``LEARNER.key=value`` for that learner only."""
+    from pbrl_jax.config import ConfigError
+
+    out = {name: [] for name in learners}
+    for item in overrides:
+        head = item.split("=", 1)[0]
+        prefix, _, rest = head.partition(".")
+        if rest and prefix in out:
+            out[prefix].append(item[len(prefix) + 1:])
+        elif rest and prefix in ("bc", "iql", "pt", "ipl", "cpl"):
+            continue  # a learner not run this time
+        else:
+            for name in learners:
+                out[name].append(item)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set takes key=value, got {item!r}")
+    return out
+
+
+def offline_table(results: dict[str, OfflineResult]):
+    """One row per learner and grid point: final eval return (and success) mean ± std over its
+    seeds, every seed's return, and the program's wall time (compile included)."""
+    import pandas as pd
+
+    rows = []
+    for name, r in results.items():
+        t = r.table()
+        keys = [k for k in t.columns if k != "seed" and not k.startswith("eval_")]
+        for point, g in (t.groupby(keys, sort=False) if keys else [((), t)]):
+            point = point if isinstance(point, tuple) else (point,)
+            idx = g.index.to_numpy()
+            row = {"learner": name, **dict(zip(keys, point, strict=True)), "seeds": len(g),
+                   "return_mean": g.eval_gt_return.mean(), "return_std": g.eval_gt_return.std(ddof=0)}
+            if "eval_success" in g:
+                row.update(success_mean=g.eval_success.mean(), success_std=g.eval_success.std(ddof=0))
+            for k in ("reward_corr", "reward_acc"):
+                if k in r.metrics:
+                    row[k] = float(np.mean(r.metrics[k][idx, -1]))
+            row["returns"] = " ".join(f"{v:.1f}" for v in g.eval_gt_return)
+            row["wall_s"] = r.wall_s
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def markdown(table) -> str:
+    """A DataFrame as a markdown table (floats to 3 significant digits)."""
+    fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)
+    lines = ["| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in table.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def run_offline(dataset: str, learners: list[str], overrides: list[str] | None = None,
+                env_name: str | None = None, num_labels: int = 0, teacher: str = "oracle", horizon: int = 25,
+                label_seed: int = 0, out_dir: str | None = None, grid: dict | None = None) -> tuple:
+    """Each learner's ``num_seeds`` runs on ``dataset`` as one program (its seeds vmapped), the
+    preference learners on ``num_labels`` pairs of ``horizon`` steps labelled by ``teacher``
+    (``prefs.labels_for``: made once, saved beside the dataset, reloaded after). ``grid``: traced
+    fields' values, each run by the learners that have the field (``num_labels``: label budgets
+    of the one labels file, in one program). Returns (the
+    table, the results by learner, info); with ``out_dir`` writes ``offline_table.md``/``.csv``,
+    ``offline_runs.csv``, ``offline_curves.csv`` and ``summary.json`` there."""
+    from pbrl_jax.config import ConfigError
+    from pbrl_jax.report.outputs import to_jsonable, write_json
+
+    data = ds.load(dataset)
+    env_name = env_name or data.metadata.get("pbrl_env")
+    if not env_name:
+        raise ConfigError(f"{dataset!r} names no env (a dataset from elsewhere): give --env NAME")
+    by_learner = split_overrides(overrides or [], learners)
+    configs = {name: offline_config(env_name, name, by_learner[name]) for name in learners}
+    needs = [n for n in learners if learner_class(n).needs_labels]
+    labels, labels_path, made = None, None, False
+    if needs:
+        if num_labels < 1:
+            raise ConfigError(f"{', '.join(needs)} learn from preference labels: give --labels N "
+                              "(and --teacher)")
+        labels, labels_path, made = offline_prefs.labels_for(dataset, data, num_labels, horizon, teacher,
+                                                             label_seed)
+    results = {}
+    for name in learners:
+        traced = {f.name for f in dataclasses.fields(learner_class(name).hparams_type)}
+        g = {k: v for k, v in (grid or {}).items() if k in traced}
+        results[name] = train_offline(configs[name], data, grid=g, labels=labels if name in needs else None)
+    table = offline_table(results)
+    info = {"dataset": os.path.abspath(dataset) if os.path.exists(dataset) else dataset, "env": env_name,
+            "episodes": len(data.episodes), "transitions": data.total_steps,
+            "dataset_return_mean": float(data.returns().mean()),
+            "dataset_return_std": float(data.returns().std()), "policies": data.metadata.get("pbrl_policy"),
+            "labels": None if labels is None else {
+                "path": labels_path, "made_now": made, "pairs": len(labels), "horizon": labels.horizon,
+                "teacher": labels.teacher, "answered": int(labels.labelled.sum()), "seed": labels.seed}}
+    if out_dir:
+        import pandas as pd
+
+        os.makedirs(out_dir, exist_ok=True)
+        table.to_csv(os.path.join(out_dir, "offline_table.csv"), index=False)
+        with open(os.path.join(out_dir, "offline_table.md"), "w") as fh:
+            fh.write(markdown(table) + "\n")
+        pd.concat([r.table().assign(learner=n) for n, r in results.items()]).to_csv(
+            os.path.join(out_dir, "offline_runs.csv"), index=False)
+        pd.concat([r.curves().assign(learner=n) for n, r in results.items()]).to_csv(
+            os.path.join(out_dir, "offline_curves.csv"), index=False)
+        write_json(os.path.join(out_dir, "summary.json"), {
+            **info, "table": json.loads(table.to_json(orient="records")),
+            "configs": {n: to_jsonable(c.to_dict()) for n, c in configs.items()},
+            "jax_version": jax.__version__, "device": str(jax.devices()[0].platform)})
+    return table, results, info

@@ -220,3 +220,42 @@ def test_a_tiny_run_of_each_is_finite_and_its_coefficient_is_traced(toy, learner
     second = train.train_offline(c, data, grid={coef: again}, labels=labels, train_fn=fn)
     assert fn._cache_size() == 1  # other values, no recompile
     assert np.isfinite(second.metrics[loss]).all()
+
+
+# --- the command line --------------------------------------------------------------------------------
+def test_pbrl_offline_prints_a_table_per_learner_and_saves_the_labels(tmp_path, capsys):
+    from pbrl_jax import cli
+
+    path = str(tmp_path / "toy")
+    ds.write(path, _episodes(np.random.default_rng(5), [12, 9, 15, 12], o=6, a=2), {"pbrl_env": "point_mass"})
+    argv = ["offline", "--dataset", path, "--learner", "bc,cpl", "--labels", "30", "--horizon", "4",
+            "--teacher", "mistake", "--grid", "num_labels=10,30", "--out", str(tmp_path / "out"),
+            "--no-compile-cache", "--set", *TINY, "cpl.pair_batch=3"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "30 pairs of 4 steps by mistake" in out and "made:" in out
+    rows = [line for line in out.splitlines() if line.startswith("| bc") or line.startswith("| cpl")]
+    assert len(rows) == 3  # bc; cpl at 10 and at 30 labels (one program)
+    assert os.path.isfile(os.path.join(path, "labels", "mistake-n30-h4-s0.npz"))
+    import pandas as pd
+
+    runs = pd.read_csv(tmp_path / "out" / "offline_runs.csv")
+    assert sorted(runs.learner.value_counts().items()) == [("bc", 2), ("cpl", 4)]
+    assert np.isfinite(runs.eval_gt_return).all()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--learner", "cpl"], "cpl learn from preference labels: give --labels N"),
+    (["--learner", "dqn", "--labels", "5"], r"no offline learner 'dqn'"),
+    (["--learner", "iql", "--set", "cpl.bias=2", "bias=1"], "unknown config key 'bias'"),
+    ([], "give --learner"),
+])
+def test_pbrl_offline_refuses_before_compiling(tmp_path, capsys, argv, message):
+    import re
+
+    from pbrl_jax import cli
+
+    path = str(tmp_path / "toy")
+    ds.write(path, _episodes(np.random.default_rng(5), [12, 9], o=6, a=2), {"pbrl_env": "point_mass"})
+    assert cli.main(["offline", "--dataset", path, "--no-compile-cache", *argv]) == 2
+    assert re.search(message, capsys.readouterr().err)

@@ -233,10 +233,11 @@ def offline_table(results: dict[str, OfflineResult]):
     seeds, every seed's return, and the program's wall time (compile included)."""
     import pandas as pd
 
-    rows = []
+    rows, grid_keys = [], []
     for name, r in results.items():
         t = r.table()
         keys = [k for k in t.columns if k != "seed" and not k.startswith("eval_")]
+        grid_keys += [k for k in keys if k not in grid_keys]
         for point, g in (t.groupby(keys, sort=False) if keys else [((), t)]):
             point = point if isinstance(point, tuple) else (point,)
             idx = g.index.to_numpy()
@@ -250,7 +251,9 @@ def offline_table(results: dict[str, OfflineResult]):
             row["returns"] = " ".join(f"{v:.1f}" for v in g.eval_gt_return)
             row["wall_s"] = r.wall_s
             rows.append(row)
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    front = ["learner"] + [k for k in grid_keys if k != "learner"]  # the grid's keys after the learner
+    return table[front + [k for k in table.columns if k not in front]]
 
 
 def markdown(table) -> str:

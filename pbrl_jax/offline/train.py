@@ -27,8 +27,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from pbrl_jax.offline import cpl, ipl, iql, pt  # noqa: F401  (register iql, bc, pt, ipl, cpl)
 from pbrl_jax.offline import dataset as ds
-from pbrl_jax.offline import iql  # noqa: F401  (registers iql and bc)
+from pbrl_jax.offline import prefs as offline_prefs
 from pbrl_jax.offline.base import OfflineProgram, device_data, learner_class
 
 
@@ -46,12 +47,15 @@ def offline_config(env_name: str, learner: str = "iql",
     c = apply_overrides(c, overrides or [])
     if c.env != env_name or c.learner != learner:
         raise ConfigError("env and learner are chosen by --env / --learner, not --set")
-    for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length"):
+    for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length",
+                 "pair_batch", "reward_batch", "reward_updates", "reward_ensemble"):
+        if name not in c:
+            continue
         if not (isinstance(c[name], int) and c[name] > 0):
             raise ConfigError(f"{name} must be a positive integer, got {c[name]!r}")
     if c.num_updates % c.eval_every:
         raise ConfigError(f"num_updates ({c.num_updates}) must be a multiple of eval_every ({c.eval_every})")
-    if not 0.0 < c.expectile < 1.0:
+    if "expectile" in c and not 0.0 < c.expectile < 1.0:
         raise ConfigError(f"expectile must be in (0, 1), got {c.expectile!r}")
     return c
 
@@ -101,13 +105,24 @@ def load_for(config: ml_collections.ConfigDict, dataset) -> tuple[ds.Dataset, ob
 
 
 def train_offline(config: ml_collections.ConfigDict, dataset,
-                  grid: dict[str, list] | None = None) -> OfflineResult:
+                  grid: dict[str, list] | None = None, labels: offline_prefs.Labels | None = None,
+                  train_fn=None) -> OfflineResult:
     """``config.num_seeds`` seeds × ``product(grid)`` runs of the offline learner on ``dataset``
-    (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields."""
+    (a path or a ``dataset.Dataset``), one compiled program; grid keys are traced fields. A
+    preference learner (pt, ipl, cpl) needs ``labels`` (``prefs.labels_for`` / ``load_labels``
+    of the same dataset), shared by every run. ``train_fn``: a ``compiled(program)`` to reuse."""
     from pbrl_jax.config import ConfigError
 
     data, env = load_for(config, dataset)
     program = learner_class(config.learner)(config, env)
+    if program.needs_labels and labels is None:
+        raise ConfigError(f"{config.learner} learns from preference labels: give labels (--labels N "
+                          "--teacher T)")
+    pairs = None
+    if program.needs_labels:
+        if labels.fingerprint != offline_prefs.fingerprint(data):
+            raise offline_prefs.LabelsError("the labels were made on another dataset")
+        pairs = offline_prefs.pairs_of(data, labels)
     base = program.hparams(config)
     grid = grid or {}
     traced = {f.name for f in dataclasses.fields(program.hparams_type)}
@@ -122,12 +137,17 @@ def train_offline(config: ml_collections.ConfigDict, dataset,
             hps.append(base.replace(**{k: jnp.float32(v) for k, v in values.items()}))
     hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
     keys = jnp.stack([jax.random.PRNGKey(r["seed"]) for r in runs])
-    device = device_data(ds.transitions(data))
+    device = device_data(ds.transitions(data), pairs)
     t0 = time.perf_counter()
-    state, metrics = jax.jit(jax.vmap(program.train, in_axes=(0, 0, None)))(keys, hp, device)
+    state, metrics = (train_fn or compiled(program))(keys, hp, device)
     metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
     return OfflineResult(config=config, program=program, runs=runs, state=state, metrics=metrics,
                          wall_s=time.perf_counter() - t0)
+
+
+def compiled(program: OfflineProgram):
+    """``jit(vmap(program.train))`` over (key, hp), the dataset broadcast."""
+    return jax.jit(jax.vmap(program.train, in_axes=(0, 0, None)))
 
 
 def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir: str | None = None,
@@ -144,6 +164,11 @@ def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir
     out_dir = os.path.abspath(out_dir or os.path.join(
         "runs", f"{config.env}-offline-{config.learner}-{time.strftime('%Y%m%d-%H%M%S')}"))
     os.makedirs(out_dir, exist_ok=True)
+    if not learner_class(config.learner).has_critic or learner_class(config.learner).needs_labels:
+        from pbrl_jax.config import ConfigError
+
+        raise ConfigError(f"an expert bundle is made by iql or bc (a policy and its critics), not "
+                          f"{config.learner!r}")
     with run_lock.hold(out_dir):
         result = train_offline(config, dataset)
         table = result.table()
@@ -179,3 +204,119 @@ def make_offline_expert(config: ml_collections.ConfigDict, dataset: str, out_dir
                     "runs": json.loads(table.to_json(orient="records")), "best_run": best,
                     "wall_s": result.wall_s, "expert": entry})
     return path, entry, result
+
+
+# --- several learners on one dataset: `pbrl offline` ------------------------------------------------
+def split_overrides(overrides: list[str], learners: list[str]) -> dict[str, list[str]]:
+    """``key=value`` for every learner, ``LEARNER.key=value`` for that learner only."""
+    from pbrl_jax.config import ConfigError
+
+    out = {name: [] for name in learners}
+    for item in overrides:
+        head = item.split("=", 1)[0]
+        prefix, _, rest = head.partition(".")
+        if rest and prefix in out:
+            out[prefix].append(item[len(prefix) + 1:])
+        elif rest and prefix in ("bc", "iql", "pt", "ipl", "cpl"):
+            continue  # a learner not run this time
+        else:
+            for name in learners:
+                out[name].append(item)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set takes key=value, got {item!r}")
+    return out
+
+
+def offline_table(results: dict[str, OfflineResult]):
+    """One row per learner and grid point: final eval return (and success) mean ± std over its
+    seeds, every seed's return, and the program's wall time (compile included)."""
+    import pandas as pd
+
+    rows, grid_keys = [], []
+    for name, r in results.items():
+        t = r.table()
+        keys = [k for k in t.columns if k != "seed" and not k.startswith("eval_")]
+        grid_keys += [k for k in keys if k not in grid_keys]
+        for point, g in (t.groupby(keys, sort=False) if keys else [((), t)]):
+            point = point if isinstance(point, tuple) else (point,)
+            idx = g.index.to_numpy()
+            row = {"learner": name, **dict(zip(keys, point, strict=True)), "seeds": len(g),
+                   "return_mean": g.eval_gt_return.mean(), "return_std": g.eval_gt_return.std(ddof=0)}
+            if "eval_success" in g:
+                row.update(success_mean=g.eval_success.mean(), success_std=g.eval_success.std(ddof=0))
+            for k in ("reward_corr", "reward_acc"):
+                if k in r.metrics:
+                    row[k] = float(np.mean(r.metrics[k][idx, -1]))
+            row["returns"] = " ".join(f"{v:.1f}" for v in g.eval_gt_return)
+            row["wall_s"] = r.wall_s
+            rows.append(row)
+    table = pd.DataFrame(rows)
+    front = ["learner"] + [k for k in grid_keys if k != "learner"]  # the grid's keys after the learner
+    return table[front + [k for k in table.columns if k not in front]]
+
+
+def markdown(table) -> str:
+    """A DataFrame as a markdown table (floats to 3 significant digits)."""
+    fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)
+    lines = ["| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in table.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def run_offline(dataset: str, learners: list[str], overrides: list[str] | None = None,
+                env_name: str | None = None, num_labels: int = 0, teacher: str = "oracle", horizon: int = 25,
+                label_seed: int = 0, out_dir: str | None = None, grid: dict | None = None) -> tuple:
+    """Each learner's ``num_seeds`` runs on ``dataset`` as one program (its seeds vmapped), the
+    preference learners on ``num_labels`` pairs of ``horizon`` steps labelled by ``teacher``
+    (``prefs.labels_for``: made once, saved beside the dataset, reloaded after). ``grid``: traced
+    fields' values, each run by the learners that have the field (``num_labels``: label budgets
+    of the one labels file, in one program). Returns (the
+    table, the results by learner, info); with ``out_dir`` writes ``offline_table.md``/``.csv``,
+    ``offline_runs.csv``, ``offline_curves.csv`` and ``summary.json`` there."""
+    from pbrl_jax.config import ConfigError
+    from pbrl_jax.report.outputs import to_jsonable, write_json
+
+    data = ds.load(dataset)
+    env_name = env_name or data.metadata.get("pbrl_env")
+    if not env_name:
+        raise ConfigError(f"{dataset!r} names no env (a dataset from elsewhere): give --env NAME")
+    by_learner = split_overrides(overrides or [], learners)
+    configs = {name: offline_config(env_name, name, by_learner[name]) for name in learners}
+    needs = [n for n in learners if learner_class(n).needs_labels]
+    labels, labels_path, made = None, None, False
+    if needs:
+        if num_labels < 1:
+            raise ConfigError(f"{', '.join(needs)} learn from preference labels: give --labels N "
+                              "(and --teacher)")
+        labels, labels_path, made = offline_prefs.labels_for(dataset, data, num_labels, horizon, teacher,
+                                                             label_seed)
+    results = {}
+    for name in learners:
+        traced = {f.name for f in dataclasses.fields(learner_class(name).hparams_type)}
+        g = {k: v for k, v in (grid or {}).items() if k in traced}
+        results[name] = train_offline(configs[name], data, grid=g, labels=labels if name in needs else None)
+    table = offline_table(results)
+    info = {"dataset": os.path.abspath(dataset) if os.path.exists(dataset) else dataset, "env": env_name,
+            "episodes": len(data.episodes), "transitions": data.total_steps,
+            "dataset_return_mean": float(data.returns().mean()),
+            "dataset_return_std": float(data.returns().std()), "policies": data.metadata.get("pbrl_policy"),
+            "labels": None if labels is None else {
+                "path": labels_path, "made_now": made, "pairs": len(labels), "horizon": labels.horizon,
+                "teacher": labels.teacher, "answered": int(labels.labelled.sum()), "seed": labels.seed}}
+    if out_dir:
+        import pandas as pd
+
+        os.makedirs(out_dir, exist_ok=True)
+        table.to_csv(os.path.join(out_dir, "offline_table.csv"), index=False)
+        with open(os.path.join(out_dir, "offline_table.md"), "w") as fh:
+            fh.write(markdown(table) + "\n")
+        pd.concat([r.table().assign(learner=n) for n, r in results.items()]).to_csv(
+            os.path.join(out_dir, "offline_runs.csv"), index=False)
+        pd.concat([r.curves().assign(learner=n) for n, r in results.items()]).to_csv(
+            os.path.join(out_dir, "offline_curves.csv"), index=False)
+        write_json(os.path.join(out_dir, "summary.json"), {
+            **info, "table": json.loads(table.to_json(orient="records")),
+            "configs": {n: to_jsonable(c.to_dict()) for n, c in configs.items()},
+            "jax_version": jax.__version__, "device": str(jax.devices()[0].platform)})
+    return table, results, info

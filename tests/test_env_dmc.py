@@ -129,28 +129,33 @@ def test_time_limit_and_success_free_evaluation():
     assert limit == 3 and env.playground_env._config.episode_length == 3
     zero = lambda _k, o: jnp.zeros((o.shape[0], env.action_size))
 
-    @jax.jit
+    def by_hand(key):
+        """evaluate's first episode from its own reset keys, zero actions, stepped by the env alone."""
+        key_reset, _ = jax.random.split(key)
+        key_state, _ = jax.random.split(key_reset)
+        s = jax.vmap(env.reset)(jax.random.split(key_state, BATCH))
+
+        def step(s, _):
+            s = jax.vmap(env.step)(s, jnp.zeros((BATCH, env.action_size)))
+            return s, s.reward
+
+        return jax.lax.scan(step, s, None, length=limit)[1].sum(0)  # [BATCH]
+
+    @jax.jit  # one program (an eager reference costs hundreds of op-by-op compiles)
     def both(key):
         carry = rollout.reset(env, key, BATCH)
         _, tr = rollout.unroll(env, zero, carry, key, 7, limit)
-        return tr, rollout.evaluate(env, zero, key, BATCH, limit)
+        return tr, rollout.evaluate(env, zero, key, BATCH, limit), by_hand(key)
 
     key = jax.random.PRNGKey(3)
-    tr, ev = both(key)
+    tr, ev, total = both(key)
     expect = np.zeros((7, BATCH), bool)
     expect[[2, 5]] = True
     np.testing.assert_array_equal(np.asarray(tr.done), expect)
     np.testing.assert_array_equal(np.asarray(tr.truncated), expect)
     assert set(ev) == {"gt_return"}
-    # Hand-computed: evaluate's first episode from its own reset keys, zero actions.
-    key_reset, _ = jax.random.split(key)
-    key_state, _ = jax.random.split(key_reset)
-    s = jax.vmap(env.reset)(jax.random.split(key_state, BATCH))
-    total = np.zeros(BATCH)
-    step = jax.jit(jax.vmap(env.step))
-    for _ in range(limit):
-        s = step(s, jnp.zeros((BATCH, env.action_size)))
-        total += np.asarray(s.reward)
+    total = np.asarray(total, np.float64)
+    assert total.shape == (BATCH,) and total[0] != total[1]  # two episodes, two returns
     np.testing.assert_allclose(float(ev["gt_return"]), total.mean(), rtol=1e-5)
 
 

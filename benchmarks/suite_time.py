@@ -65,17 +65,21 @@ def main(argv=None):
     for r in rows:
         workers[r["worker"]].append(r)
     result = {
-        "command": " ".join(["python", "benchmarks/suite_time.py", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join(["python", "benchmarks/suite_time.py",
+                             *(sys.argv[1:] if argv is None else argv)]),
         "pytest_command": " ".join(cmd[1:]), "label": args.label, "returncode": proc.returncode,
         "host": platform.node(), "cpu_count": os.cpu_count(), "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "loadavg_before": [round(x, 2) for x in load_before], "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+        "loadavg_before": [round(x, 2) for x in load_before],
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
         "wall_s": round(wall, 1), "cpu_s_all_processes": round(ru.ru_utime + ru.ru_stime, 1),
         "n_tests": len(tests),
         "outcomes": dict(collections.Counter(r["outcome"] or "passed" for r in tests)),
         "totals": _sum(rows),
-        "workers": {w: {**_sum(rs), "tests": sum(r["kind"] == "test" for r in rs)} for w, rs in sorted(workers.items())},
+        "workers": {w: {**_sum(rs), "tests": sum(r["kind"] == "test" for r in rs)}
+                    for w, rs in sorted(workers.items())},
         "files": dict(sorted(files.items(), key=lambda kv: -kv[1]["cpu_s"])),
-        "tests": sorted(({k: v for k, v in r.items() if k != "kind"} for r in tests), key=lambda r: -r["cpu_self_s"] - r["cpu_children_s"]),
+        "tests": sorted(({k: v for k, v in r.items() if k != "kind"} for r in tests),
+                        key=lambda r: -r["cpu_self_s"] - r["cpu_children_s"]),
         "collections": [r for r in rows if r["kind"] == "collect" and r["cpu_self_s"] >= 0.5],
     }
     os.makedirs(os.path.dirname(args.out), exist_ok=True)

@@ -1,6 +1,7 @@
 """Shared, session-scoped compiled programs: XLA compiles dominate the suite's time on CPU."""
 
 import functools
+import json
 import os
 import shutil
 import tempfile
@@ -17,11 +18,17 @@ from pbrl_jax.learners import prefppo
 jax.config.update("jax_platforms", "cpu")
 
 # XLA:CPU spends most of a compile in LLVM, and the suite's programs are small: it compiles them
-# without LLVM's optimisations (``FAST_XLA_FLAGS``, set for the whole run, subprocesses included),
-# about 2x faster to compile and up to 2x slower to run. Programs whose bits are compared with
-# golden runs (made with XLA's defaults) or that run long jit with ``compiler_options=XLA_DEFAULTS``.
-FAST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-XLA_DEFAULTS = {"xla_backend_optimization_level": 3, "xla_llvm_disable_expensive_passes": False}
+# without LLVM's optimisations and with XLA:CPU's older elemental emitters instead of its MLIR
+# fusion emitters (``FAST_XLA_FLAGS``, set for the whole run, subprocesses included): measured on
+# 2 CPU cores, the tiny PrefPPO train compiles in 6.4 CPU s instead of 12.8 (O0 alone) and 26
+# (XLA's defaults), an MJX arm task's rollout in 6.3 instead of 11.6
+# (benchmarks/results/suite_time_cpu.json), and runs up to 2x slower. Programs whose bits are
+# compared with golden runs (made with XLA's defaults) or that run long jit with
+# ``compiler_options=XLA_DEFAULTS``.
+FAST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                  "--xla_cpu_use_fusion_emitters=false")
+XLA_DEFAULTS = {"xla_backend_optimization_level": 3, "xla_llvm_disable_expensive_passes": False,
+                "xla_cpu_use_fusion_emitters": True}
 
 
 def pytest_configure(config):
@@ -40,6 +47,32 @@ def pytest_configure(config):
     path = tempfile.mkdtemp(prefix="pbrl_jax_test_xla_cache_")
     os.environ[compile_cache.ENV_VAR] = path
     config.add_cleanup(lambda: shutil.rmtree(path, ignore_errors=True))
+
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SUITE_TIMES = os.path.join(REPO, "benchmarks", "results", "suite_time_cpu.json")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The test files in the order of their measured CPU seconds, the costliest first
+    (``SUITE_TIMES``, written by ``benchmarks/suite_time.py``; files it does not name after them,
+    in collection order), each file's tests in their own order. pytest-xdist's ``--dist loadfile``
+    (with ``--no-loadscope-reorder``) hands the files out in this order, so the long ones start
+    first and the two workers finish together instead of one waiting on a long file dealt last."""
+    try:
+        with open(SUITE_TIMES) as f:
+            cost = {path: row["cpu_s"] for path, row in json.load(f)["files"].items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    first = {}
+    for i, item in enumerate(items):
+        first.setdefault(item.nodeid.split("::")[0], i)
+
+    def key(item):
+        path = item.nodeid.split("::")[0]
+        return -cost.get(path, 0.0), first[path]
+
+    items.sort(key=key)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -22,7 +22,7 @@ jax.config.update("jax_platforms", "cpu")
 # fusion emitters (``FAST_XLA_FLAGS``, set for the whole run, subprocesses included): measured on
 # 2 CPU cores, the tiny PrefPPO train compiles in 6.4 CPU s instead of 12.8 (O0 alone) and 26
 # (XLA's defaults), an MJX arm task's rollout in 6.3 instead of 11.6
-# (benchmarks/results/suite_time_cpu.json), and runs up to 2x slower. Programs whose bits are
+# (benchmarks/results/suite_xla_flags_cpu.json), and runs up to 2x slower. Programs whose bits are
 # compared with golden runs (made with XLA's defaults) or that run long jit with
 # ``compiler_options=XLA_DEFAULTS``.
 FAST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "

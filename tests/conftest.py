@@ -29,6 +29,10 @@ FAST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensi
                   "--xla_cpu_use_fusion_emitters=false")
 XLA_DEFAULTS = {"xla_backend_optimization_level": 3, "xla_llvm_disable_expensive_passes": False,
                 "xla_cpu_use_fusion_emitters": True}
+# The fusion emitters alone, at the fast flags' level 0: for a program whose test compares two
+# outputs of it bit for bit that the elemental emitters compute in two fusions rounded apart
+# (1 ulp: the human learner's render pool against its segment pool).
+FUSION_EMITTERS = {"xla_cpu_use_fusion_emitters": True}
 
 
 def pytest_configure(config):

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import FUSION_EMITTERS
 
 from pbrl_jax.feedback.session import Labels
 from pbrl_jax.human.program import HumanPrefPPO
@@ -21,7 +22,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture(scope="module")
 def human(tiny):
     program = HumanPrefPPO(tiny.config, tiny.program.env)
-    return program, jax.jit(program.iteration)
+    return program, jax.jit(program.iteration, compiler_options=FUSION_EMITTERS)  # the pools compared bitwise
 
 
 def test_render_pool_holds_the_states_of_the_pool_segments(tiny, human):

@@ -49,7 +49,10 @@ def main():
 
     def rollout(key):
         s = jax.vmap(env.reset)(jax.random.split(key, 2))
-        step = lambda s, _: (s := jax.vmap(env.step)(s, jnp.zeros((2, env.action_size))), s.reward)
+        def step(s, _):
+            s = jax.vmap(env.step)(s, jnp.zeros((2, env.action_size)))
+            return s, s.reward
+
         return jax.lax.scan(step, s, None, length=3)[1]
 
     out["arm_push_rollout"] = timed(rollout, jax.random.PRNGKey(0))

@@ -7,6 +7,7 @@ train / validation split, 3 × 256 trunk, tanh head). REED's paper sets 50 label
 500 on walker_walk. Per REED update we draw 10,000 transitions of the replay buffer (REED: the
 whole buffer; docs/methods.md "REED"). The PEBBLE baseline: `bpref_pebble.py` with the same
 budget (`get_config(budget=50, per_session=5)`). Contrastive: `--set reed.variant=contrast`.
+`walker_walk_reed_500.py` is this file's `get_config(budget=500, per_session=50)`.
 """
 
 import os
@@ -17,8 +18,8 @@ from pbrl_jax.cli import load_module
 bpref = load_module(os.path.join(os.path.dirname(os.path.abspath(__file__)), "bpref_pebble.py")).get_config
 
 
-def get_config():
-    c = methods.apply(bpref(env="dmc_walker_walk", budget=50, per_session=5), "reed")
+def get_config(budget: int = 50, per_session: int = 5):
+    c = methods.apply(bpref(env="dmc_walker_walk", budget=budget, per_session=per_session), "reed")
     c.reed.epochs = 20
     c.reed.batch_size = 12
     c.reed.transitions = 10_000

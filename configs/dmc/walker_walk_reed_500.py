@@ -1,28 +1,15 @@
-"""REED on walker_walk with 500 oracle labels (50 a session every 20k steps, 10 sessions), 500k steps.
-
-Source: apple/ml-reed `reed/experiment_configs/tasks/walker_walk.yaml` (`distillation_reed`:
-SGD lr 1e-3, 20 epochs, batch 12, state / action embeddings 20 / 10; `contrastive_reed`: the same
-with the NT-Xent loss at temperature 0.5) and `train_REED.yaml` (`sfc_train_interval` 1, 80 / 20
-train / validation split, 3 × 256 trunk, tanh head). REED's paper sets 50 labels beside PEBBLE's
-500 on walker_walk. Per REED update we draw 10,000 transitions of the replay buffer (REED: the
-whole buffer; docs/methods.md "REED"). The PEBBLE baseline: `bpref_pebble.py` with the same
-budget (`get_config(budget=500, per_session=50)`). Contrastive: `--set reed.variant=contrast`.
+"""REED on walker_walk with 500 oracle labels (50 a session every 20k steps, 10 sessions), 500k steps:
+`walker_walk_reed_50.py`'s REED settings (source and differences there) at PEBBLE's budget of
+REED's comparison. The PEBBLE baseline: `bpref_pebble.py`'s `get_config(budget=500, per_session=50)`.
 """
 
 import os
 
-from pbrl_jax import methods
 from pbrl_jax.cli import load_module
 
-bpref = load_module(os.path.join(os.path.dirname(os.path.abspath(__file__)), "bpref_pebble.py")).get_config
+HERE = os.path.dirname(os.path.abspath(__file__))
+reed = load_module(os.path.join(HERE, "walker_walk_reed_50.py")).get_config
 
 
 def get_config():
-    c = methods.apply(bpref(env="dmc_walker_walk", budget=500, per_session=50), "reed")
-    c.reed.epochs = 20
-    c.reed.batch_size = 12
-    c.reed.transitions = 10_000
-    c.reed.learning_rate = 1e-3
-    c.reed.temperature = 0.5
-    c.reward_model.state_embed, c.reward_model.action_embed = 20, 10
-    return c
+    return reed(budget=500, per_session=50)

@@ -123,27 +123,29 @@ def pretrain_updates(c) -> int:
     return (pretrain_end - random_iters) * updates_per_iter(c)
 
 
-def transitions(env, key, num_envs: int, length: int, steps: int) -> tuple[jax.Array, jax.Array]:
-    """(obs ``[N, o]``, step features ``[N, o + a]``) of ``steps`` random-policy transitions."""
+def _random_rollout(env, key, num_envs: int, length: int, steps: int):
+    """``ceil(steps / num_envs)`` uniform-random steps of ``num_envs`` envs: (steps per env, the
+    rollout's transitions ``[T, N, ...]``)."""
     a = env.action_size
     policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
     per = -(-steps // num_envs)
     k_reset, k_roll = jax.random.split(key)
     carry = rollout.reset(env, k_reset, num_envs, length, stagger=True)
     _, tr = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, per, length))(carry, k_roll)
+    return per, tr
+
+
+def transitions(env, key, num_envs: int, length: int, steps: int) -> tuple[jax.Array, jax.Array]:
+    """(obs ``[N, o]``, step features ``[N, o + a]``) of ``steps`` random-policy transitions."""
+    _, tr = _random_rollout(env, key, num_envs, length, steps)
     obs = tr.obs.reshape(-1, tr.obs.shape[-1])[:steps]
-    return obs, jnp.concatenate([tr.obs, tr.action], -1).reshape(-1, obs.shape[-1] + a)[:steps]
+    return obs, jnp.concatenate([tr.obs, tr.action], -1).reshape(-1, obs.shape[-1] + env.action_size)[:steps]
 
 
 def replay_buffer(env, key, num_envs: int, length: int, steps: int) -> ReplayBuffer:
     """A replay buffer of ``steps`` random-policy transitions (``num_envs`` columns)."""
-    a = env.action_size
-    policy = lambda k, o: jax.random.uniform(k, o.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
-    per = -(-steps // num_envs)
-    k_reset, k_roll = jax.random.split(key)
-    carry = rollout.reset(env, k_reset, num_envs, length, stagger=True)
-    _, tr = jax.jit(lambda c, k: rollout.unroll(env, policy, c, k, per, length))(carry, k_roll)
-    buf = ReplayBuffer.create(per, num_envs, env.observation_size, a)
+    per, tr = _random_rollout(env, key, num_envs, length, steps)
+    buf = ReplayBuffer.create(per, num_envs, env.observation_size, env.action_size)
     return buf.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, tr.done & ~tr.truncated)
 
 

@@ -10,6 +10,7 @@
 #                                                 # labels, SURF, QPA, MRN (100), RUNE (1,000), RIME
 #                                                 # (ε 0.3), REED (50, 500)
 #   ... --limit S                                 # each step's timeout (default: the step's own)
+#   DMC_ONLY="pebble_100 surf_100" bash ... methods STEPS   # only those sweeps of the methods part
 #   DMC_SET="sac.compute_dtype=bfloat16" bash ... # extra --set overrides for every run of the call
 #   DMC_ENVS=10 bash benchmarks/dmc_gpu.sh ...    # N envs a seed, N updates per vector step: still one
 #                                                 # SAC update per transition and 50 transitions (then 50
@@ -51,10 +52,11 @@ envs=${DMC_ENVS:-1}
 # the same iteration as B-Pref's one env (50 transitions, then 50 updates), collected by N envs in
 # 50/N steps; the query window the same 100 episodes (100,000 transitions) in rows of N envs
 [ "$envs" -gt 1 ] && fast="num_envs=$envs sac.utd=$envs rollout_length=$(( 50 / envs )) feedback.query_window=$(( 100000 / envs ))" || fast=""
+want() { [ -z "${DMC_ONLY:-}" ] || [[ " $DMC_ONLY " == *" $1 "* ]]; }
 teachers=oracle,stochastic,myopic,mistake,skip,equal
 case "$part" in
   probe)
-    step sac_update_rate 110 $py benchmarks/sac_update_rate.py --runs 1 5 30 --precisions default --dtypes float32 bfloat16 \
+    step sac_update_rate 240 $py benchmarks/sac_update_rate.py --runs 1 5 30 --precisions default --dtypes float32 bfloat16 \
       --updates 50 --repeats 2 --out "$work/sac_update_rate.json" ;;
   walker)
     sweep walker_gt_sac 170 configs/dmc/walker_walk_sac.py "" --seeds 5
@@ -87,15 +89,15 @@ case "$part" in
       --tasks dmc_walker_walk --out "$work/env_steps_per_sec.json" ;;
   teachers)
     sweep walker_pebble_teachers 540 configs/dmc/walker_walk_pebble.py "" --seeds 5 --grid teacher=$teachers ;;
-  methods)
-    sweep walker_pebble_100 150 configs/dmc/walker_walk_pebble_100.py "" --seeds 5
-    sweep walker_surf_100 150 configs/dmc/walker_walk_surf.py "" --seeds 5
-    sweep walker_qpa_100 150 configs/dmc/walker_walk_qpa.py "" --seeds 5
-    sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
-    sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
-    sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5
-    sweep walker_mrn_100 150 configs/dmc/walker_walk_mrn.py "" --seeds 5
-    sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
-    sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5 ;;
+  methods)  # DMC_ONLY="pebble_100 surf_100" runs only those (in this order of the list below)
+    want pebble_100 && sweep walker_pebble_100 150 configs/dmc/walker_walk_pebble_100.py "" --seeds 5
+    want surf_100 && sweep walker_surf_100 150 configs/dmc/walker_walk_surf.py "" --seeds 5
+    want qpa_100 && sweep walker_qpa_100 150 configs/dmc/walker_walk_qpa.py "" --seeds 5
+    want rune && sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
+    want rime_mistake && sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
+    want pebble_mistake && sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5
+    want mrn_100 && sweep walker_mrn_100 150 configs/dmc/walker_walk_mrn.py "" --seeds 5
+    want reed_50 && sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
+    want reed_500 && sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5 ;;
   *) echo "unknown part $part (probe | envsteps | walker | gtsac | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

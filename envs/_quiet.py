@@ -4,7 +4,8 @@ through).
 
 - mujoco-mjx prints "Failed to import warp: …" and "Failed to import mujoco_warp: …" to stdout
   when it is imported without NVIDIA Warp (an optional GPU backend these envs do not use);
-  ``import_mjx`` imports it once with exactly those lines filtered out of stdout.
+  ``import_mjx`` imports it once with exactly those lines filtered out of stdout, and without
+  Warp (``PBRL_MJX_WARP=1`` keeps MJX's Warp backend).
 - Brax's ``mjcf.load_model`` warns that Brax's own pipelines are not actively maintained (we
   use MJX for physics and only Brax's ``Env`` interface); that one ``UserWarning`` message is
   ignored.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
 import sys
 import warnings
@@ -45,13 +47,24 @@ class _DropLines(io.TextIOBase):
 
 
 def import_mjx() -> None:
-    """Import ``mujoco.mjx`` (if not yet imported) without its Warp notices."""
+    """Import ``mujoco.mjx`` (if not yet imported) without its Warp notices, and without its Warp
+    backend unless ``warp`` is already imported or ``PBRL_MJX_WARP=1``: these envs step MJX's JAX
+    implementation, and importing NVIDIA Warp (installed with mujoco_playground) costs ~2.5 CPU
+    seconds in every process. ``import warp`` works as usual afterwards; only MJX's
+    ``impl="warp"`` is then unavailable in that process."""
     if "mujoco.mjx" in sys.modules:
         return
+    block = "warp" not in sys.modules and os.environ.get("PBRL_MJX_WARP", "") != "1"
+    if block:
+        sys.modules["warp"] = None  # `import warp` raises ImportError: MJX takes its no-Warp path
     quiet = _DropLines(sys.stdout, MJX_NOTICES)
-    with contextlib.redirect_stdout(quiet):
-        import mujoco.mjx  # noqa: F401
-    quiet.flush()
+    try:
+        with contextlib.redirect_stdout(quiet):
+            import mujoco.mjx  # noqa: F401
+    finally:
+        if block and sys.modules.get("warp", 0) is None:
+            del sys.modules["warp"]
+        quiet.flush()
 
 
 def install() -> None:

@@ -92,7 +92,9 @@ case "$part" in
   methods)  # DMC_ONLY="pebble_100 surf_100" runs only those (in this order of the list below)
     want pebble_100 && sweep walker_pebble_100 150 configs/dmc/walker_walk_pebble_100.py "" --seeds 5
     want surf_100 && sweep walker_surf_100 150 configs/dmc/walker_walk_surf.py "" --seeds 5
-    want qpa_100 && sweep walker_qpa_100 150 configs/dmc/walker_walk_qpa.py "" --seeds 5
+    # QPA's window is 10 episodes (10,000 transitions): 10,000 / N steps of each of N envs (run 15
+    # left it at 10,000 per env, i.e. 100 episodes: PEBBLE's whole query window)
+    want qpa_100 && sweep walker_qpa_100 150 configs/dmc/walker_walk_qpa.py "qpa.window=$(( 10000 / envs ))" --seeds 5
     want rune && sweep walker_rune 150 configs/dmc/walker_walk_rune.py "" --seeds 5
     want rime_mistake && sweep walker_rime_mistake 150 configs/dmc/walker_walk_rime.py "" --seeds 5
     want pebble_mistake && sweep walker_pebble_mistake 150 configs/dmc/walker_walk_pebble.py "teacher.eps_mistake=0.3" --seeds 5

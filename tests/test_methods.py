@@ -48,7 +48,7 @@ def test_pseudo_labels_are_exactly_the_pairs_above_the_threshold():
     logits = jnp.array([-5.0, -0.1, 0.0, 0.3, 2.0, 4.6, 4.5])
     label, confident = surf.pseudo_labels(logits, 0.99)
     p = 1 / (1 + np.exp(-np.asarray(logits, np.float64)))
-    np.testing.assert_array_equal(np.asarray(confident), np.maximum(p, 1 - p) > 0.99)
+    np.testing.assert_array_equal(np.asarray(confident), np.maximum(p, 1 - p) >= 0.99)
     np.testing.assert_array_equal(np.asarray(label), (p > 0.5).astype(np.float32))
     assert list(np.asarray(confident)) == [True, False, False, False, False, True, False]
 
@@ -68,7 +68,7 @@ def test_surf_loss_matches_a_numpy_reference():
     r = r.reshape(e, e, u, 2, s)[np.arange(e), np.arange(e)]  # member i on its own pairs [E, U, 2, S]
     core = r[..., w:w + h].sum(-1)
     p = 1 / (1 + np.exp(-(core[..., 1] - core[..., 0])))
-    conf, lab = np.maximum(p, 1 - p) > 0.6, (p > 0.5).astype(np.float64)
+    conf, lab = np.maximum(p, 1 - p) >= 0.6, (p > 0.5).astype(np.float64)
     aug = (r * np.asarray(steps)).sum(-1)
     q = 1 / (1 + np.exp(-(aug[..., 1] - aug[..., 0])))
     ce = -(lab * np.log(q) + (1 - lab) * np.log(1 - q))
@@ -82,6 +82,20 @@ def _rime_hp(**kw):
     f = {"alpha": 0.5, "beta_init": 3.0, "beta_min": 1.0, "decay_passes": 30.0, "tau": 0.001,
          "warm_start_lr": 3e-4, "lr_warmup_passes": 0.0, **kw}
     return rime.RIMEHParams(**{k: jnp.float32(v) for k, v in f.items()})
+
+
+def test_pebble_surf_draws_its_unlabelled_factor_of_segments(tiny_pebble):
+    """SURF's inv_label_ratio: a PEBBLE session draws 2 × unlabelled_factor × Q recent segments
+    (at least the 2 × candidates it draws without SURF)."""
+    c = methods.apply(tiny_pebble_config(), "surf")
+    q, cand = c.feedback.queries_per_session, c.feedback.candidates_factor
+    c.surf.unlabelled_factor = cand + 3
+    program = pbrl_jax.make_train(c)
+    assert program.fb.num_segments == 2 * (cand + 3) * q
+    segs = program.recent_segments(tiny_pebble.initial_state, jax.random.PRNGKey(1))  # its buffer only
+    assert segs.x.shape[0] == int(segs.count) == 2 * (cand + 3) * q
+    c.surf.unlabelled_factor = 1
+    assert pbrl_jax.make_train(c).fb.num_segments == 2 * cand * q
 
 
 def test_rime_keeps_and_flips_exactly_the_pairs_its_thresholds_select():
@@ -433,6 +447,12 @@ def test_pebble_qpa_queries_and_hybrid_batches_use_the_window(tiny_pebble):
     assert k == round(0.25 * c.sac.batch_size)
     assert np.asarray(batch.obs[:k, 0]).min() >= n - 30  # the hybrid part: from the window
     assert np.asarray(batch.obs[k:, 0]).min() < n - 30  # the rest: from the whole buffer
+    # once the budget is asked, QPA's plain `agent.update`: the whole batch uniform over the buffer
+    spent = ts.replace(labels_used=jnp.int32(c.feedback.budget))
+    batch, _, _ = program.sample_batch(spent, hp, jax.random.PRNGKey(2), jnp.int32(0), ts.entropy_stats)
+    row, env = spent.buffer.sample_index(jax.random.split(jax.random.PRNGKey(2))[0], c.sac.batch_size)
+    np.testing.assert_array_equal(np.asarray(batch.obs), np.asarray(spent.buffer.obs[row, env]))
+    assert np.asarray(batch.obs[:, 0]).min() < n - 30
 
 
 def test_prefppo_qpa_queries_come_from_the_newest_pool_slots():

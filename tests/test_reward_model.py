@@ -157,7 +157,7 @@ def test_renormalising_preserves_the_learned_reward(rm):
 E_FIT, B_FIT, H_FIT, D_FIT, CAP_FIT = 2, 4, 3, 2, 12
 
 
-def _fit_setup(fit="epochs", max_epochs=5, updates=7, min_epochs=0):
+def _fit_setup(fit="epochs", max_epochs=5, updates=7, min_epochs=0, iteration_stop=False):
     import ml_collections
 
     from pbrl_jax.feedback.buffers import PreferenceBuffer
@@ -166,7 +166,7 @@ def _fit_setup(fit="epochs", max_epochs=5, updates=7, min_epochs=0):
     model = RewardModel(D_FIT, ensemble_size=E_FIT, hidden=(8,), batch_size=B_FIT)
     fb = Feedback(model, ml_collections.ConfigDict(dict(candidates_factor=1, queries_per_session=1)),
                   ml_collections.ConfigDict(dict(fit=fit, max_epochs=max_epochs, min_epochs=min_epochs,
-                                                 updates_per_session=updates)))
+                                                 updates_per_session=updates, iteration_stop=iteration_stop)))
     key_x, key_y = jax.random.split(jax.random.PRNGKey(3))
     pairs = jax.random.normal(key_x, (CAP_FIT, 2, H_FIT, D_FIT))
     label = (pairs[:, 1, :, 0].sum(-1) > pairs[:, 0, :, 0].sum(-1)).astype(jnp.float32)
@@ -242,6 +242,55 @@ def test_fit_steps_mode_runs_a_fixed_number_of_steps():
         model.init(jax.random.PRNGKey(1), 1e-3))
     assert _adam_steps(st) == 7
     np.testing.assert_allclose(float(m["reward_epochs"]), 7 * B_FIT / 9, rtol=1e-6)
+
+
+def _surf_iterations(max_epochs: int, labels: int, batch: int) -> list[int]:
+    """Plain-Python replay of SURF's ``semi_train_reward`` index loop (alinlab/SURF
+    reward_model_semi_dataaug.py): the size of each step's labelled batch."""
+    sizes, start = [], 0
+    for _ in range(int(np.ceil(max_epochs * labels / batch))):
+        last = min(start + batch, labels)
+        sizes.append(last - start)
+        start = 0 if last == labels else start + batch
+    return sizes
+
+
+def test_iterations_mode_runs_surfs_ceil_reward_update_times_labels_over_batch_steps():
+    """9 labels in batches of 4, max_epochs 5: SURF's loop runs ceil(5 × 9 / 4) = 12 steps of
+    4, 4, 1, 4, 4, 1, … labels (not 5 passes = 15 steps); with 3 labels ≤ the batch, every step is
+    one pass of all of them and the steps are ceil(5 × 3 / 4) = 4."""
+    model, fb, prefs = _fit_setup(fit="iterations", max_epochs=5)
+    state = model.init(jax.random.PRNGKey(1), 1e-3)
+    fit = jax.jit(lambda st, prefs: fb.fit_reward(st, prefs, jax.random.PRNGKey(0), 1e-3, jnp.float32(-1.0)))
+    st, m = fit(state, prefs)
+    ref = _surf_iterations(5, 9, B_FIT)
+    assert len(ref) == 12 and ref[:3] == [4, 4, 1]
+    assert _adam_steps(st) == len(ref)  # stop_accuracy −1 does not stop it: iteration_stop is off
+    np.testing.assert_allclose(float(m["reward_epochs"]), 12 / 3, rtol=1e-6)
+    few = prefs.replace(mask=jnp.arange(CAP_FIT) < 3)
+    st, m = fit(state, few)
+    assert _adam_steps(st) == len(_surf_iterations(5, 3, B_FIT)) == 4
+    np.testing.assert_allclose(float(m["reward_epochs"]), 4.0, rtol=1e-6)
+
+
+def test_iterations_mode_with_qpas_stop_ends_at_the_pooled_running_accuracy():
+    """QPA's ``train_reward_iter`` breaks after the first step whose accuracy pooled over all the
+    session's steps so far reaches the threshold (``>=``). With 3 labels (one batch, every step
+    the same pairs) and a zero learning rate, every step's accuracy is the members' pooled
+    accuracy a on those 3 (numpy): a threshold of a stops after one step, one just above a runs
+    all ceil(5 × 3 / 4) = 4 steps."""
+    model, fb, prefs = _fit_setup(fit="iterations", max_epochs=5, iteration_stop=True)
+    state = model.init(jax.random.PRNGKey(2), 0.0)
+    logits = np.asarray(model.pair_logits(state, prefs.pairs))  # [E, P]
+    right = (logits > 0) == (np.asarray(prefs.label) > 0.5)
+    first = next(i for i in range(CAP_FIT - 2) if 0.0 < right[:, i:i + 3].mean() < 1.0)
+    acc = right[:, first:first + 3].mean()
+    three = prefs.replace(mask=(jnp.arange(CAP_FIT) >= first) & (jnp.arange(CAP_FIT) < first + 3))
+    fit = jax.jit(lambda stop: fb.fit_reward(state, three, jax.random.PRNGKey(0), jnp.float32(0.0), stop))
+    st, _ = fit(jnp.float32(acc))
+    assert _adam_steps(st) == 1
+    st, _ = fit(jnp.float32(acc + 1e-3))
+    assert _adam_steps(st) == 4
 
 
 def test_renormalize_modes_of_a_session_fit():

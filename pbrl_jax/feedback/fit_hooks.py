@@ -51,6 +51,9 @@ class RewardFitHook:
     - ``context`` (class or instance attribute): steps of context each stored segment needs on
       each side of the teacher's H steps (a temporal crop's reach; the largest of all hooks
       is used).
+    - ``segments`` (attribute): the fewest recent segments a session that draws them (PEBBLE)
+      should draw (SURF's unlabelled pairs); the learner draws the largest of this and two per
+      query candidate.
     - ``init_state()``: the hook's persistent state (a pytree; kept in ``FeedbackState.hooks``);
       ``summary(state)``: scalars every session reports (same keys for every state).
     - ``prepare(key, hp, ctx, labels, weights, state)``: before each pass over the labels (each
@@ -66,6 +69,7 @@ class RewardFitHook:
     """
 
     context: int = 0
+    segments: int = 0
 
     def __init__(self, config):
         self.config = config

@@ -348,7 +348,7 @@ def bradley_terry_loss(logits: jax.Array, labels: jax.Array) -> jax.Array:
     return -(labels * jax.nn.log_sigmoid(logits) + (1.0 - labels) * jax.nn.log_sigmoid(-logits))
 
 
-FIT_MODES = ("epochs", "steps")
+FIT_MODES = ("epochs", "steps", "iterations")
 # How each session's input statistics meet the learned reward (reward_model.renormalize):
 # refit = re-standardise on the session's segments, then fit (the step alone changes r̂);
 # preserve = the same statistics, with the first layer rescaled so r̂ is unchanged by the step;
@@ -389,7 +389,8 @@ class RewardModelConfig(Block, traced_order=("learning_rate", "stop_accuracy")):
     # the B-Pref configs use it); "steps": updates_per_session minibatch steps. The CPU defaults
     # take "steps": at their 400 labels the epoch schedule stops at 97 % training accuracy with a
     # 10–30× higher loss, and default PrefPPO reached 73 ± 20 GT return (success 0.67) with it vs
-    # 91.5 ± 0.2 (1.00) with steps (README, Methods).
+    # 91.5 ± 0.2 (1.00) with steps (README, Methods). "iterations": SURF's and QPA's DMC schedule
+    # (Feedback.fit_reward).
     fit: str = static("steps")
     # epochs mode: at most this many passes over all labels per session (B-Pref's reward_update:
     # 50 in its PrefPPO scripts, 10–200 for PEBBLE)
@@ -397,6 +398,9 @@ class RewardModelConfig(Block, traced_order=("learning_rate", "stop_accuracy")):
     stop_accuracy: float = traced(0.97)  # epochs mode stops once training accuracy exceeds this …
     # … after at least this many passes (RIME's least_reward_update + 2; B-Pref: 0)
     min_epochs: int = static(0)
+    # "iterations" mode (SURF's and QPA's DMC fit: ceil(max_epochs × labels / batch_size) steps):
+    # stop once the accuracy pooled over the session's steps reaches stop_accuracy (QPA) or never (SURF)
+    iteration_stop: bool = static(False)
     updates_per_session: int = static(100)  # steps mode: gradient steps after each feedback session
     fit_hooks: tuple = static(())  # names in feedback.REWARD_FIT_HOOKS applied to every fit step, in order
     # each session's input statistics: "refit" | "preserve" | "freeze" (RENORMALIZE; README

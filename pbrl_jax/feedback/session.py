@@ -148,8 +148,12 @@ class Feedback:
         self.fit_mode = reward_config.fit
         self.renormalize = reward_config.get("renormalize", "refit")
         self.max_epochs, self.min_epochs = reward_config.max_epochs, reward_config.get("min_epochs", 0)
+        self.iteration_stop = bool(reward_config.get("iteration_stop", False))
         self.updates_per_session = reward_config.updates_per_session
         self.num_candidates = feedback_config.candidates_factor * feedback_config.queries_per_session
+        # segments a learner that draws them (PEBBLE) draws for a session: two per candidate, or
+        # more where a hook asks (SURF's unlabelled pairs)
+        self.num_segments = max([2 * self.num_candidates] + [int(h.segments) for h in self.hooks])
 
     def create_prefs(self, dim: int) -> PreferenceBuffer:
         capacity = self.fcfg.budget + self.fcfg.queries_per_session
@@ -242,6 +246,12 @@ class Feedback:
           hard labels) exceeds ``stop_accuracy``. Loop lengths are traced (``lax.while_loop``),
           bounded statically by ``max_epochs × ⌈capacity / batch_size⌉`` steps.
         - ``steps``: exactly ``updates_per_session`` Adam steps on uniformly drawn minibatches.
+        - ``iterations`` (SURF's ``semi_train_reward``, QPA's ``train_reward_iter`` on DMC):
+          ⌈``max_epochs`` × labels / ``batch_size``⌉ Adam steps through the same per-member
+          passes as ``epochs`` (a pass of at most ``batch_size`` labels is one step: 10 labels
+          and ``max_epochs`` 1,000 give 79 steps, not 1,000); with ``iteration_stop`` (QPA) the
+          fit ends after the first step at which the accuracy pooled over the session's steps so
+          far (pre-update predictions, members and hard labels) reaches ``stop_accuracy``.
 
         Every pass starts with the hooks' ``prepare`` and every minibatch step goes through their
         ``batch`` and ``loss`` (``RewardFitHook``; ``hp`` is passed to them; hooks that read the
@@ -255,6 +265,8 @@ class Feedback:
         state = state._replace(opt_state=with_learning_rate(state.opt_state, lr))
         if self.fit_mode == "steps":
             return self._fit_steps(state, prefs, key, lr, hp, segs, hook_states)
+        if self.fit_mode == "iterations":
+            return self._fit_iterations(state, prefs, key, lr, stop_accuracy, hp, segs, hook_states)
         return self._fit_epochs(state, prefs, key, lr, stop_accuracy, hp, segs, hook_states)
 
     def _context(self, state: RewardModelState, segs, prefs) -> FitContext:
@@ -352,6 +364,60 @@ class Feedback:
         init = (state, key, jnp.zeros((), jnp.int32), no_acc, jnp.zeros((), jnp.float32), hook_states)
         state, _, epochs, _, loss, hook_states = jax.lax.while_loop(more, epoch, init)
         return state, {"reward_loss": loss, "reward_epochs": epochs.astype(jnp.float32)}, hook_states
+
+    def _fit_iterations(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr, stop_accuracy, hp,
+                        segs, hook_states):
+        e, b, capacity = self.rm.ensemble_size, self.rm.batch_size, prefs.mask.shape[0]
+        num_labelled = prefs.mask.sum().astype(jnp.int32)
+        num_batches = (num_labelled + b - 1) // b
+        total = (self.max_epochs * num_labelled + b - 1) // b  # SURF/QPA: ceil(reward_update × labels / 128)
+        padded = math.ceil(capacity / b) * b
+
+        def stopped(correct, hard):
+            if not self.iteration_stop:
+                return jnp.zeros((), bool)
+            return (hard > 0) & (correct / jnp.maximum(hard, 1.0) >= stop_accuracy)
+
+        def one_pass(carry):
+            st, k, steps, correct, hard, loss, hs = carry
+            k, k_order, k_hooks, k_prep = jax.random.split(k, 4)
+            if self.hooks:
+                st, labels, weights, hs = self._prepare(st, prefs, k_prep, lr, hp, segs, hs)
+            else:
+                labels, weights = prefs.label, None
+            u = jax.random.uniform(k_order, (e, capacity))
+            order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
+            order = jnp.pad(order, ((0, 0), (0, padded - capacity)))
+
+            def go_on(c):
+                i, _, steps, correct, hard, _ = c
+                return (i < num_batches) & (steps < total) & ~stopped(correct, hard)
+
+            def batch(c):
+                i, st, steps, correct, hard, _ = c
+                pos = i * b + jnp.arange(b)
+                idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
+                w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
+                if weights is not None:
+                    w = w * weights[idx]
+                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], labels[idx], w, hp,
+                                     segs, prefs)
+                correct, hard = correct + m["reward_correct"], hard + m["reward_hard"]
+                return i + 1, st, steps + 1, correct, hard, m["reward_loss"]
+
+            _, st, steps, correct, hard, loss = jax.lax.while_loop(
+                go_on, batch, (jnp.zeros((), jnp.int32), st, steps, correct, hard, loss))
+            return st, k, steps, correct, hard, loss, hs
+
+        def more(carry):
+            steps, correct, hard = carry[2], carry[3], carry[4]
+            return (steps < total) & ~stopped(correct, hard) & (num_labelled > 0)
+
+        zero = jnp.zeros((), jnp.float32)
+        init = (state, key, jnp.zeros((), jnp.int32), zero, zero, zero, hook_states)
+        state, _, steps, _, _, loss, hook_states = jax.lax.while_loop(more, one_pass, init)
+        passes = steps.astype(jnp.float32) / jnp.maximum(num_batches, 1).astype(jnp.float32)
+        return state, {"reward_loss": loss, "reward_epochs": passes}, hook_states
 
     def reward_accuracy(self, reward: RewardModelState, prefs: PreferenceBuffer) -> jax.Array:
         """Accuracy of the ensemble mean on all labelled, non-equal preferences so far (on the

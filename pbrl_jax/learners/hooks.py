@@ -10,7 +10,8 @@ point of the base class leaves the learner as it is, so a hook overrides only it
   ensemble's per-step mean and std ``[...]`` (both learners).
 - ``query_rows(rows)``: PEBBLE, how many newest replay-buffer rows query candidates come from.
 - ``query_segments(pool)``: PrefPPO, the pool segments query candidates come from (``None``: all).
-- ``sample_index(buffer, key, batch_size)``: PEBBLE, the ``(row, env)`` indices ``[B]`` of an agent
+- ``sample_index(buffer, key, batch_size, labels_left)``: PEBBLE (``labels_left``: the run has
+  labels still to ask), the ``(row, env)`` indices ``[B]`` of an agent
   batch (``None``: uniform over the buffer).
 - ``init()`` and ``after_update(state, reward, buffer, hp, key, it, learner=...)``: after an
   iteration's agent updates, with a state of the hook's own kept in the train state
@@ -91,7 +92,7 @@ class LearnerHook:
     def query_segments(self, pool) -> Any:
         return None
 
-    def sample_index(self, buffer, key: jax.Array, batch_size: int):
+    def sample_index(self, buffer, key: jax.Array, batch_size: int, labels_left: jax.Array):
         return None
 
     @property

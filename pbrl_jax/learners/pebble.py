@@ -138,7 +138,8 @@ class PEBBLE(Program):
         """
         c, buf = self.config, ts.buffer
         key_idx, key_ref = jax.random.split(key)
-        index = hooks.first(self.hooks, "sample_index", buf, key_idx, c.sac.batch_size)
+        index = hooks.first(self.hooks, "sample_index", buf, key_idx, c.sac.batch_size,
+                            ts.labels_used < c.feedback.budget)
         row, env = buf.sample_index(key_idx, c.sac.batch_size) if index is None else index
         obs, action, next_obs = buf.obs[row, env], buf.action[row, env], buf.next_obs[row, env]
 
@@ -206,9 +207,10 @@ class PEBBLE(Program):
 
     # --- feedback --------------------------------------------------------------------------
     def recent_segments(self, ts: TrainState, key: jax.Array) -> Segments:
-        """Two segments per candidate pair, from the newest ``query_window`` buffer rows."""
+        """Two segments per candidate pair (or more, ``Feedback.num_segments``), from the newest
+        ``query_window`` buffer rows."""
         fcfg = self.config.feedback
-        num = 2 * self.fb.num_candidates
+        num = self.fb.num_segments
         window = fcfg.query_window
         for h in self.hooks:
             window = h.query_rows(window)

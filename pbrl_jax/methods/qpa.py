@@ -4,8 +4,10 @@
   of every env (PEBBLE: the newest ``window`` rows of the replay buffer, in place of
   ``feedback.query_window``; PrefPPO: the segments cut from the rollouts of the newest
   ⌈window / rollout_length⌉ iterations).
-- **Hybrid experience replay** (PEBBLE): ``round(hybrid_fraction × batch_size)`` transitions of
-  every SAC batch come from the same newest ``window`` rows, the rest uniformly from the buffer.
+- **Hybrid experience replay** (PEBBLE): while the run has labels to ask (QPA's ``total_feedback <
+  max_feedback``), ``round(hybrid_fraction × batch_size)`` transitions of every SAC batch come
+  from the same newest ``window`` rows, the rest uniformly from the buffer; afterwards every batch
+  is uniform.
 - QPA's data augmentation is the temporal crop (``crop``), and the paper uses an ensemble of one
   reward model, queried uniformly within the window: all three are set by the preset
   (``methods.PRESETS["qpa"]``, ``configs/methods/qpa.py``), not by this block.
@@ -63,13 +65,17 @@ class PolicyAlignedQueries(LearnerHook):
         return Segments(x=pool.x[idx], gt=pool.gt_reward[idx], valid=pool.valid[idx],
                         count=jnp.minimum(pool.count, self.slots))
 
-    def sample_index(self, buffer, key, batch_size: int):
+    def sample_index(self, buffer, key, batch_size: int, labels_left):
+        """Hybrid batches while the run has labels to ask (QPA's ``total_feedback <
+        max_feedback``), then uniform ones (its plain ``agent.update``)."""
         if not self.hybrid:
             return None
         key_rest, key_recent = jax.random.split(key)
         recent = buffer.sample_recent_index(key_recent, self.hybrid, self.window)
         rest = buffer.sample_index(key_rest, batch_size - self.hybrid)
-        return tuple(jnp.concatenate([a, b]) for a, b in zip(recent, rest, strict=True))
+        hybrid = tuple(jnp.concatenate([a, b]) for a, b in zip(recent, rest, strict=True))
+        uniform = buffer.sample_index(key, batch_size)
+        return tuple(jnp.where(labels_left, h, u) for h, u in zip(hybrid, uniform, strict=True))
 
 
 def _check(c, v) -> None:

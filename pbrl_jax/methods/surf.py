@@ -2,15 +2,17 @@
 
 Every fit step adds, per ensemble member, a loss on ``surf.ratio`` × B unlabelled pairs drawn
 from the session's recent segments: the member's own prediction on the pair's H core steps
-(no gradient) gives P = P(σ¹ ≻ σ⁰); pairs with max(P, 1 − P) > τ get the pseudo-label
+(no gradient) gives P = P(σ¹ ≻ σ⁰); pairs with max(P, 1 − P) ≥ τ get the pseudo-label
 [P > 0.5], and the loss is ``weight`` × the mean over all drawn pairs of the Bradley–Terry
 cross-entropy on the confident ones (SURF's ``(loss · mask).mean()``). With the temporal crop on
 (``crop.enabled``, as SURF's preset has it) the pseudo-labelled pair's returns are cropped like
 the labelled ones'.
 
-Difference from the reference: SURF keeps a buffer of unlabelled pairs drawn at every session
-(10 × the queries) and samples from it; we draw fresh unlabelled pairs from the current
-session's recent segments at every step (the same segments the queries come from).
+Difference from the reference (alinlab/SURF ``reward_model_semi_dataaug.py``): SURF draws
+``inv_label_ratio`` × the queries unlabelled pairs at every session into a buffer kept over the
+run and passes through it ``μ·128`` pairs a step; we draw fresh pairs at every step among the
+session's recent segments (PEBBLE draws 2 × ``unlabelled_factor`` × the queries of them, from
+the window the queries come from), so older sessions' pairs drop out.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from pbrl_jax.methods.crop import crop_mask
 def _check(c, v) -> None:
     v.unit("surf.threshold")
     v.positive("surf.ratio")
+    if c.learner == "sac":
+        v.positive("surf.unlabelled_factor")
     v.non_negative("surf.weight")
 
 
@@ -41,15 +45,19 @@ class SURFConfig(Block):
     threshold: float = traced(0.99)
     ratio: int = static(4)  # unlabelled pairs per labelled pair in a batch (SURF's μ: 4)
     weight: float = traced(1.0)  # λ: weight of the unlabelled loss (SURF: 1)
+    # SURF's inv_label_ratio: a session (PEBBLE) draws 2 × this × queries recent segments for the
+    # unlabelled pairs (at least the two per query candidate it draws anyway; SURF: 10, its
+    # walker_walk script 100)
+    unlabelled_factor: int = static(10, learners=("sac",))
 
 
 SURFHParams = SURFConfig.HParams  # threshold, weight: float32 scalars
 
 
 def pseudo_labels(logits: jax.Array, threshold: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(pseudo-label ``[P > 0.5]``, confident ``max(P, 1 − P) > τ``) for logits R¹ − R⁰."""
+    """(pseudo-label ``[P > 0.5]``, confident ``max(P, 1 − P) ≥ τ``, SURF's ``>=``) for logits R¹ − R⁰."""
     p = jax.nn.sigmoid(logits)
-    return (p > 0.5).astype(jnp.float32), jnp.maximum(p, 1.0 - p) > threshold
+    return (p > 0.5).astype(jnp.float32), jnp.maximum(p, 1.0 - p) >= threshold
 
 
 def unlabelled_loss(rm, state, params, x: jax.Array, valid: jax.Array, core: int, horizon: int,
@@ -76,6 +84,8 @@ class SURF(RewardFitHook):
     def __init__(self, config):
         super().__init__(config)
         self.ratio = config.surf.ratio
+        if config.get("learner") == "sac":
+            self.segments = 2 * config.surf.unlabelled_factor * config.feedback.queries_per_session
         crop = config.get("crop")
         self.crop_range = crop.range if crop is not None and crop.get("enabled", False) else None
 

@@ -27,6 +27,11 @@ correlation of the ensemble-mean r̂ with the true reward. Mean ± sample std ov
   sessions.
 - ``surf``: oracle teacher, few labels (``--budgets``); plain vs SURF's preset (``surf`` +
   ``crop``), the default steps fit.
+- ``surf_schedule``: oracle teacher, few labels; the DMC configs' reward fits at batch 128 (the
+  references'): ``pebble`` B-Pref's (≤ ``--reward-update`` 50 epochs, stop above 0.97),
+  ``surf_passes`` SURF as ``configs/dmc/walker_walk_surf.py`` had it before 2026-12-25
+  (``--surf-update`` passes a session, no stop: as many steps while labels ≤ 128) and ``surf``
+  SURF's own schedule (``fit = "iterations"``: ceil(``--surf-update`` × labels / 128) steps).
 - ``reed``: oracle teacher, few labels (``--budgets``, default 50 and 100, ``--queries`` 10);
   plain vs ``fusion`` (REED's reward network, no self-predictive training: the architecture
   alone) vs REED's preset (``reed``: before every session, ``REED.train`` — the learner hook's
@@ -90,6 +95,14 @@ def variants(args, experiment: str, budget: int) -> dict[str, ml_collections.Con
             out["rime_warm"] = warm
         return out
     plain = base_config(args, budget, "oracle")
+    if experiment == "surf_schedule":
+        plain.reward_model.batch_size = 128
+        plain.reward_model.fit, plain.reward_model.max_epochs = "epochs", args.reward_update
+        old = pbrl_jax.methods.apply(plain, "surf")
+        old.reward_model.max_epochs = old.reward_model.min_epochs = args.surf_update
+        new = pbrl_jax.methods.apply(plain, "surf")
+        new.reward_model.fit, new.reward_model.max_epochs = "iterations", args.surf_update
+        return {"pebble": plain, "surf_passes": old, "surf": new}
     if experiment == "reed":
         fusion = ml_collections.ConfigDict(plain.to_dict())
         fusion.reward_model.architecture = "fusion"
@@ -273,7 +286,9 @@ def summarise(records: list[dict]) -> dict:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--experiment", choices=["rime", "surf", "reed"], required=True)
+    p.add_argument("--experiment", choices=["rime", "surf", "surf_schedule", "reed"], required=True)
+    p.add_argument("--reward-update", type=int, default=50, help="surf_schedule: PEBBLE's epochs a session")
+    p.add_argument("--surf-update", type=int, default=1000, help="surf_schedule: SURF's reward_update")
     p.add_argument("--env", default="arm_reach")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--budgets", type=int, nargs="+", default=None,
@@ -293,7 +308,8 @@ def main():
     p.add_argument("--only", nargs="+", default=None, help="run only these variants (e.g. rime_warm)")
     p.add_argument("--out", default="")
     args = p.parse_args()
-    budgets = args.budgets or {"rime": [400], "surf": [100, 200], "reed": [50, 100]}[args.experiment]
+    budgets = args.budgets or {"rime": [400], "surf": [100, 200], "surf_schedule": [30],
+                              "reed": [50, 100]}[args.experiment]
     result = {"experiment": args.experiment, "env": args.env, "device": jax.devices()[0].device_kind,
               "jax": jax.__version__, "command": " ".join(["python"] + sys.argv), "runs": {}}
     for budget in budgets:

@@ -97,6 +97,7 @@ def variants(args, experiment: str, budget: int) -> dict[str, ml_collections.Con
     plain = base_config(args, budget, "oracle")
     if experiment == "surf_schedule":
         plain.reward_model.batch_size = 128
+        plain.feedback.segment_length = args.segment_length
         plain.reward_model.fit, plain.reward_model.max_epochs = "epochs", args.reward_update
         old = pbrl_jax.methods.apply(plain, "surf")
         old.reward_model.max_epochs = old.reward_model.min_epochs = args.surf_update

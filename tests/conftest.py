@@ -169,7 +169,7 @@ class Tiny:
             self.trace_count += 1
             return self.program.train(key, hp)
 
-        self.train = jax.jit(counted_train, compiler_options=XLA_DEFAULTS)  # golden bits
+        self.train = jax.jit(counted_train)  # FAST_XLA_FLAGS: no golden bits compared
         self.train_vmapped = jax.jit(jax.vmap(self.program.train), compiler_options=XLA_DEFAULTS)
 
     @functools.cached_property

@@ -8,6 +8,7 @@ import tempfile
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import pbrl_jax
@@ -150,6 +151,36 @@ def tiny_pebble_config():
     c.feedback.segment_length = 25
     c.feedback.query_window = 200
     return c
+
+
+# --- golden runs (tests/data/, tests/data/README.md) ---------------------------------------------
+DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+
+
+def golden_runs(metrics: dict) -> dict:
+    return {k: [float(x).hex() for x in np.asarray(v, np.float64).ravel()] for k, v in metrics.items()}
+
+
+def assert_equals_a_golden_variant(path: str, now: dict[str, dict]) -> None:
+    """``now`` (``{run name: golden_runs(metrics)}``) equals, bit for bit on every metric the golden
+    file holds, the runs of one of its ``variants``: the old code's runs, each made on one kind of
+    machine (XLA's CPU code, and so float rounding, differs between machines; see
+    tests/data/README.md). Skips on another JAX version."""
+    golden = json.load(open(path))
+    if golden["jax"] != jax.__version__:
+        pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
+    misses = []
+    for variant in golden["variants"]:
+        bad = []
+        for name, now_run in now.items():
+            then = variant[name]
+            assert set(then) <= set(now_run)  # metrics added since (e.g. ``effort``) are new columns
+            bad += [f"{name}.{k}" for k in then if now_run[k] != then[k]]
+        if not bad:
+            return
+        misses.append(f"{variant['machine']}: {', '.join(bad)}")
+    pytest.fail("matches no golden variant (a code change, or a kind of machine without a variant: "
+                "tests/data/README.md says how to make one)\n" + "\n".join(misses))
 
 
 def stack(tree, n):

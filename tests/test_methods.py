@@ -1,8 +1,8 @@
 """SURF, RIME, RUNE, QPA and the temporal crop (``pbrl_jax.methods``): each mechanism against a
-hand-computed or plain-numpy reference, the methods off = today's learner bit for bit, and a
-sweep over a method's traced coefficient = one compile."""
+hand-computed or plain-numpy reference, RIME's warm start off = today's RIME bit for bit (the
+methods off = today's learners: test_pebble.py), and a sweep over a method's traced coefficient =
+one compile."""
 
-import json
 import math
 import os
 
@@ -12,7 +12,14 @@ import ml_collections
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import XLA_DEFAULTS, tiny_config, tiny_pebble_config
+from conftest import (
+    DATA,
+    XLA_DEFAULTS,
+    assert_equals_a_golden_variant,
+    golden_runs,
+    tiny_config,
+    tiny_pebble_config,
+)
 
 import pbrl_jax
 from pbrl_jax import methods
@@ -24,8 +31,7 @@ from pbrl_jax.feedback.session import Feedback, FeedbackState, Segments, fit_hoo
 from pbrl_jax.learners import exploration
 from pbrl_jax.methods import crop, qpa, rime, rune, surf
 
-GOLDEN = os.path.join(os.path.dirname(__file__), "data", "golden_tiny_runs.json")
-GOLDEN_RIME = os.path.join(os.path.dirname(__file__), "data", "golden_rime_run.json")
+GOLDEN_RIME = os.path.join(DATA, "golden_rime_run.json")
 
 
 # --- temporal crop ------------------------------------------------------------------------------
@@ -358,7 +364,7 @@ def test_rime_without_its_warm_start_is_todays_rime_bit_for_bit():
     program = pbrl_jax.make_train(c)
     train = jax.jit(program.train, compiler_options=XLA_DEFAULTS)  # golden bits
     _, m = train(jax.random.PRNGKey(0), hparams_from_config(c))
-    _assert_equals_a_golden_variant(GOLDEN_RIME, {"pebble_rime": _runs(m)})
+    assert_equals_a_golden_variant(GOLDEN_RIME, {"pebble_rime": golden_runs(m)})
 
 
 # --- RUNE ---------------------------------------------------------------------------------------
@@ -514,40 +520,6 @@ def test_both_learners_store_segments_with_context_and_keep_the_hook_states(lear
         assert ts.pool.x.shape[1] == stored  # the pool's segments carry the context
     # the hooks' states live in the train state (crop: none, RIME: its statistics)
     assert ts.fit_state[0] == () and isinstance(ts.fit_state[1], rime.RIMEState)
-
-
-def _runs(metrics: dict) -> dict:
-    return {k: [float(x).hex() for x in np.asarray(v, np.float64).ravel()] for k, v in metrics.items()}
-
-
-def _assert_equals_a_golden_variant(path: str, now: dict[str, dict]) -> None:
-    """``now`` (``{run name: _runs(metrics)}``) equals, bit for bit on every metric the golden file
-    holds, the runs of one of its ``variants``: the old code's runs, each made on one kind of
-    machine (XLA's CPU code, and so float rounding, differs between machines; see
-    tests/data/README.md). Skips on another JAX version."""
-    golden = json.load(open(path))
-    if golden["jax"] != jax.__version__:
-        pytest.skip(f"golden runs are from JAX {golden['jax']}; bitwise equality needs the same version")
-    misses = []
-    for variant in golden["variants"]:
-        bad = []
-        for name, now_run in now.items():
-            then = variant[name]
-            assert set(then) <= set(now_run)  # metrics added since (e.g. ``effort``) are new columns
-            bad += [f"{name}.{k}" for k in then if now_run[k] != then[k]]
-        if not bad:
-            return
-        misses.append(f"{variant['machine']}: {', '.join(bad)}")
-    pytest.fail("matches no golden variant (a code change, or a kind of machine without a variant: "
-                "tests/data/README.md says how to make one)\n" + "\n".join(misses))
-
-
-def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
-    """The tiny PrefPPO (2 seeds) and PEBBLE runs equal, bit for bit, those of the code before the
-    methods and the per-component config (``tests/data/golden_tiny_runs.json``, written by the
-    commit it names on the same JAX version, one variant per kind of machine)."""
-    _assert_equals_a_golden_variant(GOLDEN, {"prefppo_two_seed": _runs(tiny.two_seed_run[3]),
-                                             "pebble": _runs(tiny_pebble.run[1])})
 
 
 def test_all_methods_together_train_and_a_traced_coefficient_sweeps_without_recompiling():

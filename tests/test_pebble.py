@@ -1,13 +1,15 @@
 """PEBBLE: SAC pieces against closed forms, the replay buffer and k-NN bonus against plain
 numpy, rewards computed at sample time from the current model, exact label accounting, bad
-configs, and a tiny run on point_mass that must learn."""
+configs, and a tiny run on point_mass that must learn; that run and the tiny PrefPPO equal the
+golden runs (the methods off) bit for bit."""
 
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import tiny_pebble_config
+from conftest import DATA, assert_equals_a_golden_variant, golden_runs, tiny_pebble_config
 
 import pbrl_jax
 from pbrl_jax.agents.sac import SAC, SACHParams
@@ -264,6 +266,17 @@ def test_tiny_pebble_learns_and_spends_exactly_the_budget(tiny_pebble):
     corr = np.asarray(m["batch_reward_corr"])
     np.testing.assert_array_equal(np.isnan(corr), np.isnan(np.asarray(m["batch_reward"])))
     assert np.isfinite(corr[1:]).all() and (np.abs(corr[1:]) <= 1).all()
+
+
+def test_methods_off_give_todays_learners_bit_for_bit(tiny, tiny_pebble):
+    """The tiny PrefPPO (2 seeds) and PEBBLE runs equal, bit for bit, those of the code before the
+    methods and the per-component config (``tests/data/golden_tiny_runs.json``, written by the
+    commit it names on the same JAX version, one variant per kind of machine). Here, not in
+    test_methods.py: this file runs the tiny PEBBLE anyway (its 400 iterations are ~15 CPU s),
+    and the PrefPPO program is loaded from the suite's compile cache where another file compiled it."""
+    assert_equals_a_golden_variant(os.path.join(DATA, "golden_tiny_runs.json"),
+                                   {"prefppo_two_seed": golden_runs(tiny.two_seed_run[3]),
+                                    "pebble": golden_runs(tiny_pebble.run[1])})
 
 
 def test_reset_iteration_runs_the_extra_updates(tiny_pebble):

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import XLA_DEFAULTS
 
 import envs
 from pbrl_jax.offline import collect, iql, train
@@ -203,8 +204,12 @@ def mixed():
     return ds.Dataset(good + rand, {"pbrl_env": "point_mass"}), good, rand
 
 
-def test_iql_learns_from_a_mostly_random_dataset_where_bc_copies_it(mixed):
+def test_iql_learns_from_a_mostly_random_dataset_where_bc_copies_it(mixed, monkeypatch):
     data, good, rand = mixed
+    # 6 runs x 3000 updates: running, not compiling, is this test's cost, and XLA's defaults run
+    # it faster than the suite's FAST_XLA_FLAGS (tests/conftest.py): the file took 57 CPU s instead of 72
+    monkeypatch.setattr(train, "compiled", lambda program, _compiled=train.compiled: jax.jit(
+        _compiled(program), compiler_options=XLA_DEFAULTS))
     c = train.offline_config("point_mass", "iql", ["num_updates=3000", "eval_every=1500", "hidden=(64, 64)",
                                                    "batch_size=128", "num_seeds=3"])
     assert (c.expectile, c.beta) == iql.FAMILIES["locomotion"]

@@ -91,20 +91,20 @@ def settings(toy: bool) -> dict:
 def plan(s: dict) -> list[tuple[str, int, list[str]]]:
     """(step name, limit s, driver arguments) in order: the cheap datasets and the learners on the
     medium and expert data of every task first, the replay runs after, medium-expert last, so a cut
-    call's table is filled across tasks. The toy's bundles come from its run, which goes first."""
+    call's table is filled across tasks. The toy: its run (its bundles and replay buffer) first,
+    then one data and one learn step for all its datasets."""
     lim = s["limits"]
+    if s["mode"] == "toy":  # one process a kind of step: a toy step's cost is mostly its start-up
+        return [(f"{t}.{k}", lim[k], args) for t in s["tasks"] for k, args in
+                (("run", ["run", t]), ("data", ["data", t]), ("learn", ["learn", t, ",".join(s["datasets"])]))]
     steps = []
     bundled = [d for d in s["datasets"] if d != "medium_replay"]
-    for t in s["tasks"]:
-        if s["mode"] == "toy":
-            steps.append((f"{t}.run", lim["run"], ["run", t]))
-        steps.append((f"{t}.data", lim["data"], ["data", t, "--datasets", ",".join(bundled)]))
+    steps += [(f"{t}.data", lim["data"], ["data", t, "--datasets", ",".join(bundled)]) for t in s["tasks"]]
     for d in ("medium", "expert"):
         steps += [(f"{t}.{d}", lim["learn"], ["learn", t, d]) for t in s["tasks"] if d in s["datasets"]]
     if "medium_replay" in s["datasets"]:
         for t in s["tasks"]:
-            if s["mode"] != "toy":
-                steps.append((f"{t}.run", lim["run"], ["run", t]))
+            steps.append((f"{t}.run", lim["run"], ["run", t]))
             steps.append((f"{t}.data_replay", lim["data"], ["data", t, "--datasets", "medium_replay"]))
         steps += [(f"{t}.medium_replay", lim["learn"], ["learn", t, "medium_replay"]) for t in s["tasks"]]
     if "medium_expert" in s["datasets"]:
@@ -220,8 +220,9 @@ def step_data(s: dict, work: str, task: str, names: list[str]) -> None:
             json.dump(manifest, fh, indent=1)
 
 
-def step_learn(s: dict, work: str, task: str, name: str) -> None:
-    """Every learner on one dataset, each written when it finishes (a finished one is skipped)."""
+def step_learn(s: dict, work: str, task: str, names: str) -> None:
+    """Every learner on each dataset of ``names`` (comma-separated), each written when it
+    finishes (a finished one is skipped)."""
     import shutil
 
     import jax
@@ -230,24 +231,25 @@ def step_learn(s: dict, work: str, task: str, name: str) -> None:
     from pbrl_jax.offline import train
 
     compile_cache.enable(True)
-    path = dataset_dir(work, task, name)
-    for learner in s["learners"]:
-        dest = result_dir(work, task, name, learner)
-        if os.path.exists(os.path.join(dest, "summary.json")):
-            print(f"{task} {name} {learner}: done before", flush=True)
-            continue
-        partial = dest + ".partial"
-        shutil.rmtree(partial, ignore_errors=True)
-        grid = {"num_labels": [float(v) for v in s["budgets"]]} if learner in PREF_LEARNERS else None
-        t0 = time.perf_counter()
-        table, _, _ = train.run_offline(path, [learner], s["learner_set"], num_labels=s["labels"],
-                                        teacher=s["teacher"], horizon=s["horizon"], label_seed=0,
-                                        out_dir=partial, grid=grid)
-        with open(os.path.join(partial, "device.json"), "w") as fh:
-            json.dump({"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-                       "jax_version": jax.__version__, "step_wall_s": time.perf_counter() - t0}, fh)
-        os.replace(partial, dest)
-        print(f"== {task} {name} {learner}\n{train.markdown(table)}", flush=True)
+    for name in names.split(","):
+        path = dataset_dir(work, task, name)
+        for learner in s["learners"]:
+            dest = result_dir(work, task, name, learner)
+            if os.path.exists(os.path.join(dest, "summary.json")):
+                print(f"{task} {name} {learner}: done before", flush=True)
+                continue
+            partial = dest + ".partial"
+            shutil.rmtree(partial, ignore_errors=True)
+            grid = {"num_labels": [float(v) for v in s["budgets"]]} if learner in PREF_LEARNERS else None
+            t0 = time.perf_counter()
+            table, _, _ = train.run_offline(path, [learner], s["learner_set"], num_labels=s["labels"],
+                                            teacher=s["teacher"], horizon=s["horizon"], label_seed=0,
+                                            out_dir=partial, grid=grid)
+            with open(os.path.join(partial, "device.json"), "w") as fh:
+                json.dump({"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
+                           "jax_version": jax.__version__, "step_wall_s": time.perf_counter() - t0}, fh)
+            os.replace(partial, dest)
+            print(f"== {task} {name} {learner}\n{train.markdown(table)}", flush=True)
 
 
 # --- the table (stdlib only) -------------------------------------------------------------------------

@@ -76,7 +76,7 @@ pack() {
   $py $drv table $toy --work "$work" --out "$out" >> "$out/log.txt" 2>&1
   local rc=0
   tar -czf "$out/offline.tgz.tmp" --exclude=checkpoints --exclude='*.hdf5' --exclude=xla_cache \
-    --exclude='*.tmp' --warning=no-file-changed --warning=no-file-removed --ignore-failed-read \
+    --exclude='*.tmp' --exclude=.step_ended --warning=no-file-changed --warning=no-file-removed --ignore-failed-read \
     -C "$(dirname "$work")" "$(basename "$work")" 2>> "$out/log.txt" || rc=$?
   [ "$rc" -le 1 ] && mv "$out/offline.tgz.tmp" "$out/offline.tgz"
   return 0
@@ -93,17 +93,17 @@ step() {
   echo "=== $name (limit ${limit}s): $drv $*" | tee -a "$out/log.txt"
   local t0 rc keeper
   t0=$(date +%s.%N)
-  rm -f "$work/.step_running_done"
+  rm -f "$work/.step_ended"
   (for ((i = 1; ; i++)); do
     sleep 1
-    [ -e "$work/.step_running_done" ] && break
+    [ -e "$work/.step_ended" ] && break
     (( i % keep_s == 0 )) && pack
   done) &
   keeper=$!
   timeout --signal=TERM --kill-after=10 "$limit" $py $drv "$@" $toy --work "$work" < /dev/null 2>&1 \
     | tee -a "$out/log.txt"
   rc=${PIPESTATUS[0]}
-  touch "$work/.step_running_done"
+  touch "$work/.step_ended"
   wait "$keeper"
   [ "$rc" -eq 0 ] && touch "$work/done/$name"
   printf '{"step": "%s", "rc": %d, "wall_s": %s, "limit_s": %d}\n' \

@@ -64,15 +64,16 @@ SETTINGS = {
         "tasks": ["point_mass"], "datasets": DATASETS, "learners": LEARNERS,
         "episodes": 16, "episode_length": 10, "noise": 0.1,
         # 8 iterations of 4 envs × 5 steps = 160 transitions = 16 episodes of 10 steps
-        "run_set": ["num_envs=4", "num_eval_envs=4", "rollout_length=5", "total_env_steps=160", "eval_every=4",
-                    "episode_length=10", "sac.hidden=(16, 16)", "sac.batch_size=16", "sac.buffer_capacity=160",
-                    "pebble.random_steps=40", "pebble.pretrain_steps=0", "feedback.segment_length=4",
-                    "feedback.query_window=40", "num_seeds=1"],
+        "run_set": ["num_envs=4", "num_eval_envs=4", "rollout_length=5", "total_env_steps=160",
+                    "eval_every=4", "episode_length=10", "sac.hidden=(16, 16)", "sac.batch_size=16",
+                    "sac.buffer_capacity=160", "pebble.random_steps=40", "pebble.pretrain_steps=0",
+                    "feedback.segment_length=4", "feedback.query_window=40", "num_seeds=1"],
         "run_checkpoints": 2, "run_eval_episodes": 4, "labels": 24, "budgets": [8, 24], "horizon": 4,
         "teacher": "oracle",
-        "learner_set": ["num_seeds=2", "num_updates=10", "eval_every=5", "hidden=(16, 16)", "batch_size=8",
-                        "num_eval_envs=2", "episode_length=10", "pt.reward_updates=5", "pt.reward_hidden=(8,)",
-                        "pt.reward_ensemble=2", "ipl.pair_batch=4", "cpl.pair_batch=4"],
+        "learner_set": ["num_seeds=2", "num_updates=10", "eval_every=5", "hidden=(16, 16)",
+                        "batch_size=8", "num_eval_envs=2", "episode_length=10", "pt.reward_updates=5",
+                        "pt.reward_hidden=(8,)", "pt.reward_ensemble=2", "ipl.pair_batch=4",
+                        "cpl.pair_batch=4"],
         "limits": {"run": 300, "data": 300, "learn": 300},
     },
 }
@@ -95,20 +96,21 @@ def plan(s: dict) -> list[tuple[str, int, list[str]]]:
     then one data and one learn step for all its datasets."""
     lim = s["limits"]
     if s["mode"] == "toy":  # one process a kind of step: a toy step's cost is mostly its start-up
+        every = ",".join(s["datasets"])
         return [(f"{t}.{k}", lim[k], args) for t in s["tasks"] for k, args in
-                (("run", ["run", t]), ("data", ["data", t]), ("learn", ["learn", t, ",".join(s["datasets"])]))]
+                (("run", ["run", t]), ("data", ["data", t]), ("learn", ["learn", t, every]))]
     steps = []
-    bundled = [d for d in s["datasets"] if d != "medium_replay"]
-    steps += [(f"{t}.data", lim["data"], ["data", t, "--datasets", ",".join(bundled)]) for t in s["tasks"]]
-    for d in ("medium", "expert"):
-        steps += [(f"{t}.{d}", lim["learn"], ["learn", t, d]) for t in s["tasks"] if d in s["datasets"]]
+    bundled = [d for d in ("medium", "expert") if d in s["datasets"]]
+    later = [d for d in ("medium_replay", "medium_expert") if d in s["datasets"]]
+    others = [d for d in s["datasets"] if d != "medium_replay"]
+    steps += [(f"{t}.data", lim["data"], ["data", t, "--datasets", ",".join(others)]) for t in s["tasks"]]
+    steps += [(f"{t}.{'+'.join(bundled)}", lim["learn"], ["learn", t, ",".join(bundled)]) for t in s["tasks"]]
     if "medium_replay" in s["datasets"]:
         for t in s["tasks"]:
             steps.append((f"{t}.run", lim["run"], ["run", t]))
             steps.append((f"{t}.data_replay", lim["data"], ["data", t, "--datasets", "medium_replay"]))
-        steps += [(f"{t}.medium_replay", lim["learn"], ["learn", t, "medium_replay"]) for t in s["tasks"]]
-    if "medium_expert" in s["datasets"]:
-        steps += [(f"{t}.medium_expert", lim["learn"], ["learn", t, "medium_expert"]) for t in s["tasks"]]
+    if later:
+        steps += [(f"{t}.{'+'.join(later)}", lim["learn"], ["learn", t, ",".join(later)]) for t in s["tasks"]]
     return steps
 
 
@@ -176,8 +178,8 @@ def _pbrl(argv: list[str]) -> None:
 def step_run(s: dict, work: str, task: str) -> None:
     """The GT-SAC run: the toy's bundles and every mode's replay buffer (its final checkpoint)."""
     out = run_dir(work, task)
-    argv = ["expert", "--env", task, "--no-progress", "--out", out, "--eval-episodes", str(s["run_eval_episodes"]),
-            "--set", *s["run_set"]]
+    argv = ["expert", "--env", task, "--no-progress", "--out", out,
+            "--eval-episodes", str(s["run_eval_episodes"]), "--set", *s["run_set"]]
     if s["run_checkpoints"]:
         argv[3:3] = ["--checkpoints", str(s["run_checkpoints"])]
     _pbrl(argv)
@@ -231,6 +233,7 @@ def step_learn(s: dict, work: str, task: str, names: str) -> None:
     from pbrl_jax.offline import train
 
     compile_cache.enable(True)
+    fns = {}  # each learner's compiled program, reused by the step's later datasets (same shapes)
     for name in names.split(","):
         path = dataset_dir(work, task, name)
         for learner in s["learners"]:
@@ -244,7 +247,7 @@ def step_learn(s: dict, work: str, task: str, names: str) -> None:
             t0 = time.perf_counter()
             table, _, _ = train.run_offline(path, [learner], s["learner_set"], num_labels=s["labels"],
                                             teacher=s["teacher"], horizon=s["horizon"], label_seed=0,
-                                            out_dir=partial, grid=grid)
+                                            out_dir=partial, grid=grid, train_fns=fns)
             with open(os.path.join(partial, "device.json"), "w") as fh:
                 json.dump({"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
                            "jax_version": jax.__version__, "step_wall_s": time.perf_counter() - t0}, fh)
@@ -298,7 +301,8 @@ def table_rows(s: dict, work: str) -> list[dict]:
                     row.update(seeds=r.get("seeds", ""), return_mean=mean, return_std=std,
                                score_mean=100 * (mean - lo) / (hi - lo) if hi != lo else float("nan"),
                                score_std=100 * std / abs(hi - lo) if hi != lo else float("nan"),
-                               success_mean=_num(r.get("success_mean")), success_std=_num(r.get("success_std")),
+                               success_mean=_num(r.get("success_mean")),
+                               success_std=_num(r.get("success_std")),
                                reward_corr=_num(r.get("reward_corr")), reward_acc=_num(r.get("reward_acc")),
                                returns=r.get("returns", ""), wall_s=_num(r.get("wall_s")),
                                device=device.get("device", ""))
@@ -347,13 +351,15 @@ def write_table(s: dict, work: str, out: str) -> list[dict]:
     lines = [f"# Offline PbRL table ({s['mode']})", "",
              f"`{meta['command']}`; device {', '.join(meta['devices']) or '?'}, jax "
              f"{', '.join(meta['jax_versions']) or '?'}; {meta['missing']} of {len(rows)} rows missing. "
-             "score: 100 (R − R_random) / (R_expert − R_random), R_expert the final expert bundle's return.", ""]
+             "score: 100 (R − R_random) / (R_expert − R_random), R_expert the final expert bundle's "
+             "return.", ""]
     for task in s["tasks"]:
         b = manifests.get(task, {}).get("bundles", {})
-        lines.append(f"## {task}: random {_fmt(b.get('random_return', float('nan')))}, medium bundle "
-                     f"{_fmt(b.get('medium_return', float('nan')))}, expert {_fmt(b.get('expert_return', float('nan')))}")
+        ref = {k: _fmt(b.get(f"{k}_return", float("nan"))) for k in ("random", "medium", "expert")}
+        lines.append(f"## {task}: return of random {ref['random']}, the medium bundle {ref['medium']}, "
+                     f"the expert {ref['expert']}")
         lines.append("")
-        names = [d for d in s["datasets"]]
+        names = list(s["datasets"])
         info = manifests.get(task, {})
         lines.append("| learner | labels | " + " | ".join(
             f"{d} ({_fmt(info.get(d, {}).get('return_mean', float('nan')))})" for d in names) + " |")
@@ -367,9 +373,11 @@ def write_table(s: dict, work: str, out: str) -> list[dict]:
                     cells.append("missing" if r["status"] == "missing" else
                                  f"{_fmt(r['return_mean'])} ± {_fmt(r['return_std'])} "
                                  f"[{_fmt(r['score_mean'])}] ({_fmt(r['success_mean'])})")
-                lines.append(f"| {learner} | {'' if budget is None else budget} | " + " | ".join(cells) + " |")
+                label = "" if budget is None else budget
+                lines.append(f"| {learner} | {label} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines.append("Cells: final return mean ± std over seeds [score] (success). Dataset mean return in the header.")
+    lines.append("Cells: final return mean ± std over seeds [score] (success); the header: each "
+                 "dataset's mean return.")
     with open(os.path.join(out, "offline_table.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
     return rows

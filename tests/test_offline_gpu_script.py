@@ -142,19 +142,20 @@ def test_a_step_cut_by_its_timeout_keeps_what_finished_before(toy, tmp_path):
 
 
 def test_the_gpu_plan_and_a_table_of_nothing():
-    """The full plan: per task a data step, the learners on medium and expert data, then the replay
-    run, its dataset and learners, then medium-expert; with no results every row is "missing"."""
+    """The full plan: per task a data step, the learners on the medium and expert data (one process,
+    one compile a learner), then the replay run and its dataset, then the learners on medium-replay
+    and medium-expert; with no results every row is "missing"."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("offline_gpu", os.path.join(ROOT, "benchmarks/offline_gpu.py"))
+    spec = importlib.util.spec_from_file_location("offline_gpu", f"{ROOT}/benchmarks/offline_gpu.py")
     drv = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(drv)
     s = drv.SETTINGS["full"] | {"mode": "full"}
     names = [n for n, _, _ in drv.plan(s)]
     tasks = ("arm_push", "arm_button_press")
-    assert names == ([f"{t}.data" for t in tasks] + [f"{t}.medium" for t in tasks] + [f"{t}.expert" for t in tasks]
+    assert names == ([f"{t}.data" for t in tasks] + [f"{t}.medium+expert" for t in tasks]
                      + [x for t in tasks for x in (f"{t}.run", f"{t}.data_replay")]
-                     + [f"{t}.medium_replay" for t in tasks] + [f"{t}.medium_expert" for t in tasks])
+                     + [f"{t}.medium_replay+medium_expert" for t in tasks])
     rows = drv.table_rows(s, "/nonexistent")
     assert len(rows) == 2 * 4 * (2 + 3 * 3) and {r["status"] for r in rows} == {"missing"}
     assert {r["labels"] for r in rows if r["learner"] == "cpl"} == {100, 500, 2000}

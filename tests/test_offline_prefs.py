@@ -259,3 +259,24 @@ def test_pbrl_offline_refuses_before_compiling(tmp_path, capsys, argv, message):
     ds.write(path, _episodes(np.random.default_rng(5), [12, 9], o=6, a=2), {"pbrl_env": "point_mass"})
     assert cli.main(["offline", "--dataset", path, "--no-compile-cache", *argv]) == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_run_offline_reuses_a_learner_s_program_on_a_second_dataset_of_the_same_shapes(tmp_path):
+    """``train_fns``: the second dataset (same sizes, other numbers) runs the first one's compiled
+    program, traced once, and gets what a fresh program gets, bit for bit."""
+    paths = []
+    for i in range(2):
+        paths.append(str(tmp_path / f"d{i}"))
+        ds.write(paths[-1], _episodes(np.random.default_rng(10 + i), [12, 9, 15, 12], o=6, a=2),
+                 {"pbrl_env": "point_mass"})
+    fns = {}
+    runs = [train.run_offline(p, ["cpl"], TINY + ["pair_batch=3"], num_labels=20, horizon=4,
+                              grid={"num_labels": [10.0, 20.0]}, train_fns=fns)[1]["cpl"] for p in paths]
+    ((key, fn),) = fns.items()
+    assert key[0] == "cpl" and fn._cache_size() == 1  # one trace for both datasets
+    fresh = train.run_offline(paths[1], ["cpl"], TINY + ["pair_batch=3"], num_labels=20, horizon=4,
+                              grid={"num_labels": [10.0, 20.0]})[1]["cpl"]
+    assert runs[1].metrics.keys() == fresh.metrics.keys()
+    for k, v in fresh.metrics.items():
+        np.testing.assert_array_equal(runs[1].metrics[k], v, err_msg=k)
+    assert not np.array_equal(runs[0].metrics["bc_loss"], runs[1].metrics["bc_loss"])  # the data differ

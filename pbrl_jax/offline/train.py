@@ -266,12 +266,15 @@ def markdown(table) -> str:
 
 def run_offline(dataset: str, learners: list[str], overrides: list[str] | None = None,
                 env_name: str | None = None, num_labels: int = 0, teacher: str = "oracle", horizon: int = 25,
-                label_seed: int = 0, out_dir: str | None = None, grid: dict | None = None) -> tuple:
+                label_seed: int = 0, out_dir: str | None = None, grid: dict | None = None,
+                train_fns: dict | None = None) -> tuple:
     """Each learner's ``num_seeds`` runs on ``dataset`` as one program (its seeds vmapped), the
     preference learners on ``num_labels`` pairs of ``horizon`` steps labelled by ``teacher``
     (``prefs.labels_for``: made once, saved beside the dataset, reloaded after). ``grid``: traced
     fields' values, each run by the learners that have the field (``num_labels``: label budgets
-    of the one labels file, in one program). Returns (the
+    of the one labels file, in one program). ``train_fns``: a dict this fills with each learner's
+    compiled program, keyed by its name and config, and reuses on a later call (another dataset of
+    the same shapes: traced once, not once a dataset). Returns (the
     table, the results by learner, info); with ``out_dir`` writes ``offline_table.md``/``.csv``,
     ``offline_runs.csv``, ``offline_curves.csv`` and ``summary.json`` there."""
     from pbrl_jax.config import ConfigError
@@ -295,7 +298,16 @@ def run_offline(dataset: str, learners: list[str], overrides: list[str] | None =
     for name in learners:
         traced = {f.name for f in dataclasses.fields(learner_class(name).hparams_type)}
         g = {k: v for k, v in (grid or {}).items() if k in traced}
-        results[name] = train_offline(configs[name], data, grid=g, labels=labels if name in needs else None)
+        fn = None
+        if train_fns is not None:
+            import envs
+
+            key = (name, configs[name].to_json())
+            if key not in train_fns:
+                train_fns[key] = compiled(learner_class(name)(configs[name], envs.make(env_name)))
+            fn = train_fns[key]
+        results[name] = train_offline(configs[name], data, grid=g, labels=labels if name in needs else None,
+                                      train_fn=fn)
     table = offline_table(results)
     info = {"dataset": os.path.abspath(dataset) if os.path.exists(dataset) else dataset, "env": env_name,
             "episodes": len(data.episodes), "transitions": data.total_steps,

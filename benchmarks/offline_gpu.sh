@@ -6,6 +6,9 @@
 #                                                 # cpl at 100 / 500 / 2,000 oracle labels, 4 seeds
 #   ... --limit S                                 # every step under an S-second timeout instead of its own
 #   ... --plan                                    # print the steps and their limits, run nothing
+#   ... --parallel                                # each task's steps in a process of their own, side
+#                                                 # by side on the one GPU (each takes 45 % of its memory):
+#                                                 # one task compiles while the other trains
 #   ... --toy                                     # the same steps on point_mass at CPU toy sizes
 #                                                 # (tests/test_offline_gpu_script.py)
 #   OFFLINE_SET="num_updates=20000 eval_every=5000" bash ...   # extra overrides for every learner
@@ -24,17 +27,19 @@
 # command on the same (warm) machine to continue a cut call; a cut learn step keeps its learners
 # that finished. OUT stays two files deep (a device returns few, shallow files).
 set -uo pipefail
-usage="usage: offline_gpu.sh OUT [--toy] [--limit S] [--plan]"
+usage="usage: offline_gpu.sh OUT [--toy] [--limit S] [--plan] [--parallel]"
 [ $# -ge 1 ] || { echo "$usage" >&2; exit 2; }
 cmdline="bash benchmarks/offline_gpu.sh $*"
 out=$1
 shift
 toy=""
 plan=""
+parallel=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --toy) toy=--toy; shift ;;
     --plan) plan=1; shift ;;
+    --parallel) parallel=1; shift ;;
     --limit)
       [ $# -ge 2 ] && [[ "$2" =~ ^[1-9][0-9]*$ ]] || { echo "offline_gpu.sh: --limit takes whole seconds ≥ 1" >&2; exit 2; }
       limit_all=$2; shift 2 ;;
@@ -73,12 +78,16 @@ keep_s=${OFFLINE_KEEP_S:-30}
 # pack: the table so far into OUT, then the work directory into OUT/offline.tgz (via a .tmp: a
 # cut mid-pack leaves the previous one). Files changing while it packs (tar's exit 1) are fine.
 pack() {
+  # one pack at a time (--parallel: the tasks' loops and keepers pack into the same files)
+  exec 9> "$work/.pack.lock"
+  flock 9
   $py $drv table $toy --work "$work" --out "$out" >> "$out/log.txt" 2>&1
   local rc=0
   tar -czf "$out/offline.tgz.tmp" --exclude=checkpoints --exclude='*.hdf5' --exclude=xla_cache \
-    --exclude='*.tmp' --exclude=.step_ended --warning=no-file-changed --warning=no-file-removed --ignore-failed-read \
+    --exclude='*.tmp' --exclude='.step_ended.*' --exclude=.pack.lock --warning=no-file-changed --warning=no-file-removed --ignore-failed-read \
     -C "$(dirname "$work")" "$(basename "$work")" 2>> "$out/log.txt" || rc=$?
   [ "$rc" -le 1 ] && mv "$out/offline.tgz.tmp" "$out/offline.tgz"
+  flock -u 9
   return 0
 }
 
@@ -93,17 +102,18 @@ step() {
   echo "=== $name (limit ${limit}s): $drv $*" | tee -a "$out/log.txt"
   local t0 rc keeper
   t0=$(date +%s.%N)
-  rm -f "$work/.step_ended"
+  local ended="$work/.step_ended.$name"
+  rm -f "$ended"
   (for ((i = 1; ; i++)); do
     sleep 1
-    [ -e "$work/.step_ended" ] && break
+    [ -e "$ended" ] && break
     (( i % keep_s == 0 )) && pack
   done) &
   keeper=$!
   timeout --signal=TERM --kill-after=10 "$limit" $py $drv "$@" $toy --work "$work" < /dev/null 2>&1 \
     | tee -a "$out/log.txt"
   rc=${PIPESTATUS[0]}
-  touch "$work/.step_ended"
+  touch "$ended"
   wait "$keeper"
   [ "$rc" -eq 0 ] && touch "$work/done/$name"
   printf '{"step": "%s", "rc": %d, "wall_s": %s, "limit_s": %d}\n' \
@@ -111,10 +121,25 @@ step() {
   pack
 }
 
-for line in "${steps[@]}"; do
-  read -r name lim args <<< "$line"
-  # shellcheck disable=SC2086  # $args: the driver's words on purpose
-  step "$name" "$lim" $args
-done
+run_steps() {  # run_steps [TASK]: the plan's steps in order (of TASK only, if given)
+  local line name lim args
+  for line in "${steps[@]}"; do
+    read -r name lim args <<< "$line"
+    [ -n "${1:-}" ] && [ "${name%%.*}" != "$1" ] && continue
+    # shellcheck disable=SC2086  # $args: the driver's words on purpose
+    step "$name" "$lim" $args
+  done
+}
+if [ -n "$parallel" ]; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-0.45}
+  pids=()
+  for task in $(printf '%s\n' "${steps[@]}" | sed 's/\..*//' | awk '!seen[$0]++'); do
+    run_steps "$task" &
+    pids+=($!)
+  done
+  wait "${pids[@]}"
+else
+  run_steps
+fi
 pack
 echo "table: $out/offline_table.md"

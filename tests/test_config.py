@@ -35,7 +35,7 @@ def bad(**changes):
     ({"feedback__budget": 4000}, "sessions"),
     ({"rollout_length": 150}, "rollout_length (150) is longer than episode_length (100)"),
     ({"feedback__first_session": -1}, "feedback.first_session must be an integer ≥ 0"),
-    ({"reward_model__fit": "adam"}, "reward_model.fit must be one of ('epochs', 'steps')"),
+    ({"reward_model__fit": "adam"}, "reward_model.fit must be one of ('epochs', 'steps', 'iterations')"),
     ({"reward_model__max_epochs": 0}, "reward_model.max_epochs must be a positive number"),
     ({"reward_model__stop_accuracy": 1.2}, "reward_model.stop_accuracy must be in [0, 1]"),
     ({"reward_model__std_floor": 0.0}, "reward_model.std_floor must be a positive number"),

@@ -18,6 +18,7 @@ second episode on, an env's clock equals its steps since reset and the phases st
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 
 import jax
@@ -73,16 +74,33 @@ def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvC
     return jax.lax.scan(step, carry, jax.random.split(key_steps, length))
 
 
+_JITTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _jitted(env, name: str):
+    """``env.reset`` / ``env.step`` under one ``jax.jit`` per env instance: every place of every
+    program that steps (or resets) the env then reuses one Python trace of it (the jit's trace
+    cache), instead of tracing MJX's step again per call site; XLA inlines the call, so the
+    compiled program is the same. Envs that cannot be weakly referenced are used as they are."""
+    try:
+        fns = _JITTED.setdefault(env, {})
+    except TypeError:
+        return getattr(env, name)
+    if name not in fns:
+        fns[name] = jax.jit(getattr(env, name))
+    return fns[name]
+
+
 def fresh_states(env, key: jax.Array, num_envs: int):
     """A batch of reset states to restart ended episodes from (draw once per unroll)."""
-    return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    return jax.vmap(_jitted(env, "reset"))(jax.random.split(key, num_envs))
 
 
 def env_step(env, c: EnvCarry, raw_action: jax.Array, fresh, episode_length: int):
     """One step of every env with ``raw_action [N, a]`` (clipped to [-1, 1]); ended episodes
     (terminated, or at ``episode_length``) restart from ``fresh``. Returns (carry, Transition)."""
     action = jnp.clip(raw_action, -1.0, 1.0)
-    nstate = jax.vmap(env.step)(c.state, action)
+    nstate = jax.vmap(_jitted(env, "step"))(c.state, action)
     t = c.t + 1
     truncated = t >= episode_length
     terminated = nstate.done > 0

@@ -323,7 +323,7 @@ class Feedback:
 
     def _fit_epochs(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr, stop_accuracy, hp, segs,
                     hook_states):
-        e, b, capacity = self.rm.ensemble_size, self.rm.batch_size, prefs.mask.shape[0]
+        b, capacity = self.rm.batch_size, prefs.mask.shape[0]
         num_labelled = prefs.mask.sum().astype(jnp.int32)
         num_batches = (num_labelled + b - 1) // b
         padded = math.ceil(capacity / b) * b
@@ -336,20 +336,12 @@ class Feedback:
             else:
                 k, k_order, k_hooks = jax.random.split(k, 3)
                 labels, weights = prefs.label, None
-            # Each member's own random order of the labelled slots (unlabelled ones sort last).
-            u = jax.random.uniform(k_order, (e, capacity))
-            order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
-            order = jnp.pad(order, ((0, 0), (0, padded - capacity)))
+            order = self._member_order(k_order, prefs, padded)
 
             def batch(i, c):
                 st, correct, hard, _ = c
-                pos = i * b + jnp.arange(b)
-                idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
-                w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
-                if weights is not None:
-                    w = w * weights[idx]
-                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], labels[idx], w, hp,
-                                     segs, prefs)
+                st, m = self._batch_step(st, i, order, num_labelled, labels, weights, k_hooks, hp, segs,
+                                         prefs)
                 return st, correct + m["reward_correct"], hard + m["reward_hard"], m["reward_loss"]
 
             zero = jnp.zeros((), jnp.float32)
@@ -365,9 +357,29 @@ class Feedback:
         state, _, epochs, _, loss, hook_states = jax.lax.while_loop(more, epoch, init)
         return state, {"reward_loss": loss, "reward_epochs": epochs.astype(jnp.float32)}, hook_states
 
+    def _member_order(self, key, prefs: PreferenceBuffer, padded: int) -> jax.Array:
+        """``[E, padded]``: each member's own random order of the labelled slots (unlabelled ones
+        sort last), padded to whole batches."""
+        capacity = prefs.mask.shape[0]
+        u = jax.random.uniform(key, (self.rm.ensemble_size, capacity))
+        order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
+        return jnp.pad(order, ((0, 0), (0, padded - capacity)))
+
+    def _batch_step(self, st, i, order, num_labelled, labels, weights, k_hooks, hp, segs, prefs):
+        """One Adam step of every member on its ``i``-th batch of ``order`` (slots past the
+        labelled ones weigh 0; ``weights``, a hook's per-label weights, multiply in)."""
+        e, b = self.rm.ensemble_size, self.rm.batch_size
+        pos = i * b + jnp.arange(b)
+        idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
+        w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
+        if weights is not None:
+            w = w * weights[idx]
+        return self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], labels[idx], w, hp, segs,
+                            prefs)
+
     def _fit_iterations(self, state: RewardModelState, prefs: PreferenceBuffer, key, lr, stop_accuracy, hp,
                         segs, hook_states):
-        e, b, capacity = self.rm.ensemble_size, self.rm.batch_size, prefs.mask.shape[0]
+        b, capacity = self.rm.batch_size, prefs.mask.shape[0]
         num_labelled = prefs.mask.sum().astype(jnp.int32)
         num_batches = (num_labelled + b - 1) // b
         total = (self.max_epochs * num_labelled + b - 1) // b  # SURF/QPA: ceil(reward_update × labels / 128)
@@ -385,9 +397,7 @@ class Feedback:
                 st, labels, weights, hs = self._prepare(st, prefs, k_prep, lr, hp, segs, hs)
             else:
                 labels, weights = prefs.label, None
-            u = jax.random.uniform(k_order, (e, capacity))
-            order = jnp.argsort(jnp.where(prefs.mask[None], u, 2.0), axis=-1)
-            order = jnp.pad(order, ((0, 0), (0, padded - capacity)))
+            order = self._member_order(k_order, prefs, padded)
 
             def go_on(c):
                 i, _, steps, correct, hard, _ = c
@@ -395,13 +405,8 @@ class Feedback:
 
             def batch(c):
                 i, st, steps, correct, hard, _ = c
-                pos = i * b + jnp.arange(b)
-                idx = jax.lax.dynamic_slice_in_dim(order, i * b, b, axis=1)  # [E, B]
-                w = jnp.broadcast_to(pos < num_labelled, (e, b)).astype(jnp.float32)
-                if weights is not None:
-                    w = w * weights[idx]
-                st, m = self._update(st, jax.random.fold_in(k_hooks, i), prefs.pairs[idx], labels[idx], w, hp,
-                                     segs, prefs)
+                st, m = self._batch_step(st, i, order, num_labelled, labels, weights, k_hooks, hp, segs,
+                                         prefs)
                 correct, hard = correct + m["reward_correct"], hard + m["reward_hard"]
                 return i + 1, st, steps + 1, correct, hard, m["reward_loss"]
 

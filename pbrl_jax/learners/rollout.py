@@ -81,13 +81,19 @@ def _jitted(env, name: str):
     """``env.reset`` / ``env.step`` under one ``jax.jit`` per env instance: every place of every
     program that steps (or resets) the env then reuses one Python trace of it (the jit's trace
     cache), instead of tracing MJX's step again per call site; XLA inlines the call, so the
-    compiled program is the same. Envs that cannot be weakly referenced are used as they are."""
+    compiled program is the same. The cache holds the env weakly (nothing is stored on the env,
+    whose attributes key the compile cache); an env that cannot be weakly referenced, or whose
+    ``name`` is not a method of its own, is used as it is."""
+    method = getattr(env, name)
+    if getattr(method, "__self__", None) is not env:
+        return method
     try:
         fns = _JITTED.setdefault(env, {})
     except TypeError:
-        return getattr(env, name)
+        return method
     if name not in fns:
-        fns[name] = jax.jit(getattr(env, name))
+        ref, func = weakref.ref(env), method.__func__
+        fns[name] = jax.jit(lambda *args: func(ref(), *args))
     return fns[name]
 
 

@@ -83,8 +83,14 @@ def settings(toy: bool) -> dict:
     s = json.loads(json.dumps(SETTINGS["toy" if toy else "full"]))
     s["mode"] = "toy" if toy else "full"
     s["learner_set"] += os.environ.get("OFFLINE_SET", "").split()  # extra overrides for every learner
-    if os.environ.get("OFFLINE_TASKS"):
-        s["tasks"] = os.environ["OFFLINE_TASKS"].split(",")
+    for key in ("tasks", "datasets", "learners"):  # OFFLINE_TASKS, OFFLINE_DATASETS, OFFLINE_LEARNERS
+        chosen = os.environ.get(f"OFFLINE_{key.upper()}", "").split(",")
+        if chosen != [""]:
+            known = SETTINGS[s["mode"]][key]
+            unknown = [c for c in chosen if c not in known]
+            if unknown:
+                raise SystemExit(f"offline_gpu.py: OFFLINE_{key.upper()} names {unknown}; known: {known}")
+            s[key] = [c for c in known if c in chosen]
     return s
 
 

@@ -12,7 +12,9 @@
 #   ... --toy                                     # the same steps on point_mass at CPU toy sizes
 #                                                 # (tests/test_offline_gpu_script.py)
 #   OFFLINE_SET="num_updates=20000 eval_every=5000" bash ...   # extra overrides for every learner
-#   OFFLINE_TASKS=arm_push bash ...               # only these tasks
+#   OFFLINE_TASKS=arm_push bash ...               # only these tasks (comma-separated)
+#   OFFLINE_DATASETS=medium,expert OFFLINE_LEARNERS=iql bash ...   # only these datasets, learners
+#                                                 # (no medium_replay: no replay run either)
 #   OFFLINE_WORK=DIR (default /tmp/offline_gpu_work, the toy's OUT/../offline_toy_work)
 #
 # The steps and their sizes are benchmarks/offline_gpu.py's (`plan`): per task the datasets made

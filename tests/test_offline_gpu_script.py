@@ -28,7 +28,8 @@ def _script(out, work, *args, timeout=600):
     env = {**os.environ, "PYTHON": sys.executable, "OFFLINE_WORK": str(work),
            "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")}
     env.pop("OFFLINE_SET", None)
-    env.pop("OFFLINE_TASKS", None)
+    for key in ("TASKS", "DATASETS", "LEARNERS"):
+        env.pop(f"OFFLINE_{key}", None)
     return subprocess.run(["bash", "benchmarks/offline_gpu.sh", str(out), *args], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
@@ -159,3 +160,25 @@ def test_the_gpu_plan_and_a_table_of_nothing():
     rows = drv.table_rows(s, "/nonexistent")
     assert len(rows) == 2 * 4 * (2 + 3 * 3) and {r["status"] for r in rows} == {"missing"}
     assert {r["labels"] for r in rows if r["learner"] == "cpl"} == {100, 500, 2000}
+
+
+def test_the_plan_keeps_only_the_chosen_datasets_and_learners(monkeypatch):
+    """OFFLINE_DATASETS / OFFLINE_LEARNERS: without medium_replay there is no replay run; the
+    learners named run, in the settings' order; a name not in the settings is refused."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("offline_gpu", f"{ROOT}/benchmarks/offline_gpu.py")
+    drv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(drv)
+    monkeypatch.delenv("OFFLINE_TASKS", raising=False)
+    monkeypatch.setenv("OFFLINE_DATASETS", "medium_expert,expert")
+    monkeypatch.setenv("OFFLINE_LEARNERS", "iql,bc")
+    s = drv.settings(False)
+    assert s["datasets"] == ["expert", "medium_expert"] and s["learners"] == ["bc", "iql"]
+    tasks = ("arm_push", "arm_button_press")
+    assert [n for n, _, _ in drv.plan(s)] == ([f"{t}.data" for t in tasks] + [f"{t}.expert" for t in tasks]
+                                               + [f"{t}.medium_expert" for t in tasks])
+    assert len(drv.table_rows(s, "/nonexistent")) == 2 * 2 * 2
+    monkeypatch.setenv("OFFLINE_LEARNERS", "iql,sac")
+    with pytest.raises(SystemExit, match=r"OFFLINE_LEARNERS names \['sac'\]"):
+        drv.settings(False)

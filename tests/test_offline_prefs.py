@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import envs
-from pbrl_jax.offline import base, cpl, ipl, prefs, pt, train
+from pbrl_jax.offline import base, cpl, ipl, iql, prefs, pt, train
 from pbrl_jax.offline import dataset as ds
 
 
@@ -187,14 +187,47 @@ def test_pt_reward_fit_batch_and_relabelling_against_numpy(toy):
         ret = r.sum(-1)
         want.append(_np_biased_bt(ret[:, 0], ret[:, 1], _np(y[e]), 1.0, _np(w[e])))
     assert float(metrics["reward_loss"]) == pytest.approx(np.mean(want), rel=1e-5)
-    # relabelling: the ensemble mean, rescaled so the dataset's episode returns span T = 5
-    got = _np(prog.relabel(state, device))
+    # relabelling: the ensemble mean; IQL's normalisation then rescales it so the dataset's
+    # episode returns span T = 5 (what PT's IQL trains on)
     r = _np(rm.predict(state, x_all)[0])
+    np.testing.assert_array_equal(_np(prog.relabel(state, device)), r)
+    got = _np(iql.returns_rescale(jnp.asarray(r), device.episode, c.episode_length))
     ids = _np(device.episode).astype(int)
     returns = np.array([r[ids == i].sum() for i in range(4)])
     np.testing.assert_allclose(got, r * 5 / (returns.max() - returns.min()), rtol=1e-5)
     rescaled = np.array([got[ids == i].sum() for i in range(4)])
     assert rescaled.max() - rescaled.min() == pytest.approx(5.0, rel=1e-5)
+
+
+def test_iql_trains_on_returns_normalised_as_pt_s_and_off_on_the_raw_reward(toy):
+    """normalize_returns: IQL trains on r · T / (max R − min R) — the same updates as IQL without
+    it on rewards rescaled here in NumPy; the reward_scale factor multiplies after it."""
+    _, _, device = toy
+    device = device.replace(prefs=None, reward=device.reward * 7.0 + 2.0)
+    r, ids = _np(device.reward), _np(device.episode).astype(int)
+    returns = np.array([r[ids == i].sum() for i in range(4)])
+    rescaled = jnp.asarray(r * 5 / (returns.max() - returns.min()), jnp.float32)
+
+    def fit(normalize, data, scale=1.0):
+        c = train.offline_config("point_mass", "iql", TINY + [f"normalize_returns={normalize}",
+                                                              f"reward_scale={scale}"])
+        prog = iql.IQL(c, ENV)
+        prog.evaluate = lambda state, key: {}  # updates only: no env steps
+        state, m = jax.jit(prog.train)(jax.random.PRNGKey(0), prog.hparams(c), data)
+        return _np(m["critic_loss"]), state
+
+    on, s_on = fit(True, device)
+    off, s_off = fit(False, device.replace(reward=rescaled))
+    np.testing.assert_allclose(on, off, rtol=1e-4)
+    for a, b in zip(jax.tree.leaves(s_on.critic), jax.tree.leaves(s_off.critic)):
+        np.testing.assert_allclose(_np(a), _np(b), rtol=1e-4, atol=1e-6)
+    # off on the raw rewards: 20 updates barely move Q and V from ~0, so the critic's squared error
+    # is ~ E[r²], here (spread / T)² times the normalised rewards'
+    raw, _ = fit(False, device)
+    want = np.mean(r**2) / np.mean(_np(rescaled) ** 2)
+    assert 0.5 * want < raw[0] / on[0] < 2 * want, (raw, on, want)
+    half, _ = fit(True, device, scale=0.5)
+    assert 0.5 * 0.25 < half[0] / on[0] < 2 * 0.25
 
 
 # --- a tiny run of each: finite, and two values of a traced coefficient in one compiled program -----

@@ -34,7 +34,7 @@ import ml_collections
 from flax import struct
 
 from pbrl_jax.offline import prefs
-from pbrl_jax.offline.base import Data, base_config, register_offline_learner
+from pbrl_jax.offline.base import Data, OfflineProgram, base_config, register_offline_learner
 from pbrl_jax.offline.iql import IQL
 
 
@@ -63,6 +63,7 @@ class CPL(IQL):
     needs_labels = True
     pairs_per_update = True
     has_critic = False
+    train = OfflineProgram.train  # no reward is trained on: IQL's reward normalisation does not apply
 
     @classmethod
     def defaults(cls, env_name: str) -> ml_collections.ConfigDict:

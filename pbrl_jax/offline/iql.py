@@ -23,8 +23,15 @@ Defaults (``defaults(env)``): the paper's hyperparameters by task family, both t
 locomotion (Gym-MuJoCo; here ``dmc_*`` and ``point_mass``) τ = 0.7, β = 3; manipulation
 (Adroit / Kitchen; here the ``arm_*`` tasks) τ = 0.7, β = 0.5; AntMaze's τ = 0.9, β = 10 has no
 task here. lr 3e-4 for all three networks, γ = 0.99, target step 0.005, batch 256, 2 × 256 ReLU.
-Not done: the actor's cosine learning-rate decay, the Adroit/Kitchen actor dropout, and the
-locomotion reward normalisation (``reward_scale`` is a traced factor, 1 by default).
+Rewards are normalised by the dataset's return range before training (``normalize_returns``,
+static, on by default): r · T / (max R − min R), R an episode's return and T the episode length,
+so the dataset's returns span T. That is the IQL paper's Gym-locomotion normalisation
+(×1000 / (max R − min R) with T = 1,000) and the one Preference Transformer's code applies to its
+learned reward (``pt.PT`` goes through this same step), so IQL with the true reward and PT-style
+IQL on a learned one see rewards of one scale. The paper leaves Adroit/Kitchen rewards raw; here the
+arm tasks are normalised too (with raw rewards of ~6 a step, arm_push's IQL fell below BC:
+``docs/offline.md``). ``reward_scale`` (traced, 1) multiplies the reward after it.
+Not done: the actor's cosine learning-rate decay and the Adroit/Kitchen actor dropout.
 """
 
 from __future__ import annotations
@@ -56,6 +63,22 @@ def expectile_loss(diff: jax.Array, tau: jax.Array) -> jax.Array:
     """Mean of ``|τ − 1(diff < 0)| diff²`` (IQL's L₂^τ with diff = Q − V)."""
     weight = jnp.where(diff < 0, 1.0 - tau, tau)
     return (weight * diff**2).mean()
+
+
+def episode_returns(reward: jax.Array, episode: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(return of every episode id ``[N]``, whether the id occurs ``[N]``) of per-step rewards
+    ``[N]`` with episode ids ``[N]`` (ids < N: N segments is a static bound)."""
+    n = reward.shape[0]
+    returns = jax.ops.segment_sum(reward, episode, num_segments=n)
+    present = jax.ops.segment_sum(jnp.ones_like(reward), episode, num_segments=n) > 0
+    return returns, present
+
+
+def returns_rescale(reward: jax.Array, episode: jax.Array, episode_length: int) -> jax.Array:
+    """r · T / (max R − min R) over the episodes present: the dataset's returns then span T."""
+    returns, present = episode_returns(reward, episode)
+    spread = jnp.where(present, returns, -jnp.inf).max() - jnp.where(present, returns, jnp.inf).min()
+    return reward * episode_length / jnp.maximum(spread, 1e-6)
 
 
 def advantage_weights(adv: jax.Array, beta: jax.Array, max_weight: float = MAX_WEIGHT) -> jax.Array:
@@ -104,6 +127,7 @@ class IQL(OfflineProgram):
             c[name] = float(getattr(hp, name))
         c.family = family(env_name)
         c.expectile, c.beta = FAMILIES[c.family]
+        c.normalize_returns = True  # returns_rescale before training (the module docstring)
         return c
 
     NAME = "iql"
@@ -127,6 +151,12 @@ class IQL(OfflineProgram):
         return IQLState(actor=s.actor, critic=s.critic, target_critic=s.target_critic, value=value,
                         actor_opt=opt(s.actor, hp.actor_lr), critic_opt=opt(s.critic, hp.critic_lr),
                         value_opt=opt(value, hp.value_lr))
+
+    def train(self, key: jax.Array, hp: IQLHParams, data):
+        """``OfflineProgram.train`` on the dataset's rewards, normalised if ``normalize_returns``."""
+        if self.config.normalize_returns:
+            data = data.replace(reward=returns_rescale(data.reward, data.episode, self.config.episode_length))
+        return super().train(key, hp, data)
 
     # --- pieces ----------------------------------------------------------------------------------
     def policy(self, actor, obs):

@@ -8,10 +8,11 @@ Markovian reward model "MR" rather than the transformer), in one pure program.
          ``reward_updates`` Adam steps of the Bradley–Terry loss on the usable labelled pairs
          (``base.usable_pairs``: answered, and among the first ``num_labels``), every member on
          its own minibatch of ``reward_batch`` pairs; the input statistics are the dataset's;
-      2. every transition is relabelled with the ensemble mean r̂(s, a), rescaled as Preference
-         Transformer's code rescales a learned reward: r̂ · T / (max R̂ − min R̂), R̂ an episode's
-         return under r̂ and T the episode length (so the dataset's returns span T);
-      3. IQL (``iql.IQL``, unchanged) trains on the relabelled data.
+      2. every transition is relabelled with the ensemble mean r̂(s, a);
+      3. IQL (``iql.IQL``, unchanged) trains on the relabelled data, which its
+         ``normalize_returns`` (on by default) rescales as Preference Transformer's code rescales a
+         learned reward: r̂ · T / (max R̂ − min R̂), R̂ an episode's return under r̂ and T the
+         episode length (``iql.returns_rescale``: the dataset's returns span T).
 
 The reward-fit metrics (``reward_loss``, ``reward_acc``: the ensemble mean's accuracy on the
 usable pairs, ``reward_corr``: Pearson correlation of r̂ with the true reward over the dataset,
@@ -39,22 +40,6 @@ from pbrl_jax.offline.prefs import pair_accuracy
 class PTHParams(IQLHParams):
     reward_lr: jax.Array | float = 3e-4
     num_labels: jax.Array | float = 0.0  # ≤ 0: every labelled pair of the labels file
-
-
-def episode_returns(reward: jax.Array, episode: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(return of every episode id ``[N]``, whether the id occurs ``[N]``) of per-step rewards
-    ``[N]`` with episode ids ``[N]`` (ids < N: N segments is a static bound)."""
-    n = reward.shape[0]
-    returns = jax.ops.segment_sum(reward, episode, num_segments=n)
-    present = jax.ops.segment_sum(jnp.ones_like(reward), episode, num_segments=n) > 0
-    return returns, present
-
-
-def pt_rescale(reward: jax.Array, episode: jax.Array, episode_length: int) -> jax.Array:
-    """r · T / (max R − min R) over the episodes present (Preference Transformer's ``normalize``)."""
-    returns, present = episode_returns(reward, episode)
-    spread = jnp.where(present, returns, -jnp.inf).max() - jnp.where(present, returns, jnp.inf).min()
-    return reward * episode_length / jnp.maximum(spread, 1e-6)
 
 
 @register_offline_learner("pt")
@@ -108,9 +93,8 @@ class PT(IQL):
         return state, losses
 
     def relabel(self, rm_state, data: Data) -> jax.Array:
-        """Step 2: r̂ of every transition, rescaled (``pt_rescale``)."""
-        r, _ = self.reward_model.predict(rm_state, step_features(data.obs, data.action))
-        return pt_rescale(r, data.episode, self.config.episode_length)
+        """Step 2: r̂ of every transition (the ensemble mean; IQL's ``train`` rescales it)."""
+        return self.reward_model.predict(rm_state, step_features(data.obs, data.action))[0]
 
     def train(self, key: jax.Array, hp: PTHParams, data: Data):
         k_fit, key = jax.random.split(key)

@@ -219,7 +219,7 @@ def test_iql_trains_on_returns_normalised_as_pt_s_and_off_on_the_raw_reward(toy)
     on, s_on = fit(True, device)
     off, s_off = fit(False, device.replace(reward=rescaled))
     np.testing.assert_allclose(on, off, rtol=1e-4)
-    for a, b in zip(jax.tree.leaves(s_on.critic), jax.tree.leaves(s_off.critic)):
+    for a, b in zip(jax.tree.leaves(s_on.critic), jax.tree.leaves(s_off.critic), strict=True):
         np.testing.assert_allclose(_np(a), _np(b), rtol=1e-4, atol=1e-6)
     # off on the raw rewards: 20 updates barely move Q and V from ~0, so the critic's squared error
     # is ~ E[r²], here (spread / T)² times the normalised rewards'

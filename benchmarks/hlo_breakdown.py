@@ -24,9 +24,9 @@ op's frames). Per program:
   with its ops, the ``envs`` frame that calls it, the ``pbrl_jax`` call chain and the private
   function body that holds it (and how many call paths reach that body).
 
-With ``--compile`` the chunk is also compiled (CPU) and its optimised HLO instructions are
-attributed by their ``source_file`` metadata (lowered a second time without the libraries'
-frames, so that the innermost user frame XLA keeps is the project's).
+With ``--compile`` each program is also compiled and its optimised HLO instructions attributed
+the same way, through the module's ``StackFrames`` table (XLA keeps whole tracebacks, call
+sites composed as it inlines), to check the picture carries past XLA's passes.
 Writes a JSON list of records (device, jax version, command in each) and prints markdown tables.
 """
 
@@ -420,27 +420,64 @@ def breakdown(text: str, root: str = ROOT) -> dict:
 
 
 # --- optimised HLO ------------------------------------------------------------------------------
-_HLO_META = re.compile(r'metadata=\{([^}]*)\}')
-_HLO_FILE = re.compile(r'source_file="([^"]*)"')
+_HLO_TABLE = re.compile(r'^(\d+) (?:"(.*)"|\{(.*)\})$')
+_HLO_FIELD = re.compile(r"(\w+)=(\d+)")
+_HLO_FRAME = re.compile(r"stack_frame_id=(\d+)")
 
 
-def hlo_by_module(hlo_text: str, root: str = ROOT) -> dict:
-    """Optimised HLO instructions (``name = ...`` lines) by their ``source_file`` metadata."""
-    rows = collections.Counter()
-    n = 0
+def hlo_frames(hlo_text: str) -> list[tuple[str, tuple]]:
+    """(instruction line, frames innermost first) of every instruction (a ``name = ...`` line, as
+    ``benchmarks/compile_s.py`` counts them) of an optimised HLO module's text. The module's
+    ``StackFrames`` table holds whole tracebacks, call sites included once XLA has inlined the
+    calls (``parent_frame_id`` is printed one above the parent's id: 1 is none)."""
+    tables = {"FileNames": {}, "FunctionNames": {}, "FileLocations": {}, "StackFrames": {}}
+    table, out = None, []
     for ln in hlo_text.splitlines():
-        if " = " not in ln or ln.lstrip().startswith(("HloModule", "//")):
+        if ln in tables:
+            table = tables[ln]
             continue
-        n += 1
-        m = _HLO_META.search(ln)
-        f = _HLO_FILE.search(m[1]) if m else None
-        if f is None:
-            rows["(no source metadata)"] += 1
+        m = _HLO_TABLE.match(ln) if table is not None else None
+        if m:
+            fields = {k: int(v) for k, v in _HLO_FIELD.findall(m[3] or "")}
+            table[int(m[1])] = m[2] if m[2] is not None else fields
             continue
-        kind, path = source_kind(f[1], root)
-        rows[path if kind != "library" else library_name(path)] += 1
-    return {"hlo_instructions": n,
-            "by_module": [{"name": k, "ops": v, "pct": 100.0 * v / max(n, 1)} for k, v in rows.most_common()]}
+        table = None
+        if " = " in ln:
+            out.append(ln)
+    files, funcs, locs_, frames_t = (tables[k] for k in ("FileNames", "FunctionNames", "FileLocations",
+                                                          "StackFrames"))
+    memo: dict[int, tuple] = {}
+
+    def chain(i: int) -> tuple:
+        if i not in memo:
+            fr, loc = frames_t.get(i), None
+            loc = locs_.get(fr["file_location_id"]) if fr else None
+            if loc is None:
+                memo[i] = ()
+            else:
+                here = (funcs.get(loc.get("function_name_id"), "?"), files.get(loc.get("file_name_id"), "?"),
+                        loc.get("line", 0), loc.get("column", 0))
+                parent = fr.get("parent_frame_id", 1) - 1
+                memo[i] = (here,) + (chain(parent) if 0 < parent != i else ())
+        return memo[i]
+
+    result = []
+    for ln in out:
+        m = _HLO_FRAME.search(ln)
+        result.append((ln, chain(int(m[1])) if m else ()))
+    return result
+
+
+def hlo_breakdown(hlo_text: str, root: str = ROOT) -> dict:
+    """Optimised HLO instructions attributed as the StableHLO ops are (module, library, MJX)."""
+    rows = hlo_frames(hlo_text)
+    attrs = [attribute(InlinedOp("", fr, "", ()), root) for _, fr in rows]
+    n = len(rows)
+    table = lambda key: [{"name": k, "ops": v, "pct": 100.0 * v / max(n, 1)}
+                         for k, v in collections.Counter(a[key] for a in attrs).most_common()]
+    physics = sum(any("/site-packages/mujoco/" in f[1] for f in fr) for _, fr in rows)
+    return {"hlo_instructions": n, "hlo_while_loops": sum(" while(" in ln for ln, _ in rows),
+            "physics_instructions": physics, "by_module": table("module"), "by_library": table("library")}
 
 
 # --- lowering -------------------------------------------------------------------------------------
@@ -566,7 +603,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override config fields")
     p.add_argument("--programs", default="chunk,evaluate,init")
     p.add_argument("--compile", action="store_true",
-                   help="also compile the chunk (CPU) and attribute its optimised HLO")
+                   help="also compile each program and attribute its optimised HLO (its stack frames)")
     p.add_argument("--what-if", default="", help="comma-separated candidate cuts to patch in (measure "
                    "only): slim_state, reset_kinematics (see what_if)")
     p.add_argument("--top", type=int, default=15, help="rows per printed table")
@@ -596,7 +633,8 @@ def main(argv=None) -> int:
             # frames of its first caller, which must be in this program (``inherited_context``).
             jax.clear_caches()
             t = time.perf_counter()
-            text = lower_programs(config, args.num_seeds)[name]().as_text(debug_info=True)
+            lowered = lower_programs(config, args.num_seeds)[name]()
+            text = lowered.as_text(debug_info=True)
             lower_s = time.perf_counter() - t
             t = time.perf_counter()
             b = breakdown(text)
@@ -604,19 +642,20 @@ def main(argv=None) -> int:
                    "attribute_s": time.perf_counter() - t, **b}
             records.append(rec)
             print_report(f"{args.config} {name}", b, args.top)
-    if args.compile and "chunk" in wanted:
-        jax.clear_caches()  # lower again with JAX's own frame filter (no library frames)
-        low = lower_programs(config, args.num_seeds)["chunk"]()
-        t = time.perf_counter()
-        exe = low.compile()
-        compile_s = time.perf_counter() - t
-        h = hlo_by_module(exe.as_text() or "")
-        rec = {**common, "program": "chunk (optimised HLO, CPU)", "compile_s": compile_s, **h}
-        records.append(rec)
-        print(f"\n## {args.config} chunk, optimised HLO on CPU: {h['hlo_instructions']} instructions "
-              f"(compile {compile_s:.0f} s)\n")
-        print(_md_table(h["by_module"], args.top, "source_file"))
-
+            if args.compile:
+                t = time.perf_counter()
+                exe = lowered.compile()
+                compile_s = time.perf_counter() - t
+                h = hlo_breakdown(exe.as_text() or "")
+                records.append({**common, "program": f"{name} (optimised HLO, {device.platform})",
+                                "compile_s": compile_s, **h})
+                print(f"\n## {args.config} {name}, optimised HLO ({device.platform}): "
+                      f"{h['hlo_instructions']} instructions, MJX physics {h['physics_instructions']} "
+                      f"({100.0 * h['physics_instructions'] / max(h['hlo_instructions'], 1):.1f} %); "
+                      f"compile {compile_s:.0f} s\n")
+                print(_md_table(h["by_module"], args.top, "innermost project module"))
+                print()
+                print(_md_table(h["by_library"], args.top, "innermost library"))
     key = lambda r: (r.get("config"), r.get("overrides"), r.get("label"), r.get("num_seeds"),
                      r.get("what_if", ""), r.get("num_envs"))
     same = lambda r: key(r) == key(common)

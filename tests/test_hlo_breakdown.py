@@ -57,12 +57,12 @@ def tiny(tmp_path_factory):
         (root / sub / f"{name}.py").write_text(text)
     a = _load(str(root / "pbrl_jax" / "tiny_a.py"), "hb_tiny_a")
     b = _load(str(root / "envs" / "tiny_b.py"), "hb_tiny_b")
-    text = jax.jit(b.make(a.inner)).lower(jnp.ones(3)).as_text(debug_info=True)
-    return str(root), text
+    lowered = jax.jit(b.make(a.inner)).lower(jnp.ones(3))
+    return str(root), lowered.as_text(debug_info=True), lowered.compile().as_text()
 
 
 def test_private_body_counted_once_per_call_path(tiny):
-    root, text = tiny
+    root, text, _ = tiny
     funcs, locs, _ = hb.parse_module(text)
     assert len(funcs["inner"].ops) == 2  # sine, multiply: the body is in the text once
     assert sorted(c for f in funcs.values() for c, _, _ in f.calls).count("inner") == 3
@@ -73,7 +73,7 @@ def test_private_body_counted_once_per_call_path(tiny):
 
 
 def test_attribution_by_module_and_call_site(tiny):
-    root, text = tiny
+    root, text, _ = tiny
     b = hb.breakdown(text, root)
     by_module = {r["name"]: r["ops"] for r in b["by_module"]}
     assert by_module["pbrl_jax/tiny_a.py"] == 6  # 3 copies × 2 ops, each with its own frames
@@ -86,6 +86,19 @@ def test_attribution_by_module_and_call_site(tiny):
     assert lines == {("make.<locals>.outer", 11), ("make.<locals>.outer", 13), ("make.<locals>.body", 8)}
     assert all(hb.attribute(op, root)["library"] == "jax" for op in hb.inlined_ops(funcs, locs)
                if op.func == "inner")
+
+
+def test_optimised_hlo_frames_keep_each_call_site(tiny):
+    """XLA inlines the three calls; each copy's sine keeps its own call site's frames."""
+    root, _, hlo = tiny
+    sines = [fr for ln, fr in hb.hlo_frames(hlo) if " sine(" in ln]
+    assert len(sines) == 3
+    assert all(fr[0][0] == "inner" and fr[0][1].endswith("pbrl_jax/tiny_a.py") for fr in sines)
+    callers = sorted((f[0], f[2]) for fr in sines for f in fr[1:2])
+    assert callers == [("make.<locals>.body", 8), ("make.<locals>.outer", 11), ("make.<locals>.outer", 13)]
+    in_a = [ln for ln, fr in hb.hlo_frames(hlo) if hb.attribute(hb.InlinedOp("", fr, "", ()), root)["module"]
+            == "pbrl_jax/tiny_a.py"]
+    assert sum(" sine(" in ln for ln in in_a) == 3 and sum(" multiply(" in ln for ln in in_a) == 3
 
 
 def test_parse_loc_forms():

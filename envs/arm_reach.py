@@ -166,7 +166,11 @@ class ArmReach(MjxEnv):
             ctrl=self._home_qpos,
             mocap_pos=data.mocap_pos.at[self._goal_mocap_id].set(goal),
         )
-        return self._initial_state(mjx.forward(self._mjx_model, data))
+        # Kinematics (poses for obs and reward) suffice, as in arm_manip: mjx.step recomputes
+        # everything else from qpos / qvel / ctrl / mocap (the solver's warm start is set by the
+        # integrator, not by forward), and mjx.forward here held 3,654 more StableHLO ops in the
+        # chunk and in init (benchmarks/results/hlo_breakdown_cpu.md).
+        return self._initial_state(mjx.kinematics(self._mjx_model, data))
 
     # -- helpers (MjxEnv hooks; `step` is MjxEnv's) ------------------------------------
 

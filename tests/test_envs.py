@@ -216,6 +216,26 @@ def _solve_ik(model, site_id, goal, q0, lo, hi, iters=200, damping=1e-3):
     return q
 
 
+def test_arm_reach_reset_needs_only_kinematics_the_steps_match_a_forwarded_reset_bit_for_bit():
+    """arm_reach's reset computes poses only (mjx.kinematics, not mjx.forward: a smaller program);
+    mjx.step recomputes the rest, so steps from it equal steps from the fully forwarded state."""
+    from mujoco import mjx
+
+    c = compiled("arm_reach")
+    state = c.reset(c.keys(3))
+    full = state.replace(pipeline_state=jax.jit(jax.vmap(lambda d: mjx.forward(c.env._mjx_model, d)))(
+        state.pipeline_state))
+    assert np.abs(np.asarray(full.pipeline_state.qacc)).max() > 0 == np.abs(np.asarray(state.pipeline_state.qacc)).max()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a = jnp.asarray(rng.uniform(-1, 1, (BATCH, c.env.action_size)), jnp.float32)
+        state, full = c.step(state, a), c.step(full, a)
+        for got, want in ((state.obs, full.obs), (state.reward, full.reward),
+                          (state.pipeline_state.qpos, full.pipeline_state.qpos),
+                          (state.pipeline_state.qvel, full.pipeline_state.qvel)):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
 def test_arm_reach_model_layout():
     env = envs.make("arm_reach")
     m = env.mj_model

@@ -225,7 +225,8 @@ def test_arm_reach_reset_needs_only_kinematics_the_steps_match_a_forwarded_reset
     state = c.reset(c.keys(3))
     full = state.replace(pipeline_state=jax.jit(jax.vmap(lambda d: mjx.forward(c.env._mjx_model, d)))(
         state.pipeline_state))
-    assert np.abs(np.asarray(full.pipeline_state.qacc)).max() > 0 == np.abs(np.asarray(state.pipeline_state.qacc)).max()
+    qacc = lambda st: np.abs(np.asarray(st.pipeline_state.qacc)).max()  # forward computes it, kinematics not
+    assert qacc(full) > 0 == qacc(state)
     rng = np.random.default_rng(0)
     for _ in range(5):
         a = jnp.asarray(rng.uniform(-1, 1, (BATCH, c.env.action_size)), jnp.float32)

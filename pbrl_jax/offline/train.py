@@ -230,8 +230,11 @@ def split_overrides(overrides: list[str], learners: list[str]) -> dict[str, list
 
 def offline_table(results: dict[str, OfflineResult]):
     """One row per learner and grid point: final eval return (and success) mean ± std over its
-    seeds, every seed's return, and the program's wall time (compile included)."""
+    seeds (the sample std, as every other table: ``report.rows.sample_std``), every seed's return,
+    and the program's wall time (compile included)."""
     import pandas as pd
+
+    from pbrl_jax.report.rows import sample_std
 
     rows, grid_keys = [], []
     for name, r in results.items():
@@ -242,9 +245,9 @@ def offline_table(results: dict[str, OfflineResult]):
             point = point if isinstance(point, tuple) else (point,)
             idx = g.index.to_numpy()
             row = {"learner": name, **dict(zip(keys, point, strict=True)), "seeds": len(g),
-                   "return_mean": g.eval_gt_return.mean(), "return_std": g.eval_gt_return.std(ddof=0)}
+                   "return_mean": g.eval_gt_return.mean(), "return_std": sample_std(g.eval_gt_return)}
             if "eval_success" in g:
-                row.update(success_mean=g.eval_success.mean(), success_std=g.eval_success.std(ddof=0))
+                row.update(success_mean=g.eval_success.mean(), success_std=sample_std(g.eval_success))
             for k in ("reward_corr", "reward_acc"):
                 if k in r.metrics:
                     row[k] = float(np.mean(r.metrics[k][idx, -1]))

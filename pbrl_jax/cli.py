@@ -529,7 +529,8 @@ def _offline(args) -> int:
         table, results, info = offline.run_offline(
             opts["dataset"], opts["learners"], opts["set"], env_name=opts["env"], num_labels=opts["labels"],
             teacher=opts["teacher"], horizon=opts["horizon"], label_seed=opts["label_seed"],
-            out_dir=opts["out"], grid=opts["grid"], labels_file=opts["labels_file"])
+            out_dir=opts["out"], grid=opts["grid"], labels_file=opts["labels_file"],
+            echo=lambda line: print(line, flush=True))
     except (ConfigError, ds.DatasetError, ValueError) as e:
         print(f"pbrl: {e}", file=sys.stderr)
         return 2

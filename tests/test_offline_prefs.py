@@ -267,6 +267,9 @@ def test_pbrl_offline_prints_a_table_per_learner_and_saves_the_labels(tmp_path, 
     assert cli.main(argv) == 0
     out = capsys.readouterr().out
     assert "30 pairs of 4 steps by mistake" in out and "made:" in out
+    # a line as each learner's program starts (its runs: seeds × grid points) and ends
+    assert "bc: 2 runs × 20 updates in one program" in out and "cpl: 4 runs × 20 updates" in out
+    assert out.index("cpl: 4 runs") < out.index("cpl: done in") < out.index("| learner")
     rows = [line for line in out.splitlines() if line.startswith("| bc") or line.startswith("| cpl")]
     assert len(rows) == 3  # bc; cpl at 10 and at 30 labels (one program)
     assert os.path.isfile(os.path.join(path, "labels", "mistake-n30-h4-s0.npz"))

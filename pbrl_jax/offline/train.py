@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import time
 
@@ -270,7 +271,7 @@ def markdown(table) -> str:
 def run_offline(dataset: str, learners: list[str], overrides: list[str] | None = None,
                 env_name: str | None = None, num_labels: int = 0, teacher: str = "oracle", horizon: int = 25,
                 label_seed: int = 0, out_dir: str | None = None, grid: dict | None = None,
-                train_fns: dict | None = None, labels_file: str | None = None) -> tuple:
+                train_fns: dict | None = None, labels_file: str | None = None, echo=None) -> tuple:
     """Each learner's ``num_seeds`` runs on ``dataset`` as one program (its seeds vmapped), the
     preference learners on ``num_labels`` pairs of ``horizon`` steps labelled by ``teacher``
     (``prefs.labels_for``: made once, saved beside the dataset, reloaded after; ``labels_file``:
@@ -278,7 +279,8 @@ def run_offline(dataset: str, learners: list[str], overrides: list[str] | None =
     fields' values, each run by the learners that have the field (``num_labels``: label budgets
     of the one labels file, in one program). ``train_fns``: a dict this fills with each learner's
     compiled program, keyed by its name and config, and reuses on a later call (another dataset of
-    the same shapes: traced once, not once a dataset). Returns (the
+    the same shapes: traced once, not once a dataset). ``echo``: called with a line as each
+    learner starts and ends (``pbrl offline`` passes ``print``: one program can run minutes). Returns (the
     table, the results by learner, info); with ``out_dir`` writes ``offline_table.md``/``.csv``,
     ``offline_runs.csv``, ``offline_curves.csv`` and ``summary.json`` there."""
     from pbrl_jax.config import ConfigError
@@ -312,8 +314,16 @@ def run_offline(dataset: str, learners: list[str], overrides: list[str] | None =
             if key not in train_fns:
                 train_fns[key] = compiled(learner_class(name)(configs[name], envs.make(env_name)))
             fn = train_fns[key]
+        if echo:
+            n = configs[name].num_seeds * math.prod(len(v) for v in g.values())
+            echo(f"{name}: {n} run{'s' if n > 1 else ''} × {configs[name].num_updates:,} updates in one "
+                 f"program (compiling, then training; a line when it ends)")
         results[name] = train_offline(configs[name], data, grid=g, labels=labels if name in needs else None,
                                       train_fn=fn)
+        if echo:
+            r = results[name].table()
+            echo(f"{name}: done in {results[name].wall_s:.0f} s, final return {r.eval_gt_return.mean():.1f} "
+                 f"(mean of {len(r)})")
     table = offline_table(results)
     info = {"dataset": os.path.abspath(dataset) if os.path.exists(dataset) else dataset, "env": env_name,
             "episodes": len(data.episodes), "transitions": data.total_steps,

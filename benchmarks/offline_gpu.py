@@ -254,7 +254,7 @@ def step_learn(s: dict, work: str, task: str, names: str) -> None:
             table, _, _ = train.run_offline(path, [learner], s["learner_set"], num_labels=s["labels"],
                                             teacher=s["teacher"], horizon=s["horizon"], label_seed=0,
                                             out_dir=partial, grid=grid, train_fns=fns,
-                                            echo=lambda line, at=f"{task} {name}": print(f"{at} {line}", flush=True))
+                                            echo=lambda line, at=f"{task} {name}": print(at, line, flush=True))
             with open(os.path.join(partial, "device.json"), "w") as fh:
                 json.dump({"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
                            "jax_version": jax.__version__, "step_wall_s": time.perf_counter() - t0}, fh)

@@ -251,10 +251,10 @@ def step_learn(s: dict, work: str, task: str, names: str) -> None:
             shutil.rmtree(partial, ignore_errors=True)
             grid = {"num_labels": [float(v) for v in s["budgets"]]} if learner in PREF_LEARNERS else None
             t0 = time.perf_counter()
+            echo = lambda line, at=f"{task} {name}": print(at, line, flush=True)  # noqa: E731
             table, _, _ = train.run_offline(path, [learner], s["learner_set"], num_labels=s["labels"],
                                             teacher=s["teacher"], horizon=s["horizon"], label_seed=0,
-                                            out_dir=partial, grid=grid, train_fns=fns,
-                                            echo=lambda line, at=f"{task} {name}": print(at, line, flush=True))
+                                            out_dir=partial, grid=grid, train_fns=fns, echo=echo)
             with open(os.path.join(partial, "device.json"), "w") as fh:
                 json.dump({"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
                            "jax_version": jax.__version__, "step_wall_s": time.perf_counter() - t0}, fh)

@@ -37,8 +37,6 @@ import jax
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
-from jax.sharding import Mesh, NamedSharding  # noqa: E402
-from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import pbrl_jax  # noqa: E402
 from pbrl_jax import api  # noqa: E402
@@ -46,6 +44,15 @@ from pbrl_jax.cli import apply_overrides, load_config  # noqa: E402
 from pbrl_jax.config import hparams_from_config  # noqa: E402
 from pbrl_jax.engine import compile_cache, compiled, grid
 from pbrl_jax.report.outputs import write_json  # noqa: E402
+
+
+def sharded_inputs(config, seeds: int):
+    """(hparams, seed keys) of ``seeds`` runs of ``config``, laid over the run axis as ``pbrl
+    train`` lays them (``compiled.runs_sharding``)."""
+    runs = compiled.runs_sharding()
+    put = lambda tree: jax.tree.map(lambda x: compiled.to_global(np.asarray(x), runs), tree)
+    return (put(grid.stack_hparams([hparams_from_config(config)] * seeds)),
+            put(np.asarray(grid.seed_keys(config, seeds))))
 
 
 def hlo_stats(compiled) -> dict:
@@ -189,11 +196,7 @@ def main(argv=None) -> int:
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     save = lambda: write_json(out, records)  # after every record: a cut run keeps what it measured
 
-    mesh = Mesh(np.array(jax.devices()), (compiled.RUN_AXIS,))
-    runs = NamedSharding(mesh, P(compiled.RUN_AXIS))
-    put = lambda tree: jax.tree.map(lambda x: compiled.to_global(np.asarray(x), runs), tree)
-    hp = put(grid.stack_hparams([hparams_from_config(config)] * seeds))
-    keys = put(np.asarray(grid.seed_keys(config, seeds)))
+    hp, keys = sharded_inputs(config, seeds)
 
     program = pbrl_jax.make_train(config)
     t, c = time.perf_counter(), time.process_time()

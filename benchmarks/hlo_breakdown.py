@@ -550,16 +550,12 @@ def what_if(names: list[str]):
 
 def lower_programs(config, seeds: int) -> dict:
     """``{name: lowering thunk}`` of the sharded programs, as ``pbrl train`` builds them."""
-    import numpy as np
+    from compile_s import sharded_inputs  # this directory's: the same inputs compile_s.py times
 
     import pbrl_jax
-    from pbrl_jax.config import hparams_from_config
-    from pbrl_jax.engine import compiled, grid
+    from pbrl_jax.engine import compiled
 
-    sharding = compiled.runs_sharding()
-    put = lambda tree: jax.tree.map(lambda x: compiled.to_global(np.asarray(x), sharding), tree)
-    hp = put(grid.stack_hparams([hparams_from_config(config)] * seeds))
-    keys = put(np.asarray(grid.seed_keys(config, seeds)))
+    hp, keys = sharded_inputs(config, seeds)
     lowered = compiled.lowered_programs(pbrl_jax.make_train(config), hp, keys, seeds)
     lowered.pop("state")
     return lowered

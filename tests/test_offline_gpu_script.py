@@ -34,6 +34,16 @@ def _script(out, work, *args, timeout=600):
                           capture_output=True, text=True, timeout=timeout)
 
 
+def _driver():
+    """benchmarks/offline_gpu.py as a module (its plan and table functions, no JAX)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("offline_gpu", f"{ROOT}/benchmarks/offline_gpu.py")
+    drv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(drv)
+    return drv
+
+
 def _steps(out):
     return [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
 
@@ -146,11 +156,7 @@ def test_the_gpu_plan_and_a_table_of_nothing():
     """The full plan: per task a data step, the learners on the medium and expert data (one process,
     one compile a learner), then the replay run and its dataset, then the learners on medium-replay
     and medium-expert; with no results every row is "missing"."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("offline_gpu", f"{ROOT}/benchmarks/offline_gpu.py")
-    drv = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(drv)
+    drv = _driver()
     s = drv.SETTINGS["full"] | {"mode": "full"}
     names = [n for n, _, _ in drv.plan(s)]
     tasks = ("arm_push", "arm_button_press")
@@ -165,11 +171,7 @@ def test_the_gpu_plan_and_a_table_of_nothing():
 def test_the_plan_keeps_only_the_chosen_datasets_and_learners(monkeypatch):
     """OFFLINE_DATASETS / OFFLINE_LEARNERS: without medium_replay there is no replay run; the
     learners named run, in the settings' order; a name not in the settings is refused."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("offline_gpu", f"{ROOT}/benchmarks/offline_gpu.py")
-    drv = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(drv)
+    drv = _driver()
     monkeypatch.delenv("OFFLINE_TASKS", raising=False)
     monkeypatch.setenv("OFFLINE_DATASETS", "medium_expert,expert")
     monkeypatch.setenv("OFFLINE_LEARNERS", "iql,bc")

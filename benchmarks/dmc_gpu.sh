@@ -6,6 +6,8 @@
 #                                                 # configs, XLA's autotuning on and off (~6 min)
 #   bash benchmarks/dmc_gpu.sh OUT walker STEPS   # walker_walk: GT-SAC and PEBBLE with the oracle, 5 seeds
 #                                                 # each, STEPS env steps a seed
+#   bash benchmarks/dmc_gpu.sh OUT cheetah_dtypes STEPS  # cheetah_run GT-SAC, 5 seeds, float32 and
+#                                                 # bf16 SAC networks (DMC_ONLY=float32 | bfloat16)
 #   bash benchmarks/dmc_gpu.sh OUT prefppo STEPS  # B-Pref's PrefPPO with the oracle, 5 seeds
 #   bash benchmarks/dmc_gpu.sh OUT teachers STEPS # PEBBLE with B-Pref's six teachers × 5 seeds (one program)
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
@@ -79,6 +81,13 @@ case "$part" in
     sweep walker_pebble_oracle 250 configs/dmc/walker_walk_pebble.py "" --seeds 5 ;;
   gtsac)  # GT-SAC alone, 5 seeds
     sweep walker_gt_sac ${limit:-570} configs/dmc/walker_walk_sac.py "" --seeds 5 ;;
+  cheetah_dtypes)  # GT-SAC on cheetah_run, 5 seeds, float32 then bf16 SAC networks (issue 45's second
+                   # task for a bf16 default); DMC_ONLY="float32" or "bfloat16" runs one of them
+    for dtype in float32 bfloat16; do
+      want $dtype && sweep "cheetah_gt_sac_$dtype" ${limit:-570} configs/dmc/cheetah_run_sac.py \
+        "sac.compute_dtype=$dtype" --seeds 5
+    done
+    true ;;
   pebble)  # PEBBLE with the oracle alone, 5 seeds, the budget scaled to the run's sessions
     sweep walker_pebble_oracle ${limit:-570} configs/dmc/walker_walk_pebble.py \
       "feedback.budget=$(( (steps - 10000 + 19999) / 20000 * 100 ))" --seeds 5 ;;
@@ -126,5 +135,5 @@ case "$part" in
     want reed_50 && sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
     want reed_500 && sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5
     true ;;  # the call succeeded though the last sweep was not wanted (steps.jsonl has each step's rc)
-  *) echo "unknown part $part (probe | compile | envsteps | walker | gtsac | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
+  *) echo "unknown part $part (probe | compile | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

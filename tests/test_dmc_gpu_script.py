@@ -98,3 +98,17 @@ def test_the_compile_part_measures_both_gpu_configs_with_and_without_autotuning(
         config = "configs/" + s["step"].removeprefix("compile_").removesuffix("_autotune0") + ".py"
         assert f"benchmarks/compile_s.py --config {config} --skip-parallel" in line
         assert ("--xla_gpu_autotune_level=0" in line) == s["step"].endswith("_autotune0")
+
+
+def test_cheetah_dtypes_runs_gt_sac_on_cheetah_once_per_dtype_and_dmc_only_picks_one(tmp_path, stub):
+    calls, steps = run(tmp_path, stub, "cheetah_dtypes", "150000", DMC_ENVS="10")
+    sweeps = sweeps_of(calls)
+    assert [s["step"] for s in steps] == ["cheetah_gt_sac_float32", "cheetah_gt_sac_bfloat16"]
+    for argv, dtype in zip(sweeps, ("float32", "bfloat16"), strict=True):
+        assert argv[argv.index("--config") + 1] == "configs/dmc/cheetah_run_sac.py"
+        assert argv[argv.index("--out") + 1].endswith(f"cheetah_gt_sac_{dtype}")
+        s = sets_of(argv)
+        assert s["sac.compute_dtype"] == dtype and s["num_envs"] == "10"
+    (tmp_path / "b").mkdir()
+    only = run(tmp_path / "b", stub, "cheetah_dtypes", "150000", DMC_ONLY="bfloat16")[1]
+    assert [s["step"] for s in only] == ["cheetah_gt_sac_bfloat16"]

@@ -26,7 +26,7 @@ refit`; B-Pref feeds raw observations); the k-NN bonus looks at `knn_samples` bu
 the whole buffer; skip/equal thresholds use ε × margin in every session (B-Pref: ε² after the first).
 
 `--set reward_source=ground_truth` gives GT-SAC on the same code path (B-Pref's SAC upper bound
-uses 5,000 random steps instead of 1,000: `configs/dmc/bpref_sac.py`).
+uses 5,000 random steps instead of 1,000: `configs/dmc/walker_walk_sac.py`, `cheetah_run_sac.py`).
 """
 
 from pbrl_jax.config import default_config

@@ -7,8 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.base import State
+from conftest import tiny_config, tiny_pebble_config
 
+import pbrl_jax
 from pbrl_jax.agents.ppo import PPO, PPOHParams, _kl_k3, _log_prob
+from pbrl_jax.config import hparams_from_config
 from pbrl_jax.feedback.buffers import ReplayBuffer
 from pbrl_jax.feedback.reward_model import pearson, step_features
 from pbrl_jax.learners import rollout
@@ -280,3 +283,72 @@ def test_pearson_matches_numpy_and_is_nan_for_a_constant():
                                -float(pearson(jnp.asarray(a), jnp.asarray(b))), rtol=1e-5)
     assert np.isnan(float(pearson(jnp.asarray(a), jnp.full((7, 5), 2.0))))
 
+
+
+# --- reset states kept between unrolls (``fresh_per_episode``) ----------------------------------
+class Draws:
+    """A brax-style env whose reset state is named by a number drawn from its key: obs = [id, k]
+    (k = steps since reset); episodes end only at the time limit."""
+
+    observation_size, action_size = 2, 1
+
+    def reset(self, rng):
+        ident, zero = jax.random.uniform(rng), jnp.zeros(())
+        return State(pipeline_state=jnp.stack([ident, zero]), obs=jnp.stack([ident, zero]), reward=zero,
+                     done=zero, metrics={}, info={})
+
+    def step(self, state, action):
+        ps = state.pipeline_state.at[1].add(1.0)
+        return state.replace(pipeline_state=ps, obs=ps, reward=jnp.ones(()))
+
+
+def test_kept_fresh_states_are_redrawn_once_an_episode_and_each_restart_uses_its_own():
+    """keep_fresh with episode 12, rollout 4: the carry's states are redrawn exactly at iterations
+    0, 3, 6, … (every 12 // 4), from that iteration's reset key as an unroll without kept states
+    would draw them; every restart (staggered clocks, so envs end at different iterations) starts
+    from the newest draw's state of its own env, and no state starts two episodes."""
+    env, n, length, horizon, iters = Draws(), 6, 12, 4, 15
+    policy = lambda key, obs: jnp.zeros(obs.shape[:-1] + (1,))
+    carry = rollout.reset(env, jax.random.PRNGKey(0), n, length, True, keep_fresh=True)
+    assert jax.tree.structure(carry.fresh) == jax.tree.structure(carry.state)
+    assert rollout.reset(env, jax.random.PRNGKey(0), n, length, True).fresh is None  # the default
+    unroll = jax.jit(lambda c, k, it: rollout.unroll(env, policy, c, k, horizon, length, it=it))
+    draw = jax.jit(lambda k: rollout.fresh_states(env, jax.random.split(k)[0], n).obs[:, 0])
+    used, obs, done = [], [], []  # per iteration: the states restarts come from; per step: id, done
+    for i in range(iters):
+        key = jax.random.PRNGKey(100 + i)
+        before = np.asarray(carry.fresh.obs[:, 0])
+        carry, tr = unroll(carry, key, jnp.int32(i))
+        kept = np.asarray(carry.fresh.obs[:, 0])
+        # a draw exactly at every third iteration, the same states an unroll without kept ones draws
+        np.testing.assert_array_equal(kept, np.asarray(draw(key)) if i % 3 == 0 else before)
+        used += [kept] * horizon
+        obs.append(np.asarray(tr.obs[:, :, 0]))
+        done.append(np.asarray(tr.done))
+    obs, done = np.concatenate(obs), np.concatenate(done)
+    restarts = []
+    for t, e in zip(*np.nonzero(done[:-1]), strict=True):
+        assert obs[t + 1, e] == used[t][e]  # restarted from its own env's state of the newest draw
+        restarts.append(obs[t + 1, e])
+    assert len(restarts) >= n * 2 and len(set(restarts)) == len(restarts)
+    with pytest.raises(ValueError, match="needs the iteration"):
+        rollout.unroll(env, policy, carry, jax.random.PRNGKey(1), horizon, length)
+
+
+@pytest.mark.parametrize("make", [tiny_config, tiny_pebble_config], ids=["prefppo", "pebble"])
+def test_fresh_per_episode_keeps_the_states_in_the_learners_env_carry(make):
+    """The config switch reaches the learners: off (the default), the env carry holds no kept
+    states (today's state, checkpoints and goldens); on, it holds one batch of env states, and a
+    chunk (whose iterations pass their unbatched iteration to the redraw) traces and keeps it."""
+    for on in (False, True):
+        c = make()
+        c.fresh_per_episode = on
+        program, hp = pbrl_jax.make_train(c), hparams_from_config(c)
+        ts = jax.eval_shape(program.init, jax.random.PRNGKey(0), hp)
+        if not on:
+            assert ts.env.fresh is None
+            continue
+        assert jax.tree.structure(ts.env.fresh) == jax.tree.structure(ts.env.state)
+        out, _, _ = jax.eval_shape(program.train_chunk, ts, hp, jnp.int32(0))
+        assert jax.tree.map(lambda a: (a.shape, a.dtype), out.env.fresh) == \
+            jax.tree.map(lambda a: (a.shape, a.dtype), ts.env.state)

@@ -16,6 +16,8 @@ the reference code rll-research/BPref at f3ece2e: `scripts/walker_walk/1000/orac
 - Feedback: segments of 50 steps, 1,000 labels in sessions of 100 every 20,000 env steps,
   disagreement sampling over 10 × 100 candidates (the first session uniform), candidates from the
   newest 100 episodes (100,000 steps of the one env).
+- Reset states drawn once an episode (`fresh_per_episode`), not every unroll: exact here, as DMC
+  episodes end only at the time limit (runs 13–16 on walker drew them every unroll).
 - 500,000 env steps a seed; evaluation every 10,000 steps over 10 episodes of the deterministic
   policy, the true episode return (0–1,000) as the papers report it.
 
@@ -44,6 +46,10 @@ def get_config(env: str = "dmc_walker_walk", steps: int = 500_000, budget: int =
     c.num_envs = 1
     c.rollout_length = ROLLOUT
     c.stagger_episodes = False  # one env: its episode starts at step 0
+    # DMC episodes end only at the time limit, so one draw of reset states an episode is exact; it
+    # matters where a reset is costly (Playground's cheetah settles 200 physics steps) and an unroll
+    # short (DMC_ENVS=10: 5 steps)
+    c.fresh_per_episode = True
     c.total_env_steps = steps
     c.eval_every = 10_000 // ROLLOUT
     c.num_eval_envs = 10

@@ -99,19 +99,20 @@ class HumanPrefPPO(PrefPPO):
         fcfg = self.config.feedback
         # PrefPPO's key use in its iteration: (key, roll, seg, fcfg, ppo, knn, value).
         _, key_roll, key_seg, *_ = jax.random.split(ts.key, 7)
-        tr, states = self.unroll_with_states(ts, key_roll)
+        tr, states = self.unroll_with_states(ts, key_roll, it)
         # cut_segments cuts obs ⊕ action: with the render states as obs and no action, the same
         # windows (same key, same episode ends) of render states.
         flat = tr.replace(obs=states, action=jnp.zeros(states.shape[:2] + (0,)))
         x, gt, valid = cut_segments(key_seg, flat, fcfg.segments_per_iter, fcfg.segment_length)
         return new.replace(render_pool=ts.render_pool.add(x, gt, valid)), metrics
 
-    def unroll_with_states(self, ts: TrainState, key_roll: jax.Array):
-        """``rollout.unroll`` of ``ts``'s policy and envs with ``key_roll``, as PrefPPO's iteration
-        runs it, also returning each step's flat render state (before the step) ``[T, N, s]``."""
+    def unroll_with_states(self, ts: TrainState, key_roll: jax.Array, it: jax.Array):
+        """``rollout.unroll`` of ``ts``'s policy and envs with ``key_roll`` at iteration ``it``, as
+        PrefPPO's iteration runs it, also returning each step's flat render state (before the
+        step) ``[T, N, s]``."""
         c, agent = self.config, ts.agent
         key_reset, key_steps = jax.random.split(key_roll)
-        fresh = rollout.fresh_states(self.env, key_reset, c.num_envs)
+        fresh, env_c = rollout.fresh_for(self.env, ts.env, key_reset, it, c.rollout_length, c.episode_length)
 
         def step(carry, k):
             flat = self.layout.flatten(render_tree(carry.state.pipeline_state), 1)
@@ -119,7 +120,7 @@ class HumanPrefPPO(PrefPPO):
                                          fresh, c.episode_length)
             return carry, (tr, flat)
 
-        _, (tr, states) = jax.lax.scan(step, ts.env, jax.random.split(key_steps, c.rollout_length))
+        _, (tr, states) = jax.lax.scan(step, env_c, jax.random.split(key_steps, c.rollout_length))
         return tr, states
 
     # --- the session, in pieces the host calls -----------------------------------------------

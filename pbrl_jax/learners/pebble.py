@@ -118,7 +118,8 @@ class PEBBLE(Program):
         c = self.config
         key, key_env, key_agent, key_rm = jax.random.split(key, 4)
         return TrainState(
-            key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes),
+            key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes,
+                                       c.fresh_per_episode),
             agent=self.agent.init(key_agent, hp.sac), reward=self.rm.init(key_rm, hp.reward_lr),
             buffer=ReplayBuffer.create(self.buffer_rows, c.num_envs, self.obs_dim, self.act_dim),
             prefs=self.fb.create_prefs(self.obs_dim + self.act_dim), fit_state=self.fb.init_hook_states(),
@@ -248,7 +249,7 @@ class PEBBLE(Program):
             uniform = jax.random.uniform(k, obs.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
             return jnp.where(exploring, uniform, self.agent.sample(agent, k, obs))
 
-        env_carry, tr = rollout.unroll(self.env, policy, ts.env, key_roll, c.rollout_length, c.episode_length)
+        env_carry, tr = rollout.unroll(self.env, policy, ts.env, key_roll, c.rollout_length, c.episode_length, it=it)
         terminated = tr.done & ~tr.truncated
         buffer = ts.buffer.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, terminated)
         ts = ts.replace(key=key, env=env_carry, buffer=buffer,
@@ -362,6 +363,10 @@ class PEBBLERunConfig(Block):
     episode_length: int = static(100)
     # each env's episode clock starts at a uniform t ∈ [0, episode_length)
     stagger_episodes: bool = static(True)
+    # draw the reset states ended episodes restart from once per episode_length steps (kept in the
+    # carry) instead of every unroll: for costly resets with a short rollout_length; exact while
+    # episodes end only at the time limit (learners/rollout.py)
+    fresh_per_episode: bool = static(False)
     rollout_length: int = static(10)  # env steps per env per iteration
     total_env_steps: int = static(100_000)  # per run; rounded up to whole evaluation chunks
     eval_every: int = static(25)  # iterations between evaluations

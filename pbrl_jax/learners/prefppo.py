@@ -130,7 +130,8 @@ class PrefPPO(Program):
         key, key_env, key_agent, key_rm = jax.random.split(key, 4)
         d = self.obs_dim + self.act_dim
         return TrainState(
-            key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes),
+            key=key, env=rollout.reset(self.env, key_env, c.num_envs, c.episode_length, c.stagger_episodes,
+                                       c.fresh_per_episode),
             agent=self.agent.init(key_agent, hp.ppo), reward=self.rm.init(key_rm, hp.reward_lr),
             pool=SegmentPool.create(fcfg.pool_capacity, self.fb.stored_length, d),
             prefs=self.fb.create_prefs(d), fit_state=self.fb.init_hook_states(),
@@ -186,7 +187,7 @@ class PrefPPO(Program):
         key, key_roll, key_seg, key_fb, key_ppo, key_knn, key_value = jax.random.split(ts.key, 7)
         agent = ts.agent
         env_carry, tr = rollout.unroll(self.env, lambda k, o: self.agent.sample(agent, k, o),
-                                       ts.env, key_roll, c.rollout_length, c.episode_length)
+                                       ts.env, key_roll, c.rollout_length, c.episode_length, it=it)
         ts = ts.replace(key=key, env=env_carry, env_steps=ts.env_steps + self.env_steps_per_iter)
         metrics = {}
         if self.learned:
@@ -309,6 +310,10 @@ class PrefPPORunConfig(Block):
     episode_length: int = static(100)  # fixed time limit (env steps)
     # each env's episode clock starts at a uniform t ∈ [0, episode_length)
     stagger_episodes: bool = static(True)
+    # draw the reset states ended episodes restart from once per episode_length steps (kept in the
+    # carry) instead of every unroll: for costly resets with a short rollout_length; exact while
+    # episodes end only at the time limit (learners/rollout.py)
+    fresh_per_episode: bool = static(False)
     rollout_length: int = static(50)  # env steps per env per PPO iteration
     total_env_steps: int = static(600_000)  # per run; rounded up to whole evaluation chunks
     eval_every: int = static(20)  # PPO iterations between evaluations (one host sync per chunk)

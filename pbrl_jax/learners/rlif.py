@@ -278,7 +278,7 @@ class RLIF(Program):
         key, key_env, key_agent = jax.random.split(key, 3)
         zero = jnp.zeros((), jnp.int32)
         return TrainState(
-            key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes),
+            key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes, c.fresh_per_episode),
             agent=self.agent.init(key_agent, hp.sac),
             buffer=InterventionReplayBuffer.create(self.buffer_rows, n, self.obs_dim, self.act_dim),
             demos=DemoBuffer.create(self.buffer_rows * n, self.obs_dim, self.act_dim),
@@ -293,13 +293,13 @@ class RLIF(Program):
         """What the agent proposes (RLIF: a sample of its stochastic policy)."""
         return self.agent.sample(agent, key, obs)
 
-    def unroll(self, ts: TrainState, hp: RLIFHParams, key: jax.Array, exploring: jax.Array):
+    def unroll(self, ts: TrainState, hp: RLIFHParams, key: jax.Array, exploring: jax.Array, it: jax.Array):
         """``rollout_length`` steps under the intervention teacher. Returns (env carry, remaining,
         transitions ``[T, N, ...]``, agent proposals ``[T, N, a]``, intervened, onset, Q gap ``[T, N]``)."""
         c, n, a = self.config, self.config.num_envs, self.act_dim
         teacher, sac_e, expert = teacher_params(hp), self.expert.sac, expert_params(hp)
         key_reset, key_steps = jax.random.split(key)
-        fresh = rollout.fresh_states(self.env, key_reset, n)
+        fresh, env_c0 = rollout.fresh_for(self.env, ts.env, key_reset, it, c.rollout_length, c.episode_length)
 
         def step(carry, key_t):
             env_c, remaining = carry
@@ -316,7 +316,7 @@ class RLIF(Program):
             env_c, tr = rollout.env_step(self.env, env_c, action, fresh, c.episode_length)
             return (env_c, intervention.episode_end(left, tr.done)), (tr, proposal, acting, onset, gap)
 
-        (env_c, remaining), out = jax.lax.scan(step, (ts.env, ts.remaining), jax.random.split(key_steps,
+        (env_c, remaining), out = jax.lax.scan(step, (env_c0, ts.remaining), jax.random.split(key_steps,
                                                                                              c.rollout_length))
         return (env_c, remaining) + out
 
@@ -347,7 +347,7 @@ class RLIF(Program):
     def iteration(self, ts: TrainState, hp: RLIFHParams, it: jax.Array):
         key, key_roll, key_upd = jax.random.split(ts.key, 3)
         exploring = it < self.random_iters
-        env_c, remaining, tr, proposal, acting, onset, gap = self.unroll(ts, hp, key_roll, exploring)
+        env_c, remaining, tr, proposal, acting, onset, gap = self.unroll(ts, hp, key_roll, exploring, it)
         terminated = tr.done & ~tr.truncated
         buffer = ts.buffer.add_marked(tr.obs, tr.action, tr.next_obs, tr.done, terminated, proposal, acting,
                                       onset)

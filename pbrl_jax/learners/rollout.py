@@ -4,7 +4,12 @@ The trainer owns the episode logic, so any brax ``Env`` (``reset(rng)``, ``step(
 plugs in: a fixed time limit ``episode_length`` (done, with ``truncated`` set, at the limit) and
 auto-reset to *fresh* random states. Fresh states are drawn once per unroll (one batched reset
 per ``T`` steps, not per step), so every episode starts from a new random reset at a cost of
-1/T of a step.
+1/T of a step. Where a reset costs many steps (Playground's cheetah settles for 200 physics steps)
+and ``T`` is short, ``reset(..., keep_fresh=True)`` keeps the drawn states in the carry and
+redraws them once every ``episode_length // T`` unrolls instead (``fresh_for``): each env still
+restarts from a state of its own, used once, as long as its episodes end only at the time limit
+(at most one end per env between two draws); an env that terminates early twice between two
+draws restarts from the same state twice.
 
 Staggered episodes (``reset(..., stagger=True)``, the trainer's default): each env's episode clock
 starts at a uniform random ``t ∈ [0, episode_length)``, so truncations are spread over time
@@ -30,6 +35,9 @@ from flax import struct
 class EnvCarry:
     state: object  # batched brax State, [N, ...]
     t: jax.Array  # [N] int32 steps into the current episode
+    # batched reset states ended episodes restart from, kept between unrolls (``keep_fresh``);
+    # None: drawn in every unroll
+    fresh: object = None
 
 
 @struct.dataclass
@@ -46,27 +54,46 @@ class Transition:
     success: jax.Array  # [N] the env's success metric after this step (0 if it has none)
 
 
-def reset(env, key: jax.Array, num_envs: int, episode_length: int = 0, stagger: bool = False) -> EnvCarry:
+def reset(env, key: jax.Array, num_envs: int, episode_length: int = 0, stagger: bool = False,
+          keep_fresh: bool = False) -> EnvCarry:
     """``num_envs`` fresh episodes. ``stagger``: each env's clock starts at an independent
-    uniform ``t ∈ [0, episode_length)`` (else every clock starts at 0)."""
+    uniform ``t ∈ [0, episode_length)`` (else every clock starts at 0). ``keep_fresh``: the carry
+    keeps the states ended episodes restart from between unrolls (``fresh_for``; until the first
+    draw it holds the initial states, which no episode restarts from)."""
     key_state, key_t = jax.random.split(key)
     if stagger:
         t = jax.random.randint(key_t, (num_envs,), 0, episode_length, jnp.int32)
     else:
         t = jnp.zeros((num_envs,), jnp.int32)
-    return EnvCarry(state=fresh_states(env, key_state, num_envs), t=t)
+    state = fresh_states(env, key_state, num_envs)
+    return EnvCarry(state=state, t=t, fresh=state if keep_fresh else None)
+
+
+def fresh_for(env, carry: EnvCarry, key: jax.Array, it, length: int, episode_length: int):
+    """The states the next unroll's ended episodes restart from, and the carry holding them: drawn
+    from ``key`` now if the carry keeps none; else the kept ones, redrawn when iteration ``it``
+    (unbatched, so the redraw is a real branch under ``vmap``) is a multiple of
+    ``episode_length // length`` — a draw at least once every ``episode_length`` steps."""
+    if carry.fresh is None:
+        return fresh_states(env, key, carry.t.shape[0]), carry
+    if it is None:
+        raise ValueError("a carry that keeps its fresh states needs the iteration (it=) to redraw them")
+    every = max(1, episode_length // length)
+    fresh = jax.lax.cond(it % every == 0, lambda: fresh_states(env, key, carry.t.shape[0]), lambda: carry.fresh)
+    return fresh, carry.replace(fresh=fresh)
 
 
 def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
-           key: jax.Array, length: int, episode_length: int, fresh=None) -> tuple[EnvCarry, Transition]:
+           key: jax.Array, length: int, episode_length: int, fresh=None, it=None) -> tuple[EnvCarry, Transition]:
     """Run ``length`` steps of ``policy(key, obs [N, o]) -> action [N, a]``; ended episodes restart
-    from ``fresh`` (batched states; default: a batched reset drawn from ``key``).
+    from ``fresh`` (batched states; default: ``fresh_for``'s — a batched reset drawn from ``key``,
+    or the carry's kept states, redrawn by iteration ``it``).
 
     Returns the final carry and the stacked transitions ``[length, N, ...]``.
     """
     key_reset, key_steps = jax.random.split(key)  # split either way: the step keys stay the same
     if fresh is None:
-        fresh = fresh_states(env, key_reset, carry.t.shape[0])
+        fresh, carry = fresh_for(env, carry, key_reset, it, length, episode_length)
 
     def step(c: EnvCarry, key_t):
         return env_step(env, c, policy(key_t, c.state.obs), fresh, episode_length)
@@ -98,7 +125,8 @@ def _jitted(env, name: str):
 
 
 def fresh_states(env, key: jax.Array, num_envs: int):
-    """A batch of reset states to restart ended episodes from (draw once per unroll)."""
+    """A batch of reset states to restart ended episodes from (drawn once per unroll, or kept:
+    ``fresh_for``)."""
     return jax.vmap(_jitted(env, "reset"))(jax.random.split(key, num_envs))
 
 
@@ -115,7 +143,7 @@ def env_step(env, c: EnvCarry, raw_action: jax.Array, fresh, episode_length: int
     tr = Transition(obs=c.state.obs, next_obs=nstate.obs, action=action, raw_action=raw_action,
                     gt_reward=nstate.reward, done=done, truncated=truncated & ~terminated, success=success)
     next_state = jax.tree.map(lambda f, s: _where_batch(done, f, s), fresh, nstate)
-    return EnvCarry(state=next_state, t=jnp.where(done, 0, t)), tr
+    return c.replace(state=next_state, t=jnp.where(done, 0, t)), tr
 
 
 def _where_batch(cond: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

@@ -32,7 +32,8 @@ from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
 from pbrl_jax.learners import rollout  # noqa: E402
 
-CONFIGS = {"dmc_cheetah_run": "configs/dmc/cheetah_run_sac.py", "dmc_walker_walk": "configs/dmc/walker_walk_sac.py"}
+CONFIGS = {"dmc_cheetah_run": "configs/dmc/cheetah_run_sac.py",
+           "dmc_walker_walk": "configs/dmc/walker_walk_sac.py"}
 
 
 def _best(fn, args, repeats: int) -> float:
@@ -68,7 +69,8 @@ def build(task: str, fresh_per_episode: bool, seeds: int, envs: int, iters: int,
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=["dmc_cheetah_run", "dmc_walker_walk"], choices=sorted(CONFIGS))
+    p.add_argument("--tasks", nargs="+", default=["dmc_cheetah_run", "dmc_walker_walk"],
+                   choices=sorted(CONFIGS))
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--envs", type=int, default=10, help="envs a seed (rollout_length = 50 // envs)")
     p.add_argument("--iters", type=int, default=20)
@@ -90,8 +92,8 @@ def main(argv=None) -> int:
         program, c = built[False][2], built[False][3]
         n = a.seeds * a.envs
         env = program.env
-        reset = jax.jit(lambda k: rollout.fresh_states(env, k, n))
-        state = reset(jax.random.PRNGKey(1))
+        reset = jax.jit(rollout.fresh_states, static_argnums=(0, 2))
+        state = reset(env, jax.random.PRNGKey(1), n)
         step = jax.jit(jax.vmap(env.step))
         action = jnp.zeros((n, env.action_size))
         jax.block_until_ready(step(state, action))
@@ -100,15 +102,17 @@ def main(argv=None) -> int:
             "episode_length": c.episode_length, "iters": a.iters, "sac_hidden": list(c.sac.hidden),
             "sac_batch": c.sac.batch_size, "s_per_iter_every_unroll": times[False] / a.iters,
             "s_per_iter_per_episode": times[True] / a.iters, "speedup": times[False] / times[True],
-            "reset_s": _best(reset, (jax.random.PRNGKey(2),), a.repeats),
+            "reset_s": _best(reset, (env, jax.random.PRNGKey(2), n), a.repeats),
             "env_step_s": _best(step, (state, action), a.repeats),
-            "device": dev.device_kind, "platform": dev.platform, "jax_version": jax.__version__, "command": command,
+            "device": dev.device_kind, "platform": dev.platform, "jax_version": jax.__version__,
+            "command": command,
         }
         records.append(rec)
-        print(f"{task:18s} per iteration: every unroll {rec['s_per_iter_every_unroll'] * 1e3:8.1f} ms, "
-              f"once an episode {rec['s_per_iter_per_episode'] * 1e3:8.1f} ms ({rec['speedup']:.2f}x); "
-              f"one batched reset {rec['reset_s'] * 1e3:.1f} ms, one env step {rec['env_step_s'] * 1e3:.2f} ms",
-              flush=True)
+        ms = {k: rec[k] * 1e3 for k in
+              ("s_per_iter_every_unroll", "s_per_iter_per_episode", "reset_s", "env_step_s")}
+        print(f"{task:18s} per iteration: every unroll {ms['s_per_iter_every_unroll']:8.1f} ms, once an "
+              f"episode {ms['s_per_iter_per_episode']:8.1f} ms ({rec['speedup']:.2f}x); one batched reset "
+              f"{ms['reset_s']:.1f} ms, one env step {ms['env_step_s']:.2f} ms", flush=True)
         if a.out:
             with open(a.out, "w") as f:
                 json.dump(records, f, indent=1)

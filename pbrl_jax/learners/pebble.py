@@ -249,7 +249,8 @@ class PEBBLE(Program):
             uniform = jax.random.uniform(k, obs.shape[:-1] + (a,), minval=-1.0, maxval=1.0)
             return jnp.where(exploring, uniform, self.agent.sample(agent, k, obs))
 
-        env_carry, tr = rollout.unroll(self.env, policy, ts.env, key_roll, c.rollout_length, c.episode_length, it=it)
+        env_carry, tr = rollout.unroll(self.env, policy, ts.env, key_roll, c.rollout_length, c.episode_length,
+                                       it=it)
         terminated = tr.done & ~tr.truncated
         buffer = ts.buffer.add(tr.obs, tr.action, tr.next_obs, tr.gt_reward, tr.done, terminated)
         ts = ts.replace(key=key, env=env_carry, buffer=buffer,

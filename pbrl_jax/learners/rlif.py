@@ -278,7 +278,8 @@ class RLIF(Program):
         key, key_env, key_agent = jax.random.split(key, 3)
         zero = jnp.zeros((), jnp.int32)
         return TrainState(
-            key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes, c.fresh_per_episode),
+            key=key, env=rollout.reset(self.env, key_env, n, c.episode_length, c.stagger_episodes,
+                                       c.fresh_per_episode),
             agent=self.agent.init(key_agent, hp.sac),
             buffer=InterventionReplayBuffer.create(self.buffer_rows, n, self.obs_dim, self.act_dim),
             demos=DemoBuffer.create(self.buffer_rows * n, self.obs_dim, self.act_dim),

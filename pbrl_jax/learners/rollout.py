@@ -79,12 +79,14 @@ def fresh_for(env, carry: EnvCarry, key: jax.Array, it, length: int, episode_len
     if it is None:
         raise ValueError("a carry that keeps its fresh states needs the iteration (it=) to redraw them")
     every = max(1, episode_length // length)
-    fresh = jax.lax.cond(it % every == 0, lambda: fresh_states(env, key, carry.t.shape[0]), lambda: carry.fresh)
+    draw = lambda: fresh_states(env, key, carry.t.shape[0])
+    fresh = jax.lax.cond(it % every == 0, draw, lambda: carry.fresh)
     return fresh, carry.replace(fresh=fresh)
 
 
 def unroll(env, policy: Callable[[jax.Array, jax.Array], jax.Array], carry: EnvCarry,
-           key: jax.Array, length: int, episode_length: int, fresh=None, it=None) -> tuple[EnvCarry, Transition]:
+           key: jax.Array, length: int, episode_length: int, fresh=None,
+           it=None) -> tuple[EnvCarry, Transition]:
     """Run ``length`` steps of ``policy(key, obs [N, o]) -> action [N, a]``; ended episodes restart
     from ``fresh`` (batched states; default: ``fresh_for``'s — a batched reset drawn from ``key``,
     or the carry's kept states, redrawn by iteration ``it``).

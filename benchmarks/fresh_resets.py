@@ -1,7 +1,7 @@
 """What drawing fresh reset states every unroll costs, against once an episode (``fresh_per_episode``).
 
     python benchmarks/fresh_resets.py --out benchmarks/results/fresh_resets_cpu.json     # CPU, small nets
-    python benchmarks/fresh_resets.py --gpu-sizes --seeds 5 --out fresh_resets_gpu.json   # the GPU command
+    bash benchmarks/dmc_gpu.sh OUT resets                                                # the GPU command
 
 An unroll of ``rollout_length`` steps draws a batch of reset states for the episodes that end in
 it. Playground's CheetahRun settles each reset for 200 physics steps; at the DMC GPU settings
@@ -48,7 +48,8 @@ def _best(fn, args, repeats: int) -> float:
 def build(task: str, fresh_per_episode: bool, seeds: int, envs: int, iters: int, gpu_sizes: bool):
     """(jitted loop over ``iters`` iterations, its args, program) of GT-SAC on ``task``."""
     sets = [f"num_envs={envs}", f"sac.utd={envs}", f"rollout_length={50 // envs}", f"num_seeds={seeds}",
-            f"fresh_per_episode={fresh_per_episode}", "sac.buffer_capacity=20000", "total_env_steps=100000"]
+            f"fresh_per_episode={fresh_per_episode}", "sac.buffer_capacity=20000",
+            "feedback.query_window=2000", "total_env_steps=100000"]
     if not gpu_sizes:
         sets += ["sac.hidden=(64, 64)", "sac.batch_size=64"]
     c = apply_overrides(load_config(CONFIGS[task]), sets)

@@ -112,3 +112,9 @@ def test_cheetah_dtypes_runs_gt_sac_on_cheetah_once_per_dtype_and_dmc_only_picks
     (tmp_path / "b").mkdir()
     only = run(tmp_path / "b", stub, "cheetah_dtypes", "150000", DMC_ONLY="bfloat16")[1]
     assert [s["step"] for s in only] == ["cheetah_gt_sac_bfloat16"]
+
+
+def test_the_resets_part_times_both_draw_schedules_at_bprefs_sizes(tmp_path, stub):
+    calls, steps = run(tmp_path, stub, "resets")
+    assert [s["step"] for s in steps] == ["fresh_resets"] and len(calls) == 1
+    assert "benchmarks/fresh_resets.py --gpu-sizes --seeds 5" in calls[0]

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import ChunkTraces, stack
+from conftest import ChunkTraces
 
 import pbrl_jax
 from pbrl_jax import config as config_lib
@@ -143,19 +143,21 @@ def _rows(results, teacher, seed):
 
 def test_sweep_rows_equal_single_runs(tiny, swept):
     """Run (teacher t, seed s) of the sweep == the pure program.train on seed s's key with
-    teacher t (4 separate runs, same numbers)."""
+    teacher t (4 separate runs, same numbers). The single runs are the shared unvmapped
+    ``tiny.train`` (one compile for the four, fast XLA flags like the sweep's programs; test_train.py
+    checks it against the vmapped train)."""
     results, _ = swept
     assert len(results.runs) == len(TEACHERS) * SEEDS
     keys = grid_lib.seed_keys(tiny.config, SEEDS)
-    key_init = jax.vmap(lambda k: jax.random.split(k, 3)[0])(keys)  # as train splits a seed key
     for teacher in TEACHERS:
-        hps = stack(tiny.hparams.replace(teacher=teachers.preset(teacher)), SEEDS)
-        _, ref = tiny.train_vmapped(key_init, hps)  # [seed, chunk]
+        hp = tiny.hparams.replace(teacher=teachers.preset(teacher))
         for s in range(SEEDS):
+            key_init = jax.random.split(keys[s], 3)[0]  # as train splits a seed key
+            _, ref = tiny.train(key_init, hp)  # [chunk]
             rows = _rows(results, teacher, s)
             assert list(rows["chunk"]) == list(range(tiny.program.num_chunks + 1))
             for col in COMPARED:
-                np.testing.assert_allclose(rows[col].to_numpy()[1:], np.asarray(ref[col][s]),
+                np.testing.assert_allclose(rows[col].to_numpy()[1:], np.asarray(ref[col]),
                                            rtol=1e-5, atol=1e-6, err_msg=f"{teacher} seed {s} {col}")
 
 

@@ -3,6 +3,7 @@ numpy, rewards computed at sample time from the current model, exact label accou
 configs, and a tiny run on point_mass that must learn; that run and the tiny PrefPPO equal the
 golden runs (the methods off) bit for bit."""
 
+import functools
 import os
 
 import jax
@@ -203,18 +204,21 @@ def test_running_mean_std_matches_numpy():
 
 
 # --- the program --------------------------------------------------------------------------------
+@functools.cache
 def _state_with_data(tiny_pebble):
     """An init state whose buffer holds 150 rows of random transitions (episodes of 50 steps),
-    written directly: no env step needs compiling."""
-    p, hp = tiny_pebble.program, tiny_pebble.hparams
-    ts = p.init(jax.random.PRNGKey(0), hp)
+    written directly: no env step needs compiling. Built once (the tests only read it), from the
+    session's jitted init (``tiny_pebble.initial_state``; op by op, init and the buffer write
+    cost ~180 small compiles)."""
+    p = tiny_pebble.program
+    ts = tiny_pebble.initial_state
     rows, n = 150, p.config.num_envs
     k = jax.random.split(jax.random.PRNGKey(1), 4)
     obs = jax.random.normal(k[0], (rows, n, p.obs_dim))
     action = jax.random.uniform(k[1], (rows, n, p.act_dim), minval=-1, maxval=1)
     done = jnp.broadcast_to((jnp.arange(rows) % 50 == 49)[:, None], (rows, n))
-    buffer = ts.buffer.add(obs, action, jax.random.normal(k[2], obs.shape),
-                           jax.random.normal(k[3], (rows, n)), done, jnp.zeros_like(done))
+    buffer = jax.jit(type(ts.buffer).add)(ts.buffer, obs, action, jax.random.normal(k[2], obs.shape),
+                                          jax.random.normal(k[3], (rows, n)), done, jnp.zeros_like(done))
     return ts.replace(buffer=buffer)
 
 
@@ -236,7 +240,7 @@ def test_batch_rewards_come_from_the_current_model(tiny_pebble):
     np.testing.assert_allclose(float(p._batch_metrics(batch1, gt1)["batch_reward_corr"]), want, rtol=1e-4)
     np.testing.assert_array_equal(batch0.obs, batch1.obs)  # the same transitions…
     for b, st in ((batch0, ts.reward), (batch1, ts1.reward)):  # …rewarded by the model of the moment
-        expected = p.rm.predict(st, step_features(b.obs, b.action))[0]
+        expected = jax.jit(p.rm.predict)(st, step_features(b.obs, b.action))[0]
         np.testing.assert_allclose(b.reward, expected, rtol=1e-5, atol=1e-6)
     assert not np.allclose(batch0.reward, batch1.reward)
     # pre-training: bonus = scale × k-NN distance / running std (stats include this batch)
@@ -247,7 +251,7 @@ def test_batch_rewards_come_from_the_current_model(tiny_pebble):
     _, key_ref = jax.random.split(key)
     ref_row, ref_env = ts.buffer.sample_index(key_ref, p.config.pebble.knn_samples)
     ref = ts.buffer.next_obs[ref_row, ref_env]
-    raw = exploration.knn_distance(batch.next_obs, ref, p.config.pebble.knn_k)
+    raw = jax.jit(exploration.knn_distance, static_argnums=2)(batch.next_obs, ref, p.config.pebble.knn_k)
     np.testing.assert_allclose(ratio, np.asarray(raw), rtol=1e-4, atol=1e-5)
 
 

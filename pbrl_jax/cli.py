@@ -13,7 +13,7 @@
     pbrl expert --offline DATASET --env NAME [--learner iql|bc] [--set key=value ...] [--out DIR]
     pbrl dataset --env NAME --policy random|RUN_DIR|BUNDLE|replay:RUN_DIR [--policy …] [--noise σ]
                  --episodes N --out DIR   # a Minari-format dataset (pbrl_jax/offline/collect.py)
-    pbrl offline --dataset DIR --learner iql,bc,pt,ipl,cpl [--labels N --teacher T --horizon H]
+    pbrl offline --dataset DIR --learner iql,bc,pt,ptx,ipl,cpl [--labels N --teacher T --horizon H]
                  [--labels-file F] [--config FILE] [--set key=value | LEARNER.key=value ...]
                  [--out DIR]   # offline/train.py
     pbrl compare CONFIG [--out DIR] [--tasks T ...] [--set key=value ...]   # RLIF vs RLHF (compare.py)
@@ -290,13 +290,14 @@ def main(argv: list[str] | None = None) -> int:
     off.add_argument("--config", help="a Python file whose get_config() returns a dict of these options "
                                       "(dataset, learners, labels, teacher, horizon, label_seed, set, env); "
                                       "flags given override it")
-    off.add_argument("--learner", action="append", help="iql, bc, pt, ipl, cpl; comma-separated or repeated")
+    off.add_argument("--learner", action="append",
+                     help="iql, bc, pt, ptx, ipl, cpl; comma-separated or repeated")
     off.add_argument("--labels", type=int,
-                     help="preference pairs for pt / ipl / cpl (saved beside the dataset)")
+                     help="preference pairs for pt / ptx / ipl / cpl (saved beside the dataset)")
     off.add_argument("--teacher", help="B-Pref teacher labelling them (default oracle; human: the file "
                                        "pbrl label --dataset wrote for these --labels, --horizon, "
                                        "--label-seed)")
-    off.add_argument("--labels-file", metavar="PATH", help="train pt / ipl / cpl on this labels file "
+    off.add_argument("--labels-file", metavar="PATH", help="train pt / ptx / ipl / cpl on this labels file "
                                                            "(instead of --labels/--teacher)")
     off.add_argument("--horizon", type=int, help="steps per segment (default 25)")
     off.add_argument("--label-seed", type=int, help="seed of the pairs drawn and of the teacher (default 0)")
@@ -517,7 +518,7 @@ def _offline(args) -> int:
         if not opts["dataset"]:
             raise ConfigError("give --dataset DIR (or dataset in the --config file)")
         if not opts["learners"]:
-            raise ConfigError("give --learner (iql, bc, pt, ipl, cpl)")
+            raise ConfigError("give --learner (iql, bc, pt, ptx, ipl, cpl)")
         if isinstance(opts["learners"], str):
             opts["learners"] = opts["learners"].split(",")
         if args.print_config:

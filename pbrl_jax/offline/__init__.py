@@ -14,6 +14,8 @@
   the human path's page and SQLite store, videos from the dataset's render states), saved as a
   ``prefs`` labels file (teacher ``human``).
 - ``pt``: PT-style offline PbRL: the Bradley–Terry reward ensemble fitted on the labels, then IQL.
+- ``ptx``: Preference Transformer proper: a causal transformer with PT's preference attention
+  fitted on the labels, every transition relabelled from its window of past steps, then IQL.
 - ``ipl``: IPL: IQL with the preference loss on the implied reward Q − γV, no reward model.
 - ``cpl``: CPL: the contrastive policy loss on α Σ γᵗ log π, BC-regularised; no reward, no RL.
 - ``train``: host side: training seeds × traced hyperparameters in one program, exporting an

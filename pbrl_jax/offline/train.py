@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from pbrl_jax.offline import cpl, ipl, iql, pt  # noqa: F401  (register iql, bc, pt, ipl, cpl)
+from pbrl_jax.offline import cpl, ipl, iql, pt, ptx  # noqa: F401  (register iql, bc, pt, ptx, ipl, cpl)
 from pbrl_jax.offline import dataset as ds
 from pbrl_jax.offline import prefs as offline_prefs
 from pbrl_jax.offline.base import OfflineProgram, device_data, learner_class
@@ -49,13 +49,19 @@ def offline_config(env_name: str, learner: str = "iql",
     if c.env != env_name or c.learner != learner:
         raise ConfigError("env and learner are chosen by --env / --learner, not --set")
     for name in ("batch_size", "num_updates", "eval_every", "num_seeds", "num_eval_envs", "episode_length",
-                 "pair_batch", "reward_batch", "reward_updates", "reward_ensemble"):
+                 "pair_batch", "reward_batch", "reward_updates", "reward_ensemble", "reward_embed",
+                 "reward_layers", "reward_heads", "reward_pref_dim", "eval_batch"):
         if name not in c:
             continue
         if not (isinstance(c[name], int) and c[name] > 0):
             raise ConfigError(f"{name} must be a positive integer, got {c[name]!r}")
     if c.num_updates % c.eval_every:
         raise ConfigError(f"num_updates ({c.num_updates}) must be a multiple of eval_every ({c.eval_every})")
+    if "reward_heads" in c and c.reward_embed % c.reward_heads:
+        raise ConfigError(f"reward_embed ({c.reward_embed}) must be a multiple of reward_heads "
+                          f"({c.reward_heads})")
+    if "relabel_len" in c and not (isinstance(c.relabel_len, int) and c.relabel_len >= 0):
+        raise ConfigError(f"relabel_len must be an integer ≥ 0 (0: the label horizon), got {c.relabel_len!r}")
     if "expectile" in c and not 0.0 < c.expectile < 1.0:
         raise ConfigError(f"expectile must be in (0, 1), got {c.expectile!r}")
     return c
@@ -218,7 +224,7 @@ def split_overrides(overrides: list[str], learners: list[str]) -> dict[str, list
         prefix, _, rest = head.partition(".")
         if rest and prefix in out:
             out[prefix].append(item[len(prefix) + 1:])
-        elif rest and prefix in ("bc", "iql", "pt", "ipl", "cpl"):
+        elif rest and prefix in ("bc", "iql", "pt", "ptx", "ipl", "cpl"):
             continue  # a learner not run this time
         else:
             for name in learners:

@@ -198,6 +198,11 @@ class PTX(IQL):
         h = data.prefs.obs.shape[2]
         return h, int(self.config.relabel_len) or h
 
+    def reward_net(self, data: Data) -> PreferenceTransformerNet:
+        """The model for ``data``'s labels: timesteps up to max(H, L, episode_length)."""
+        h, length = self._sizes(data)
+        return self.net(max(h, length, self.config.episode_length))
+
     def optimizer(self) -> optax.GradientTransformation:
         """AdamW with PT's warm-up / cosine schedule as a multiplier of the traced lr (``fit_reward``)."""
         n = self.config.reward_updates
@@ -228,10 +233,10 @@ class PTX(IQL):
         return preference_score(z).reshape(b, 2)
 
     def fit_reward(self, key: jax.Array, hp: PTHParams, data: Data):
-        """The fitted params and the loss of every step ``[reward_updates]``."""
+        """The fitted model (params, input stats) and the loss of every step ``[reward_updates]``."""
         c = self.config
-        h, length = self._sizes(data)
-        net = self.net(max(h, length, c.episode_length))
+        h, _ = self._sizes(data)
+        net = self.reward_net(data)
         stats = self.input_stats(data)
         k_init, k_fit = jax.random.split(key)
         o, a = data.obs.shape[-1], data.action.shape[-1]
@@ -254,11 +259,11 @@ class PTX(IQL):
 
         keys = jax.random.split(k_fit, c.reward_updates)
         (params, _), losses = jax.lax.scan(step, (params, tx.init(params)), keys)
-        return (net, params, stats), losses
+        return (params, stats), losses
 
     def relabel(self, model, data: Data) -> jax.Array:
         """r̂ ``[N]`` of every transition: the last position of its window (``relabel_windows``)."""
-        net, params, stats = model
+        net, (params, stats) = self.reward_net(data), model
         _, length = self._sizes(data)
         index, valid, timestep = relabel_windows(data.episode, length)
 
@@ -275,7 +280,7 @@ class PTX(IQL):
         model, losses = self.fit_reward(k_fit, hp, data)
         reward = self.relabel(model, data)
         fb = data.prefs
-        net, params, stats = model
+        net, (params, stats) = self.reward_net(data), model
         one = lambda p: self.pair_scores(net, params, stats, jax.tree.map(lambda x: x[None], p))[0]
         scores = jax.lax.map(one, fb, batch_size=self.config.eval_batch)  # [Q, 2]
         info = {"reward_loss": losses[-1], "reward_corr": pearson(reward, data.reward),

@@ -1,6 +1,6 @@
 """PT-style offline PbRL: a Bradley–Terry reward model fitted on the offline labels, then IQL on
 its rewards over the whole dataset (Kim et al. 2023, "Preference Transformer", with its
-Markovian reward model "MR" rather than the transformer), in one pure program.
+Markovian reward model "MR" rather than the transformer, which is ``ptx``), in one pure program.
 
     train(key, hp, data):
       1. the reward ensemble (``feedback.reward_model.RewardModel``, the online learners' own:

@@ -502,50 +502,28 @@ def library_frames(libraries=LIBRARIES):
         siu.is_user_filename.cache_clear()
 
 
-# --- what-ifs: candidate cuts, patched into this process only (measured, not implemented) ---------
-# mjx.Data fields mjx.step reads (its forward recomputes every other field from these).
-MJX_STATE_FIELDS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
-                    "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
-
-
-def _slim(data):
-    """``data`` with every field ``mjx.step`` recomputes replaced by zeros (constants XLA folds)."""
-    import dataclasses
-
-    import jax.numpy as jnp
-
-    zeros = lambda x: jax.tree.map(jnp.zeros_like, x)
-    return data.replace(**{f.name: zeros(getattr(data, f.name)) for f in dataclasses.fields(data)
-                           if f.name not in MJX_STATE_FIELDS})
+# --- what-ifs: patched into this process only, to measure a change against today's envs ---------
+# The two candidate cuts this script measured first are built: arm_reach's reset runs
+# mjx.kinematics, and the MJX envs carry only the physics state (envs._common.physics_only).
 
 
 @contextlib.contextmanager
 def what_if(names: list[str]):
-    """Patch candidate cuts into the MJX envs for this process: ``slim_state`` — the states
-    ``reset`` and ``step`` return carry only ``MJX_STATE_FIELDS`` (obs and reward computed
-    before); ``reset_kinematics`` — ``ArmReach.reset`` runs ``mjx.kinematics`` instead of
-    ``mjx.forward`` (its obs and reward read positions only)."""
-    import types
-
-    from mujoco import mjx
-
+    """Patch changes into the MJX envs for this process: ``full_state`` — the states ``reset``
+    and ``step`` return carry every ``mjx.Data`` field again (what they carried before
+    ``physics_only``; the same as building each env with ``full_state=True``)."""
     import envs._mjx as mjx_env
-    import envs.arm_reach as arm_reach
 
-    saved = init, nxt, _ = (mjx_env.initial_state, mjx_env.next_state, arm_reach.mjx)
+    saved = mjx_env.physics_only
     for name in names:
-        if name == "slim_state":
-            mjx_env.initial_state = lambda ps, obs, metrics: init(_slim(ps), obs, metrics)
-            mjx_env.next_state = lambda st, ps, obs, r, metrics: nxt(st, _slim(ps), obs, r, metrics)
-        elif name == "reset_kinematics":
-            names_ = {k: getattr(mjx, k) for k in dir(mjx) if not k.startswith("__")}
-            arm_reach.mjx = types.SimpleNamespace(**{**names_, "forward": mjx.kinematics})
+        if name == "full_state":
+            mjx_env.physics_only = lambda data: data
         elif name:
             raise ValueError(f"unknown what-if {name!r}")
     try:
         yield
     finally:
-        mjx_env.initial_state, mjx_env.next_state, arm_reach.mjx = saved
+        mjx_env.physics_only = saved
 
 
 def lower_programs(config, seeds: int) -> dict:
@@ -601,7 +579,7 @@ def main(argv=None) -> int:
     p.add_argument("--compile", action="store_true",
                    help="also compile each program and attribute its optimised HLO (its stack frames)")
     p.add_argument("--what-if", default="", help="comma-separated candidate cuts to patch in (measure "
-                   "only): slim_state, reset_kinematics (see what_if)")
+                   "only): full_state (see what_if)")
     p.add_argument("--top", type=int, default=15, help="rows per printed table")
     p.add_argument("--label", default="")
     p.add_argument("--out", default=os.path.join("benchmarks", "results", "hlo_breakdown_cpu.json"),

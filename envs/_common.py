@@ -7,6 +7,7 @@ Only depends on jax / numpy / brax.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -119,6 +120,28 @@ def goal_reward(term: str, value: jax.Array, distance: jax.Array, action: jax.Ar
         "success": (distance < config["success_threshold"]).astype(jnp.float32),
     }
     return value + reward_ctrl, metrics
+
+
+# The fields of an `mjx.Data` that `mjx.step` reads as input: the physics state (time, positions,
+# velocities, activations, the solver's warm start) and what drives it (controls, applied forces,
+# mocap poses, active equality constraints, user data). Every other field (poses, com, inertias,
+# forces, contacts, constraint rows) it recomputes from these before using it.
+MJX_STATE_FIELDS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+                    "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
+
+
+def physics_only(data: Any) -> Any:
+    """`data` (an `mjx.Data`) with every field outside `MJX_STATE_FIELDS` set to zeros.
+
+    The next `mjx.step` gives the same result from it bit for bit, and a compiled rollout that
+    carries it from step to step no longer computes, stores and copies the derived fields its
+    observation and reward did not read (XLA drops that work: the MJX envs' programs shrink by a
+    fifth to two fifths). Code that reads a derived field (`xpos`, `site_xpos`, `sensordata`, …)
+    of a carried state sees zeros: compute it from `qpos` (`mjx.kinematics`), or make the env with
+    `full_state=True`."""
+    zeros = {f.name: jax.tree.map(jnp.zeros_like, getattr(data, f.name)) for f in dataclasses.fields(data)
+             if f.name not in MJX_STATE_FIELDS}
+    return data.replace(**zeros)
 
 
 def initial_state(pipeline_state: Any, obs: jax.Array, metrics: dict[str, jax.Array]) -> State:

@@ -16,9 +16,18 @@ import mujoco
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs._common import initial_state, merge_config, next_state
+from envs._common import initial_state, merge_config, next_state, physics_only
 
 ACTION_LIMIT = 1.0  # actions are clipped to [-ACTION_LIMIT, ACTION_LIMIT]
+
+# Config keys every MJX task's `default_config()` includes.
+COMMON_CONFIG = dict(
+    # False: the `pipeline_state` that reset and step return carries only the physics state
+    # (`envs._common.MJX_STATE_FIELDS`; the derived fields are zeros, recomputed by the next
+    # step), so compiled rollouts hold a fifth fewer operations. True: every mjx.Data field, as
+    # mjx.step left it (for code that reads xpos, site_xpos, sensordata, … of a state).
+    full_state=False,
+)
 
 
 class MjxEnv(Env):
@@ -89,7 +98,11 @@ class MjxEnv(Env):
         """The reset `State` for `data` (poses already computed): reward 0, metrics as for a
         zero action."""
         _, metrics = self._reward(data, jnp.zeros(self.action_size))
-        return initial_state(data, self._obs(data), metrics)
+        return initial_state(self._carried(data), self._obs(data), metrics)
+
+    def _carried(self, data: mjx.Data) -> mjx.Data:
+        """What the returned state carries of `data` (obs and reward already read it)."""
+        return data if self.config["full_state"] else physics_only(data)
 
     def step(self, state: State, action: jax.Array) -> State:
         action = jnp.clip(action, -ACTION_LIMIT, ACTION_LIMIT)
@@ -105,4 +118,4 @@ class MjxEnv(Env):
         # site / body poses match the final qpos used by obs and reward.
         data = mjx.kinematics(model, data)
         reward, metrics = self._reward(data, action)
-        return next_state(state, data, self._obs(data), reward, metrics)
+        return next_state(state, self._carried(data), self._obs(data), reward, metrics)

@@ -74,7 +74,7 @@ from brax.envs.base import State
 from mujoco import mjx
 
 from envs._common import tolerance
-from envs._mjx import ACTION_LIMIT, MjxEnv
+from envs._mjx import ACTION_LIMIT, COMMON_CONFIG, MjxEnv
 
 ASSET_DIR = os.path.join(os.path.dirname(__file__), "assets")
 
@@ -99,6 +99,7 @@ OBS_SIZE = 24
 def base_config() -> dict[str, Any]:
     """Settings shared by every task of the suite (tasks add their own)."""
     return dict(
+        **COMMON_CONFIG,
         # Physics steps (of the XML timestep, 0.01 s) per env step.
         n_substeps=4,
         # End-effector displacement (m) commanded by a unit action per env step.

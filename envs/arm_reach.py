@@ -73,7 +73,7 @@ from brax.envs.base import State
 from mujoco import mjx
 
 from envs._common import goal_reward, reach_term
-from envs._mjx import ACTION_LIMIT, MjxEnv
+from envs._mjx import ACTION_LIMIT, COMMON_CONFIG, MjxEnv
 
 ASSET_PATH = os.path.join(os.path.dirname(__file__), "assets", "arm_reach.xml")
 
@@ -91,6 +91,7 @@ class ArmReach(MjxEnv):
     @staticmethod
     def default_config() -> dict[str, Any]:
         return dict(
+            **COMMON_CONFIG,
             # Physics steps (of the XML timestep, 0.02 s) per env step.
             n_substeps=2,
             # Goal box (m, base frame): goal ~ U[goal_low, goal_high].

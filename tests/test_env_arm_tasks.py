@@ -164,9 +164,9 @@ POLICIES = {
 class Compiled:
     """Task `name` with its jitted batched reset and N_STEPS rollout."""
 
-    def __init__(self, name):
+    def __init__(self, name, **overrides):
         self.name = name
-        self.env = env = envs.make(name)
+        self.env = env = envs.make(name, **overrides)
         good, bad = POLICIES[name]
 
         def policy(obs, t, mode, key):
@@ -295,6 +295,28 @@ def test_rollout_is_deterministic_given_the_key(task):
         np.testing.assert_array_equal(a, b)
     other_s0 = task.rollout(task.keys(1), MODES)[0]
     assert not np.allclose(np.asarray(other_s0.obs), task.run0[0].obs)
+
+
+def test_carried_state_is_the_physics_state_and_rolls_out_as_the_full_one():
+    """By default reset and step carry only MJX_STATE_FIELDS of mjx.Data (the derived fields are
+    zeros); with full_state=True every field. The scripted and random rollouts of the pick-place
+    task (contacts, a grasp: the solver's warm start matters) are bit for bit the same: obs,
+    rewards, every metric and the carried physics state at every step."""
+    from envs._common import MJX_STATE_FIELDS
+
+    slim = compiled("arm_pick_place")
+    full = Compiled("arm_pick_place", full_state=True)
+    got, want = slim.run0, jax.tree.map(np.asarray, full.rollout(full.keys(0), MODES))
+    for a, b in zip(jax.tree.leaves(got[2:]), jax.tree.leaves(want[2:]), strict=True):
+        np.testing.assert_array_equal(a, b)  # rewards, metrics, finite
+    for g, w in zip(got[:2], want[:2], strict=True):  # the initial and the final state
+        np.testing.assert_array_equal(g.obs, w.obs)
+        for f in MJX_STATE_FIELDS:
+            for a, b in zip(jax.tree.leaves(getattr(g.pipeline_state, f)),
+                            jax.tree.leaves(getattr(w.pipeline_state, f)), strict=True):
+                np.testing.assert_array_equal(a, b, err_msg=f)
+        assert not g.pipeline_state.site_xpos.any() and not g.pipeline_state.xpos.any()
+        assert w.pipeline_state.site_xpos.any() and w.pipeline_state.xpos.any()
 
 
 @pytest.mark.parametrize("name", ["arm_pick_place", "arm_door_open"])

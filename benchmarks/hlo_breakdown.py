@@ -514,16 +514,16 @@ def what_if(names: list[str]):
     ``physics_only``; the same as building each env with ``full_state=True``)."""
     import envs._mjx as mjx_env
 
-    saved = mjx_env.physics_only
+    saved = mjx_env.carried
     for name in names:
         if name == "full_state":
-            mjx_env.physics_only = lambda data: data
+            mjx_env.carried = lambda data, config: data
         elif name:
             raise ValueError(f"unknown what-if {name!r}")
     try:
         yield
     finally:
-        mjx_env.physics_only = saved
+        mjx_env.carried = saved
 
 
 def lower_programs(config, seeds: int) -> dict:

@@ -144,6 +144,22 @@ def physics_only(data: Any) -> Any:
     return data.replace(**zeros)
 
 
+# Config keys every MJX task's `default_config()` includes (the arm tasks, the DMC tasks).
+COMMON_CONFIG = dict(
+    # False: the `pipeline_state` that reset and step return carries only the physics state
+    # (`envs._common.MJX_STATE_FIELDS`; the derived fields are zeros, recomputed by the next
+    # step), so compiled rollouts hold a fifth fewer operations. True: every mjx.Data field, as
+    # mjx.step left it (for code that reads xpos, site_xpos, sensordata, … of a state).
+    full_state=False,
+)
+
+
+def carried(data: Any, config: Mapping[str, Any]) -> Any:
+    """What an MJX env's returned state carries of `data` (after obs and reward read it): the
+    physics state, or every field where `config["full_state"]`."""
+    return data if config["full_state"] else physics_only(data)
+
+
 def initial_state(pipeline_state: Any, obs: jax.Array, metrics: dict[str, jax.Array]) -> State:
     """The brax `State` an env's `reset` returns: reward and done 0, empty `info`."""
     zero = jnp.zeros(())

@@ -16,18 +16,10 @@ import mujoco
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs._common import initial_state, merge_config, next_state, physics_only
+from envs._common import carried, initial_state, merge_config, next_state
 
 ACTION_LIMIT = 1.0  # actions are clipped to [-ACTION_LIMIT, ACTION_LIMIT]
 
-# Config keys every MJX task's `default_config()` includes.
-COMMON_CONFIG = dict(
-    # False: the `pipeline_state` that reset and step return carries only the physics state
-    # (`envs._common.MJX_STATE_FIELDS`; the derived fields are zeros, recomputed by the next
-    # step), so compiled rollouts hold a fifth fewer operations. True: every mjx.Data field, as
-    # mjx.step left it (for code that reads xpos, site_xpos, sensordata, … of a state).
-    full_state=False,
-)
 
 
 class MjxEnv(Env):
@@ -102,7 +94,7 @@ class MjxEnv(Env):
 
     def _carried(self, data: mjx.Data) -> mjx.Data:
         """What the returned state carries of `data` (obs and reward already read it)."""
-        return data if self.config["full_state"] else physics_only(data)
+        return carried(data, self.config)
 
     def step(self, state: State, action: jax.Array) -> State:
         action = jnp.clip(action, -ACTION_LIMIT, ACTION_LIMIT)

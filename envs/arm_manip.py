@@ -73,8 +73,8 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
-from envs._common import tolerance
-from envs._mjx import ACTION_LIMIT, COMMON_CONFIG, MjxEnv
+from envs._common import COMMON_CONFIG, tolerance
+from envs._mjx import ACTION_LIMIT, MjxEnv
 
 ASSET_DIR = os.path.join(os.path.dirname(__file__), "assets")
 

@@ -72,8 +72,8 @@ import numpy as np
 from brax.envs.base import State
 from mujoco import mjx
 
-from envs._common import goal_reward, reach_term
-from envs._mjx import ACTION_LIMIT, COMMON_CONFIG, MjxEnv
+from envs._common import COMMON_CONFIG, goal_reward, reach_term
+from envs._mjx import ACTION_LIMIT, MjxEnv
 
 ASSET_PATH = os.path.join(os.path.dirname(__file__), "assets", "arm_reach.xml")
 

@@ -17,7 +17,8 @@ What the adapter does, and nothing more:
     (1000 control steps, dm_control's 20-25 s at action_repeat 1, as B-Pref's
     dmc2gym setting) is the recommendation for its `episode_length`.
   * the observation is Playground's, flattened to a float32 vector.
-  * `State.pipeline_state` is Playground's `mjx.Data`; `State.info` is
+  * `State.pipeline_state` is Playground's `mjx.Data`, its physics state only
+    unless `full_state=True` (`envs._common.physics_only`); `State.info` is
     Playground's info (e.g. its `rng`); `State.metrics` are Playground's reward
     terms (`reward/upright`, ...), kept together with any key a brax wrapper
     added.  There is no `success` metric: DMC tasks have none, and
@@ -46,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs._common import merge_config
+from envs._common import COMMON_CONFIG, carried, merge_config
 
 PLAYGROUND_PIP = "playground==0.2.0"
 
@@ -80,6 +81,7 @@ class DmcEnv(Env):
     @staticmethod
     def default_config() -> dict[str, Any]:
         return dict(
+            **COMMON_CONFIG,
             # Recommendation for the trainer's episode_length (unused by the env itself):
             # dm_control's time limit in control steps, with action_repeat 1.
             episode_length=1000,
@@ -154,10 +156,11 @@ class DmcEnv(Env):
                            done=state.done, metrics=dict(state.metrics), info=dict(state.info))
         return self._to_brax(self._env.step(pg_state, action))
 
-    @staticmethod
-    def _to_brax(pg_state) -> State:
+    def _to_brax(self, pg_state) -> State:
         f32 = lambda x: jnp.asarray(x, jnp.float32)
-        return State(pipeline_state=pg_state.data, obs=f32(pg_state.obs).reshape(-1),
+        # Playground's obs and reward read the data mjx.step returned, whose derived fields that
+        # step's own forward computed: carrying the physics state only changes nothing it reads.
+        return State(pipeline_state=carried(pg_state.data, self.config), obs=f32(pg_state.obs).reshape(-1),
                      reward=f32(pg_state.reward), done=f32(pg_state.done),
                      metrics=dict(pg_state.metrics),
                      info=dict(pg_state.info))

@@ -63,7 +63,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs._common import merge_config, tolerance
+from envs._common import COMMON_CONFIG, carried, merge_config, tolerance
 
 SUITE_DIR_VAR = "PBRL_DM_CONTROL_SUITE"
 DM_CONTROL_PIP = "dm-control==1.0.52"
@@ -170,6 +170,7 @@ class QuadrupedWalk(Env):
     @staticmethod
     def default_config() -> dict[str, Any]:
         return dict(
+            **COMMON_CONFIG,
             # Recommendation for the trainer's episode_length (unused by the env itself):
             # dm_control's 20 s time limit in 0.02 s control steps.
             episode_length=1000,
@@ -262,8 +263,8 @@ class QuadrupedWalk(Env):
         data = mjx.forward(self._mjx_model, mjx.make_data(self._mjx_model).replace(qpos=qpos))
         _, metrics = self._reward(data)
         zero = jnp.zeros(())
-        return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero, metrics=metrics,
-                     info={})
+        return State(pipeline_state=carried(data, self.config), obs=self._obs(data), reward=zero, done=zero,
+                     metrics=metrics, info={})
 
     def step(self, state: State, action: jax.Array) -> State:
         ctrl = self.action_to_ctrl(action)
@@ -274,8 +275,8 @@ class QuadrupedWalk(Env):
         data, _ = jax.lax.scan(substep, state.pipeline_state, None, self._n_substeps)
         reward, metrics = self._reward(data)
         done = (jnp.isnan(data.qpos).any() | jnp.isnan(data.qvel).any()).astype(jnp.float32)
-        return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward, done=done,
-                             metrics={**state.metrics, **metrics})
+        return state.replace(pipeline_state=carried(data, self.config), obs=self._obs(data), reward=reward,
+                             done=done, metrics={**state.metrics, **metrics})
 
     # -- helpers ----------------------------------------------------------------
 

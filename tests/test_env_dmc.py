@@ -39,21 +39,20 @@ _CACHE = {}
 
 def _program(env):
     """jit(key, actions [STEPS, B, a]) -> (reset states, adapter states [STEPS], Playground's
-    states [STEPS]), both stepped from the adapter's state of the step before."""
-    from mujoco_playground import State as PgState
-
+    states [STEPS]): the adapter's rollout (its carried state the physics state only) and
+    Playground's own from the same keys (its full mjx.Data carried)."""
     pg = env.playground_env
 
     def run(key, actions):
-        s0 = jax.vmap(env.reset)(jax.random.split(key, BATCH))
+        keys = jax.random.split(key, BATCH)
+        s0, p0 = jax.vmap(env.reset)(keys), jax.vmap(pg.reset)(keys)
 
-        def body(s, a):
-            ours = jax.vmap(env.step)(s, a)
-            theirs = jax.vmap(pg.step)(PgState(data=s.pipeline_state, obs=s.obs, reward=s.reward, done=s.done,
-                                               metrics=dict(s.metrics), info=dict(s.info)), a)
-            return ours, (ours, theirs)
+        def body(carry, a):
+            s, p = carry
+            s, p = jax.vmap(env.step)(s, a), jax.vmap(pg.step)(p, a)
+            return (s, p), (s, p)
 
-        _, (ours, theirs) = jax.lax.scan(body, s0, actions)
+        _, (ours, theirs) = jax.lax.scan(body, (s0, p0), actions)
         return s0, ours, theirs
 
     return jax.jit(run)
@@ -73,7 +72,7 @@ def test_registry_table():
     assert set(SIZES) == set(envs.DMC_TASKS)
     assert set(DMC) <= set(envs.registered())
     for name in DMC:
-        assert envs.default_config(name) == {"episode_length": 1000}
+        assert envs.default_config(name) == {"episode_length": 1000, "full_state": False}
         cls = envs._lookup(name)
         assert issubclass(cls, envs.DmcEnv) and cls.NAME == name
         assert cls.PLAYGROUND_NAME == envs.DMC_TASKS[name][0]
@@ -96,7 +95,12 @@ def test_rollout_matches_playground(name):
     assert ours.reward.shape == ours.done.shape == (STEPS, BATCH)
     for leaf in jax.tree.leaves((s0.obs, ours.obs, ours.reward, ours.metrics)):
         assert np.isfinite(np.asarray(leaf)).all()
-    # The adapter adds nothing: Playground's reward, done, observation and reward terms, exactly.
+    # The adapter adds nothing: Playground's reward, done, observation and reward terms, exactly,
+    # and its physics state, though it carries only that (Playground carries every field).
+    for f in ("qpos", "qvel", "qacc_warmstart", "time"):
+        np.testing.assert_array_equal(np.asarray(getattr(ours.pipeline_state, f)),
+                                      np.asarray(getattr(theirs.data, f)), err_msg=f)
+    assert not np.asarray(ours.pipeline_state.xpos).any() and np.asarray(theirs.data.xpos).any()
     np.testing.assert_array_equal(np.asarray(ours.reward), np.asarray(theirs.reward))
     np.testing.assert_array_equal(np.asarray(ours.done), np.asarray(theirs.done))
     np.testing.assert_array_equal(np.asarray(ours.obs), np.asarray(theirs.obs).reshape(STEPS, BATCH, -1))
@@ -277,10 +281,12 @@ def test_quadruped_step_and_reward(quadruped):
             mujoco.mj_step(m, d)
         np.testing.assert_allclose(np.asarray(s1.pipeline_state.qpos[b]), d.qpos, atol=1e-4)
         # dm_control's walk reward, by hand: upright (1 + zz) / 2 times move clip(vx + 0.5, 0, 1)
-        # (linear tolerance, bound 0.5 m/s, margin 0.5, 0.5 at the margin), from the env's own data.
-        ps = jax.tree.map(lambda x, b=b: np.asarray(x[b]), s1.pipeline_state)
+        # (linear tolerance, bound 0.5 m/s, margin 0.5, 0.5 at the margin). The env carries the
+        # physics state only, so the torso's orientation comes from C MuJoCo's data of that step
+        # (mj_step, as mjx.step, computes poses before integrating).
         zz, vx = s1.obs[b, 47], s1.obs[b, 44]  # torso upright, velocimeter x (observation layout)
-        assert zz == pytest.approx(ps.xmat[1, 2, 2])
+        assert not np.asarray(s1.pipeline_state.xmat[b]).any()
+        assert zz == pytest.approx(d.xmat[1].reshape(3, 3)[2, 2], abs=1e-4)
         expect = (1 + zz) / 2 * np.clip(vx + 0.5, 0.0, 1.0)
         assert float(s1.reward[b]) == pytest.approx(float(expect), rel=1e-5, abs=1e-7)
         assert float(s1.metrics["reward/upright"][b]) == pytest.approx(float((1 + zz) / 2), rel=1e-6)

@@ -512,18 +512,18 @@ def what_if(names: list[str]):
     """Patch changes into the MJX envs for this process: ``full_state`` — the states ``reset``
     and ``step`` return carry every ``mjx.Data`` field again (what they carried before
     ``physics_only``; the same as building each env with ``full_state=True``)."""
-    import envs._mjx as mjx_env
+    import envs._common as common
 
-    saved = mjx_env.carried
+    saved = common.physics_only  # what envs._common.carried calls, for every MJX env
     for name in names:
         if name == "full_state":
-            mjx_env.carried = lambda data, config: data
+            common.physics_only = lambda data: data
         elif name:
             raise ValueError(f"unknown what-if {name!r}")
     try:
         yield
     finally:
-        mjx_env.carried = saved
+        common.physics_only = saved
 
 
 def lower_programs(config, seeds: int) -> dict:

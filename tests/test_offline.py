@@ -371,7 +371,7 @@ def test_segment_pairs_come_from_within_episodes_and_the_oracle_prefers_the_high
     (["expert", "--offline", "NOWHERE"], "no dataset at"),
     (["expert", "--offline", "GOOD", "--set", "bogus=1"], "unknown config key 'bogus'"),
     (["expert", "--offline", "GOOD", "--learner", "sac"],
-     r"no offline learner 'sac'; registered: \['bc', 'cpl', 'ipl', 'iql', 'pt'\]"),
+     r"no offline learner 'sac'; registered: \['bc', 'cpl', 'ipl', 'iql', 'pt', 'ptx'\]"),
     (["expert", "--offline", "GOOD", "--set", "eval_every=3"], r"num_updates \(20000\) must be a multiple"),
     (["dataset", "--env", "point_mass", "--policy", "NOWHERE", "--out", "OUT"], "is neither 'random'"),
 ])

@@ -5,6 +5,7 @@
 #   bash benchmarks/dmc_gpu.sh OUT compile        # compile seconds by program of the two GPU arm
 #                                                 # configs, XLA's autotuning on and off (~6 min)
 #   bash benchmarks/dmc_gpu.sh OUT resets         # reset states drawn every unroll vs once an episode (~3 min)
+#   bash benchmarks/dmc_gpu.sh OUT carry          # the envs' physics-only carry vs full_state=True (~4 min)
 #   bash benchmarks/dmc_gpu.sh OUT walker STEPS   # walker_walk: GT-SAC and PEBBLE with the oracle, 5 seeds
 #                                                 # each, STEPS env steps a seed
 #   bash benchmarks/dmc_gpu.sh OUT cheetah_dtypes STEPS  # cheetah_run GT-SAC, 5 seeds, float32 and
@@ -122,6 +123,9 @@ case "$part" in
            # GT-SAC at B-Pref's sizes, 5 seeds × 10 envs, cheetah_run and walker_walk
     step fresh_resets 300 $py benchmarks/fresh_resets.py --gpu-sizes --seeds 5 --iters 40 --repeats 3 \
       --out "$work/fresh_resets.json" ;;
+  carry)  # compile and iteration seconds of GT-SAC with the physics state carried vs the full mjx.Data
+    step carried_state 360 $py benchmarks/carried_state.py --gpu-sizes --seeds 5 --iters 40 --repeats 3 \
+      --out "$work/carried_state.json" ;;
   envsteps)
     step env_steps_per_sec 80 $py benchmarks/env_steps_per_sec.py --num-envs 1 32 1024 --steps 100 --repeats 2 \
       --tasks dmc_walker_walk --out "$work/env_steps_per_sec.json" ;;
@@ -140,5 +144,5 @@ case "$part" in
     want reed_50 && sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
     want reed_500 && sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5
     true ;;  # the call succeeded though the last sweep was not wanted (steps.jsonl has each step's rc)
-  *) echo "unknown part $part (probe | compile | resets | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
+  *) echo "unknown part $part (probe | compile | resets | carry | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import envs as env_registry  # noqa: E402
 import pbrl_jax  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
@@ -45,15 +46,18 @@ def _best(fn, args, repeats: int) -> float:
     return best
 
 
-def build(task: str, fresh_per_episode: bool, seeds: int, envs: int, iters: int, gpu_sizes: bool):
-    """(jitted loop over ``iters`` iterations, its args, program) of GT-SAC on ``task``."""
+def build(task: str, fresh_per_episode: bool, seeds: int, envs: int, iters: int, gpu_sizes: bool,
+          env_overrides: dict | None = None):
+    """(jitted loop over ``iters`` iterations, its args, program, config) of GT-SAC on ``task``;
+    ``env_overrides``: the env's own config keys (``envs.make(task, **env_overrides)``)."""
     sets = [f"num_envs={envs}", f"sac.utd={envs}", f"rollout_length={50 // envs}", f"num_seeds={seeds}",
             f"fresh_per_episode={fresh_per_episode}", "sac.buffer_capacity=20000",
             "feedback.query_window=2000", "total_env_steps=100000"]
     if not gpu_sizes:
         sets += ["sac.hidden=(64, 64)", "sac.batch_size=64"]
     c = apply_overrides(load_config(CONFIGS[task]), sets)
-    program, hp = pbrl_jax.make_train(c), hparams_from_config(c)
+    env = env_registry.make(c.env, **env_overrides) if env_overrides else None
+    program, hp = pbrl_jax.make_train(c, env=env), hparams_from_config(c)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     hps = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + jnp.shape(x)), hp)
     ts = jax.jit(jax.vmap(program.init))(keys, hps)

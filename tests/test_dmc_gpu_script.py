@@ -114,6 +114,12 @@ def test_cheetah_dtypes_runs_gt_sac_on_cheetah_once_per_dtype_and_dmc_only_picks
     assert [s["step"] for s in only] == ["cheetah_gt_sac_bfloat16"]
 
 
+def test_the_carry_part_times_both_carried_states_at_bprefs_sizes(tmp_path, stub):
+    calls, steps = run(tmp_path, stub, "carry")
+    assert [s["step"] for s in steps] == ["carried_state"] and len(calls) == 1
+    assert "benchmarks/carried_state.py --gpu-sizes --seeds 5" in calls[0]
+
+
 def test_the_resets_part_times_both_draw_schedules_at_bprefs_sizes(tmp_path, stub):
     calls, steps = run(tmp_path, stub, "resets")
     assert [s["step"] for s in steps] == ["fresh_resets"] and len(calls) == 1

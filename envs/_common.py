@@ -122,42 +122,53 @@ def goal_reward(term: str, value: jax.Array, distance: jax.Array, action: jax.Ar
     return value + reward_ctrl, metrics
 
 
-# The fields of an `mjx.Data` that `mjx.step` reads as input: the physics state (time, positions,
-# velocities, activations, the solver's warm start) and what drives it (controls, applied forces,
-# mocap poses, active equality constraints, user data). Every other field (poses, com, inertias,
-# forces, contacts, constraint rows) it recomputes from these before using it.
+# The fields of an `mjx.Data` that `mjx.step` (MJX's JAX implementation) reads as input: the
+# physics state (time, positions, velocities, activations, the solver's warm start) and what
+# drives it (controls, applied forces, mocap poses, active equality constraints, user data).
+# Every other field (poses, com, inertias, forces, contacts, constraint rows) it recomputes from
+# these before using it, except the constraint-row layout `_impl.efc_type` that `make_data` sets
+# and no step reads or writes: `MJX_IMPL_KEPT`, carried as it is.
 MJX_STATE_FIELDS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
                     "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
+MJX_IMPL_KEPT = ("efc_type",)
 
 
 def physics_only(data: Any) -> Any:
-    """`data` (an `mjx.Data`) with every field outside `MJX_STATE_FIELDS` set to zeros.
+    """`data` (an `mjx.Data` of MJX's JAX implementation) with every field outside
+    `MJX_STATE_FIELDS` (and `MJX_IMPL_KEPT` of its `_impl`) set to zeros.
 
     The next `mjx.step` gives the same result from it bit for bit, and a compiled rollout that
     carries it from step to step no longer computes, stores and copies the derived fields its
-    observation and reward did not read (XLA drops that work: the MJX envs' programs shrink by a
-    fifth to two fifths). Code that reads a derived field (`xpos`, `site_xpos`, `sensordata`, …)
-    of a carried state sees zeros: compute it from `qpos` (`mjx.kinematics`), or make the env with
+    observation and reward did not read (XLA drops that work: the PEBBLE GPU config's chunk has
+    12 % fewer operations, the DMC walker's 36 %). Code that reads a derived field (`xpos`,
+    `site_xpos`, `sensordata`, …) of a carried state sees zeros: make the env with
     `full_state=True`."""
-    zeros = {f.name: jax.tree.map(jnp.zeros_like, getattr(data, f.name)) for f in dataclasses.fields(data)
-             if f.name not in MJX_STATE_FIELDS}
-    return data.replace(**zeros)
+    zero = lambda x: jax.tree.map(jnp.zeros_like, x)
+    fields = {f.name: zero(getattr(data, f.name)) for f in dataclasses.fields(data)
+              if f.name not in MJX_STATE_FIELDS and f.name != "_impl"}
+    impl = data._impl  # zeros but for MJX_IMPL_KEPT (tree.map keeps its static counts)
+    fields["_impl"] = zero(impl).replace(**{name: getattr(impl, name) for name in MJX_IMPL_KEPT})
+    return data.replace(**fields)
 
 
 # Config keys every MJX task's `default_config()` includes (the arm tasks, the DMC tasks).
 COMMON_CONFIG = dict(
     # False: the `pipeline_state` that reset and step return carries only the physics state
-    # (`envs._common.MJX_STATE_FIELDS`; the derived fields are zeros, recomputed by the next
-    # step), so compiled rollouts hold a fifth fewer operations. True: every mjx.Data field, as
-    # mjx.step left it (for code that reads xpos, site_xpos, sensordata, … of a state).
+    # (`physics_only`: the derived fields are zeros, recomputed by the next step), so compiled
+    # rollouts hold fewer operations. True: every mjx.Data field, as mjx.step left it (for code
+    # that reads xpos, site_xpos, sensordata, … of a state). An env on MJX's Warp implementation
+    # (`mjx_impl="warp"`) always carries the full state: its data holds more than the JAX one's.
     full_state=False,
 )
 
 
 def carried(data: Any, config: Mapping[str, Any]) -> Any:
     """What an MJX env's returned state carries of `data` (after obs and reward read it): the
-    physics state, or every field where `config["full_state"]`."""
-    return data if config["full_state"] else physics_only(data)
+    physics state, or every field where `config["full_state"]` or the env is not on MJX's JAX
+    implementation."""
+    if config["full_state"] or config.get("mjx_impl", "jax") != "jax":
+        return data
+    return physics_only(data)
 
 
 def initial_state(pipeline_state: Any, obs: jax.Array, metrics: dict[str, jax.Array]) -> State:

@@ -21,7 +21,6 @@ from envs._common import carried, initial_state, merge_config, next_state
 ACTION_LIMIT = 1.0  # actions are clipped to [-ACTION_LIMIT, ACTION_LIMIT]
 
 
-
 class MjxEnv(Env):
     """Base of the MJX tasks; subclasses set `NAME`, `default_config()` (with `n_substeps` and
     `mjx_impl`) and the `_ctrl` / `_obs` / `_reward` hooks, and call `super().__init__` with

@@ -1,7 +1,8 @@
 """Tests of the MJX arm manipulation suite (envs/arm_manip.py and its five tasks).
 
-CPU compile time dominates, so each task compiles exactly two programs, shared by
-every test through a module-level cache: the batched reset, and one jitted
+CPU compile time dominates, so each task compiles two programs, shared by
+every test through a module-level cache (one test compiles arm_pick_place's rollout a third
+time, with the full carried state): the batched reset, and one jitted
 `lax.scan` of N_STEPS vmapped env steps in which every env runs the policy its
 `mode` selects (random actions, a scripted "good" policy or a scripted "bad"
 one).  The scripted policies are P-controllers on the end-effector position
@@ -300,8 +301,9 @@ def test_rollout_is_deterministic_given_the_key(task):
 def test_carried_state_is_the_physics_state_and_rolls_out_as_the_full_one():
     """By default reset and step carry only MJX_STATE_FIELDS of mjx.Data (the derived fields are
     zeros); with full_state=True every field. The scripted and random rollouts of the pick-place
-    task (contacts, a grasp: the solver's warm start matters) are bit for bit the same: obs,
-    rewards, every metric and the carried physics state at every step."""
+    task (contacts, a grasp: the solver's warm start matters) are bit for bit the same: rewards,
+    every metric and the finite flags at every step, obs and the carried physics state at the
+    first and the last (200th) step."""
     from envs._common import MJX_STATE_FIELDS
 
     slim = compiled("arm_pick_place")
@@ -317,6 +319,14 @@ def test_carried_state_is_the_physics_state_and_rolls_out_as_the_full_one():
                 np.testing.assert_array_equal(a, b, err_msg=f)
         assert not g.pipeline_state.site_xpos.any() and not g.pipeline_state.xpos.any()
         assert w.pipeline_state.site_xpos.any() and w.pipeline_state.xpos.any()
+
+
+def test_the_full_state_is_carried_when_asked_or_on_mjx_warp():
+    from envs._common import carried
+
+    data = object()  # carried does not look inside it then
+    assert carried(data, {"full_state": True, "mjx_impl": "jax"}) is data
+    assert carried(data, {"full_state": False, "mjx_impl": "warp"}) is data  # Warp's data holds more
 
 
 @pytest.mark.parametrize("name", ["arm_pick_place", "arm_door_open"])

@@ -1,8 +1,9 @@
 """The DeepMind Control Suite envs (envs/dmc.py: MuJoCo Playground's MJX ports behind one adapter).
 
-Each env compiles one program (module cache): a batched reset and a scan of a few steps whose body
-steps both the adapter and Playground's own env from the same state with the same action, so the
-adapter's reward, done and observation are checked against Playground's, step by step. The time
+Each env compiles one program (module cache): a batched reset and a scan of a few steps of the
+adapter and, beside it, of Playground's own env from the same keys with the same actions (the
+adapter carries the physics state only, Playground every field), so the adapter's reward, done,
+observation and physics state are checked against Playground's, step by step. The time
 limit and the success-free evaluation are the trainer's (pbrl_jax.rollout), the same for every
 env: they are checked on the cheapest one (cartpole). Only the walker's rollout runs in the default suite
 (`-m slow` adds the others).

@@ -14,7 +14,6 @@ records (device, jax version, command in each).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -24,22 +23,12 @@ import jax
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from fresh_resets import CONFIGS, _best, build  # noqa: E402  (this directory's)
+from fresh_resets import _best, build, parse_loop_args  # noqa: E402  (this directory's)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=["dmc_walker_walk", "dmc_cheetah_run"],
-                   choices=sorted(CONFIGS))
-    p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--envs", type=int, default=10, help="envs a seed (rollout_length = 50 // envs)")
-    p.add_argument("--iters", type=int, default=20)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--gpu-sizes", action="store_true", help="B-Pref's SAC (2 x 1024, batch 1024)")
-    p.add_argument("--out", default=None)
-    a = p.parse_args(argv)
+    a, command = parse_loop_args(__doc__, __file__, argv, tasks=("dmc_walker_walk", "dmc_cheetah_run"))
     dev = jax.devices()[0]
-    command = "python " + " ".join([os.path.relpath(__file__)] + (sys.argv[1:] if argv is None else argv))
     records = []
     for task in a.tasks:
         built, compile_s = {}, {}

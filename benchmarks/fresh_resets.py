@@ -72,19 +72,23 @@ def build(task: str, fresh_per_episode: bool, seeds: int, envs: int, iters: int,
     return loop, (ts, hps), program, c
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tasks", nargs="+", default=["dmc_cheetah_run", "dmc_walker_walk"],
-                   choices=sorted(CONFIGS))
+def parse_loop_args(doc: str, script: str, argv=None, tasks=("dmc_cheetah_run", "dmc_walker_walk")):
+    """(parsed args, the command line) of a script that times ``build``'s loop."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=list(tasks), choices=sorted(CONFIGS))
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--envs", type=int, default=10, help="envs a seed (rollout_length = 50 // envs)")
     p.add_argument("--iters", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--gpu-sizes", action="store_true")
+    p.add_argument("--gpu-sizes", action="store_true", help="B-Pref's SAC (2 x 1024, batch 1024)")
     p.add_argument("--out", default=None)
-    a = p.parse_args(argv)
+    command = "python " + " ".join([os.path.relpath(script)] + (sys.argv[1:] if argv is None else argv))
+    return p.parse_args(argv), command
+
+
+def main(argv=None) -> int:
+    a, command = parse_loop_args(__doc__, __file__, argv)
     dev = jax.devices()[0]
-    command = "python " + " ".join([os.path.relpath(__file__)] + (sys.argv[1:] if argv is None else argv))
     records = []
     for task in a.tasks:
         built = {on: build(task, on, a.seeds, a.envs, a.iters, a.gpu_sizes) for on in (False, True)}

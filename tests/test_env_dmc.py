@@ -265,6 +265,27 @@ def test_quadruped_shapes_and_reset(quadruped):
     assert not np.array_equal(np.asarray(s0.pipeline_state.qpos[0]), np.asarray(s0.pipeline_state.qpos[1]))
 
 
+@pytest.mark.slow  # another ~80 s compile
+def test_quadruped_carries_the_physics_state_and_steps_as_the_full_one(quadruped):
+    """The quadruped with full_state=True (every mjx.Data field carried) resets and steps, from
+    the same keys and actions, to the same obs, reward and physics state bit for bit."""
+    env, s0, s1, actions = quadruped
+    full = envs.make("dmc_quadruped_walk", full_state=True)
+
+    @jax.jit
+    def run(key):
+        f0 = jax.vmap(full.reset)(jax.random.split(key, BATCH))
+        return f0, jax.vmap(full.step)(f0, jnp.asarray(actions))
+
+    for ours, theirs in zip((s0, s1), run(jax.random.PRNGKey(0)), strict=True):
+        for a, b in ((ours.obs, theirs.obs), (ours.reward, theirs.reward),
+                     (ours.pipeline_state.qpos, theirs.pipeline_state.qpos),
+                     (ours.pipeline_state.qvel, theirs.pipeline_state.qvel),
+                     (ours.pipeline_state.qacc_warmstart, theirs.pipeline_state.qacc_warmstart)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert not np.asarray(ours.pipeline_state.xpos).any() and np.asarray(theirs.pipeline_state.xpos).any()
+
+
 @pytest.mark.slow  # dm_control's quadruped compiles for ~80 s on 2 CPU cores
 def test_quadruped_step_and_reward(quadruped):
     import mujoco

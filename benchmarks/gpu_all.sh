@@ -2,7 +2,7 @@
 # Every GPU figure of pbrl_jax, in priority order, cut-proof (run from the project root):
 #
 #   bash benchmarks/gpu_all.sh OUT                 # default part: fits one 10-minute run on an H100
-#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 17 (each ≤ 10 min;
+#   bash benchmarks/gpu_all.sh OUT --full 1        # longer figures, part 1 of 18 (each ≤ 10 min;
 #                                                    1's last step may be cut: see below)
 #   bash benchmarks/gpu_all.sh OUT --full 2
 #   bash benchmarks/gpu_all.sh OUT --full 3        # … up to --full 7 (the methods table; 12: its RIME)
@@ -14,6 +14,7 @@
 #   bash benchmarks/gpu_all.sh OUT --full 15       # compile and run time with XLA's autotuning off, default beside it
 #   bash benchmarks/gpu_all.sh OUT --full 16       # the inner loops' FLOP and byte rates, the fit in bf16 beside
 #   bash benchmarks/gpu_all.sh OUT --full 17       # figure 1 as whole runs, with B-Pref's reward schedule beside
+#   bash benchmarks/gpu_all.sh OUT --full 18       # the methods table's MRN and REED rows
 #   bash benchmarks/gpu_all.sh OUT --toy           # CPU smoke test at toy sizes (tests/test_gpu_all.py)
 #   ... --tar FILE.tgz                             # pack OUT into FILE after every step (default
 #                                                    OUT/results.tgz: see below)
@@ -60,8 +61,8 @@
 # --full 4: PrefPPO on arm_push and arm_button_press (configs/arm_tasks_prefppo_gpu.py).
 # --full 5: the 16-seed PEBBLE run on arm_reach with GT-SAC beside it and the B-Pref six-teacher ×
 #           8-seed table (H100, session 34: 145 s).
-# --full 6, --full 7, --full 12: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF (6),
-#           RUNE, QPA (7) and RIME (12) × teachers {oracle, mistake} × 4 seeds on arm_button_press,
+# --full 6, --full 7, --full 12, --full 18: the methods table (configs/methods_table_gpu.py): PEBBLE, SURF (6),
+#           RUNE, QPA (7), RIME (12), MRN and REED (18) × teachers {oracle, mistake} × 4 seeds on arm_button_press,
 #           one sweep each: ~200 s for PEBBLE, RUNE, QPA or RIME on an H100, 65–74 s of it
 #           compiling, 263 s for SURF (sessions 34 and 35; in 34 a 180 s limit cut all three of the
 #           old part 6).
@@ -159,8 +160,8 @@ while [ $# -gt 0 ]; do
   esac
 done
 case "$part" in
-  default | toy | full[1-9] | full1[0-7]) ;;
-  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 17)" >&2; exit 2 ;;
+  default | toy | full[1-9] | full1[0-8]) ;;
+  *) echo "gpu_all.sh: no part ${part#full} (--full takes 1 … 18)" >&2; exit 2 ;;
 esac
 if [ -n "${compare_sets:-}${compare_config:-}" ] && [ "$part" != full8 ]; then
   echo "gpu_all.sh: --compare-set and --compare-config are for --full 8 (pbrl compare) only" >&2
@@ -441,8 +442,9 @@ case "$part" in
       --num-seeds 1 4 16 --iters 40 --repeats 1 --reward-sources learned ground_truth \
       --out "$out/pebble_steps_per_sec_gpu.json"
     ;;
-  full6 | full7 | full12)
-    case "$part" in full6) methods="pebble surf" ;; full7) methods="rune qpa" ;; *) methods=rime ;; esac
+  full6 | full7 | full12 | full18)
+    case "$part" in full6) methods="pebble surf" ;; full7) methods="rune qpa" ;; full18) methods="mrn reed" ;;
+      *) methods=rime ;; esac
     for m in $methods; do
       # steps on an H100 (sessions 34, 35): PEBBLE and RUNE ~200 s, QPA 203 s, RIME 199 s,
       # SURF 263 s

@@ -124,9 +124,9 @@ def test_a_step_s_results_so_far_reach_out_while_it_runs(tmp_path):
 
 def test_an_unknown_part_is_refused_before_anything_runs(tmp_path):
     out = tmp_path / "res"
-    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "18"], cwd=ROOT,
+    proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--full", "19"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "no part 18" in proc.stderr
+    assert proc.returncode == 2 and "no part 19" in proc.stderr
     assert not out.exists()  # nothing ran, nothing was written
     env = {**os.environ, "GPU_ALL_KEEP_S": "0"}
     proc = subprocess.run(["bash", "benchmarks/gpu_all.sh", str(out), "--toy"], cwd=ROOT, env=env,

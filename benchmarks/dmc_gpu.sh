@@ -14,7 +14,8 @@
 #   bash benchmarks/dmc_gpu.sh OUT teachers STEPS # PEBBLE with B-Pref's six teachers × 5 seeds (one program)
 #   bash benchmarks/dmc_gpu.sh OUT methods STEPS  # walker_walk at the methods' budgets: PEBBLE at 100
 #                                                 # labels, SURF, QPA, MRN (100), RUNE (1,000), RIME
-#                                                 # (ε 0.3), REED (50, 500)
+#                                                 # (ε 0.3), REED (50, 500); PEBBLE at REED's budgets
+#                                                 # (pebble_50, pebble_500)
 #   ... --limit S                                 # each step's timeout (default: the step's own)
 #   DMC_ONLY="pebble_100 surf_100" bash ... methods STEPS   # only those sweeps of the methods part
 #   DMC_SET="sac.compute_dtype=bfloat16" bash ... # extra --set overrides for every run of the call
@@ -143,6 +144,11 @@ case "$part" in
     want mrn_100 && sweep walker_mrn_100 150 configs/dmc/walker_walk_mrn.py "" --seeds 5
     want reed_50 && sweep walker_reed_50 150 configs/dmc/walker_walk_reed_50.py "" --seeds 5
     want reed_500 && sweep walker_reed_500 150 configs/dmc/walker_walk_reed_500.py "" --seeds 5
+    # REED's baselines: PEBBLE at REED's two budgets and sessions (5 and 50 labels a session)
+    want pebble_50 && sweep walker_pebble_50 150 configs/dmc/walker_walk_pebble_100.py \
+      "feedback.budget=50 feedback.queries_per_session=5" --seeds 5
+    want pebble_500 && sweep walker_pebble_500 150 configs/dmc/walker_walk_pebble.py \
+      "feedback.budget=500 feedback.queries_per_session=50" --seeds 5
     true ;;  # the call succeeded though the last sweep was not wanted (steps.jsonl has each step's rc)
   *) echo "unknown part $part (probe | compile | resets | carry | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -124,3 +124,15 @@ def test_the_resets_part_times_both_draw_schedules_at_bprefs_sizes(tmp_path, stu
     calls, steps = run(tmp_path, stub, "resets")
     assert [s["step"] for s in steps] == ["fresh_resets"] and len(calls) == 1
     assert "benchmarks/fresh_resets.py --gpu-sizes --seeds 5" in calls[0]
+
+
+def test_reeds_pebble_baselines_ask_reeds_budgets_a_session(tmp_path, stub):
+    calls, steps = run(tmp_path, stub, "methods", "150000", DMC_ONLY="pebble_50 pebble_500")
+    assert [s["step"] for s in steps] == ["walker_pebble_50", "walker_pebble_500"]
+    budgets = [line for line in calls if "fit_budget.py" in line]
+    for argv, line, config, budget, per in zip(
+            sweeps_of(calls), budgets, ("walker_walk_pebble_100.py", "walker_walk_pebble.py"),
+            ("50", "500"), ("5", "50"), strict=True):
+        assert argv[argv.index("--config") + 1] == f"configs/dmc/{config}"
+        assert f"feedback.budget={budget} feedback.queries_per_session={per}" in line  # the budget fitted
+        assert sets_of(argv)["feedback.queries_per_session"] == per

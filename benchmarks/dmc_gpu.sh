@@ -6,6 +6,8 @@
 #                                                 # configs, XLA's autotuning on and off (~6 min)
 #   bash benchmarks/dmc_gpu.sh OUT resets         # reset states drawn every unroll vs once an episode (~3 min)
 #   bash benchmarks/dmc_gpu.sh OUT carry          # the envs' physics-only carry vs full_state=True (~4 min)
+#   bash benchmarks/dmc_gpu.sh OUT cmdbuf         # env step and GT-SAC iteration with XLA's command buffers
+#                                                 # for loops vs its defaults (~9 min at most)
 #   bash benchmarks/dmc_gpu.sh OUT walker STEPS   # walker_walk: GT-SAC and PEBBLE with the oracle, 5 seeds
 #                                                 # each, STEPS env steps a seed
 #   bash benchmarks/dmc_gpu.sh OUT cheetah_dtypes STEPS  # cheetah_run GT-SAC, 5 seeds, float32 and
@@ -127,6 +129,19 @@ case "$part" in
   carry)  # compile and iteration seconds of GT-SAC with the physics state carried vs the full mjx.Data
     step carried_state 360 $py benchmarks/carried_state.py --gpu-sizes --seeds 5 --iters 40 --repeats 3 \
       --out "$work/carried_state.json" ;;
+  cmdbuf)  # is the MJX step's latency the host's turn at every while loop (MJX's solver, the scans)?
+           # The env step alone (10 and 50 envs) and GT-SAC's iteration at B-Pref's sizes, with XLA's
+           # defaults and with loops as CUDA-graph conditional nodes (command buffers)
+    cb="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+    for mode in default graphs; do
+      # the caller's XLA_FLAGS joined with the mode's, never a blank XLA_FLAGS (XLA stops on one)
+      read -r -a words <<< "${XLA_FLAGS:-} $([ $mode = graphs ] && echo "$cb")"
+      if [ ${#words[@]} -gt 0 ]; then xenv=("XLA_FLAGS=${words[*]}"); else xenv=(-u XLA_FLAGS); fi
+      step "env_steps_$mode" 150 env "${xenv[@]}" $py benchmarks/env_steps_per_sec.py --num-envs 10 50 \
+        --steps 200 --repeats 2 --tasks dmc_walker_walk dmc_cheetah_run --out "$work/env_steps_$mode.json"
+      step "iteration_$mode" 200 env "${xenv[@]}" $py benchmarks/fresh_resets.py --gpu-sizes \
+        --tasks dmc_walker_walk --seeds 5 --iters 30 --repeats 2 --out "$work/iteration_$mode.json"
+    done ;;
   envsteps)
     step env_steps_per_sec 80 $py benchmarks/env_steps_per_sec.py --num-envs 1 32 1024 --steps 100 --repeats 2 \
       --tasks dmc_walker_walk --out "$work/env_steps_per_sec.json" ;;
@@ -150,5 +165,5 @@ case "$part" in
     want pebble_500 && sweep walker_pebble_500 150 configs/dmc/walker_walk_pebble.py \
       "feedback.budget=500 feedback.queries_per_session=50" --seeds 5
     true ;;  # the call succeeded though the last sweep was not wanted (steps.jsonl has each step's rc)
-  *) echo "unknown part $part (probe | compile | resets | carry | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
+  *) echo "unknown part $part (probe | compile | resets | carry | cmdbuf | envsteps | walker | gtsac | cheetah_dtypes | pebble | prefppo | pair | trio | teachers | methods)"; exit 2 ;;
 esac

@@ -42,7 +42,7 @@ def stub(tmp_path):
 def run(tmp_path, stub, *args, **env):
     calls = tmp_path / "calls.txt"
     full = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "DMC_WORK": str(tmp_path / "work"), **env}
-    for k in ("DMC_ENVS", "DMC_CKPT", "DMC_ONLY", "DMC_SET"):
+    for k in ("DMC_ENVS", "DMC_CKPT", "DMC_ONLY", "DMC_SET", "XLA_FLAGS"):
         if k not in env:
             full.pop(k, None)
     p = subprocess.run(["bash", str(SCRIPT), str(tmp_path / "out"), *args], cwd=ROOT, env=full,
@@ -136,3 +136,21 @@ def test_reeds_pebble_baselines_ask_reeds_budgets_a_session(tmp_path, stub):
         assert argv[argv.index("--config") + 1] == f"configs/dmc/{config}"
         assert f"feedback.budget={budget} feedback.queries_per_session={per}" in line  # the budget fitted
         assert sets_of(argv)["feedback.queries_per_session"] == per
+
+
+def test_the_cmdbuf_part_times_step_and_iteration_with_and_without_command_buffers(tmp_path, stub):
+    calls, steps = run(tmp_path, stub, "cmdbuf")
+    assert [s["step"] for s in steps] == ["env_steps_default", "iteration_default", "env_steps_graphs",
+                                          "iteration_graphs"]
+    cb = "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+    for line, s in zip(calls, steps, strict=True):  # the stub logs "XLA_FLAGS=<its value> <args>"
+        graphs = s["step"].endswith("_graphs")
+        assert line.startswith(f"XLA_FLAGS={cb} " if graphs else "XLA_FLAGS= ")  # unset, not blank
+        script = ("env_steps_per_sec.py" if s["step"].startswith("env_steps")
+                  else "fresh_resets.py --gpu-sizes")
+        assert f"benchmarks/{script}" in line and "dmc_walker_walk" in line
+    (tmp_path / "b").mkdir()  # the caller's own flags are kept, the mode's added after them
+    calls, _ = run(tmp_path / "b", stub, "cmdbuf", XLA_FLAGS="--xla_dump_to=/tmp/x")
+    assert [line.split(" benchmarks/")[0] for line in calls] == [
+        "XLA_FLAGS=--xla_dump_to=/tmp/x", "XLA_FLAGS=--xla_dump_to=/tmp/x",
+        f"XLA_FLAGS=--xla_dump_to=/tmp/x {cb}", f"XLA_FLAGS=--xla_dump_to=/tmp/x {cb}"]

@@ -65,6 +65,12 @@ def config(args, name: str, overrides: dict) -> ml_collections.ConfigDict:
     return c
 
 
+def spread(a: jax.Array) -> jax.Array:
+    """How much rows of ``a [N, k]`` differ, relative to their size: RMS over units of the std
+    over rows, over the RMS of the rows' values (0: every row the same, a collapsed representation)."""
+    return jnp.sqrt(jnp.mean(jnp.var(a, axis=0)) / jnp.maximum(jnp.mean(a * a), 1e-30))
+
+
 def probes(rm: RewardModel, reward, x: jax.Array) -> dict[str, float]:
     """Magnitudes of the network on raw features ``x [N, d]`` (every member)."""
     xn = rm.normalize(reward, x)
@@ -101,7 +107,8 @@ def probes(rm: RewardModel, reward, x: jax.Array) -> dict[str, float]:
                 "h_norm": jnp.mean(jnp.linalg.norm(h, axis=-1)),
                 "embed_norm": jnp.mean(jnp.linalg.norm(e, axis=-1)), "neg_share": neg,
                 "enc_pre_abs": jnp.mean(jnp.abs(pre_enc)),
-                "head_w_norm": jnp.linalg.norm(last["kernel"]), "u_std": jnp.std(u)}
+                "head_w_norm": jnp.linalg.norm(last["kernel"]), "u_std": jnp.std(u),
+                "h_spread": spread(h), "embed_spread": spread(e)}
 
     out = rm.map_members(member, reward.params)
     return {k: float(jnp.mean(v)) for k, v in out.items()} | {
@@ -127,6 +134,8 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
     key = jax.random.PRNGKey(seed)
     key_init, key_heads, key_sessions = jax.random.split(key, 3)
     reward = rm.init(key_init, hp.reward_lr)
+    if args.from_state and args.warm and name != "pebble":  # the loop's own final reward model
+        reward = data_reward(args)
     reed_on = c.reed.enabled
     if reed_on:
         hook = reed_lib.REED(LearnerContext(config=c, learner="sac", learned=True, rm=rm, pretrain_end=1))
@@ -156,8 +165,13 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
             row |= {f"post_reed_{k}": v for k, v in probes(rm, reward, flat).items()
                     if k in ("u_abs_mean", "saturated", "h_norm")}
             row["post_reed_acc"] = accuracy(rm, reward, pairs, labels)[0]
-        pool = pools[s % len(pools)]
-        reward = rm.set_normalizer(reward, pool.x, pool.valid, preserve=jnp.bool_(reed_on and s == 0))
+        if pools is None:  # --from-state: standardise once on the labelled steps, then keep the statistics
+            if s == 0 and not (args.warm and name != "pebble"):
+                reward = rm.set_normalizer(reward, pairs.reshape(-1, d), jnp.ones(flat.shape[0]),
+                                           preserve=jnp.bool_(reed_on))
+        else:
+            pool = pools[s % len(pools)]
+            reward = rm.set_normalizer(reward, pool.x, pool.valid, preserve=jnp.bool_(reed_on and s == 0))
         reward, losses = fit(reward, jax.random.fold_in(ks, 1))
         acc, per = accuracy(rm, reward, pairs, labels)
         row |= {"acc": acc, "acc_members": per, "fit_loss_last": float(losses[-10:].mean())}
@@ -168,6 +182,28 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
             f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()
             if k != "acc_members"), flush=True)
     return rows
+
+
+def _state(args):
+    import pickle
+
+    with open(args.from_state, "rb") as f:
+        return pickle.load(f)
+
+
+def data_reward(args):
+    st = _state(args)
+    return jax.tree.map(lambda a: jnp.asarray(a[args.state_seed]), st["reward"])
+
+
+def state_data(args):
+    """(None, labelled pairs, labels, replay buffer) of seed ``--state-seed`` of a pickled train
+    state (``reed_in_loop.py --state``)."""
+    st = _state(args)
+    pick = lambda t: jax.tree.map(lambda a: jnp.asarray(a[args.state_seed]), t)
+    prefs, buf = pick(st["prefs"]), pick(st["buffer"])
+    n = int(prefs.mask.sum())
+    return None, prefs.pairs[:n], prefs.label[:n], buf
 
 
 def make_data(args, seed: int):
@@ -203,6 +239,9 @@ def main():
     p.add_argument("--hidden", type=int, nargs="+", default=[128, 128, 128])
     p.add_argument("--variants", nargs="+", default=["pebble", "fusion", "reed"])
     p.add_argument("--extra", nargs="*", default=[], help="name=reed.learning_rate=1e-2,reed.epochs=5")
+    p.add_argument("--from-state", default="", help="a reed_in_loop.py --state pickle: its labels and buffer")
+    p.add_argument("--state-seed", type=int, default=0)
+    p.add_argument("--warm", action="store_true", help="--from-state: start from the loop's reward model")
     p.add_argument("--out", default="")
     args = p.parse_args()
     variants = {v: {} for v in args.variants}
@@ -212,7 +251,7 @@ def main():
     result = {"command": " ".join(["python"] + sys.argv), "device": jax.devices()[0].device_kind,
               "jax": jax.__version__, "runs": {}}
     for seed in range(args.seeds):
-        data = make_data(args, seed)
+        data = state_data(args) if args.from_state else make_data(args, seed)
         print(f"seed {seed}: {data[1].shape[0]} labelled pairs, label mean {float(data[2].mean()):.2f}",
               flush=True)
         for name, ov in variants.items():

@@ -136,6 +136,10 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
     reward = rm.init(key_init, hp.reward_lr)
     if args.from_state and args.warm and name != "pebble":  # the loop's own final reward model
         reward = data_reward(args)
+    fixed = bool(args.from_state and args.loop_stats)
+    if fixed:  # the loop's last input statistics, kept throughout
+        loop = data_reward(args)
+        reward = reward._replace(x_mean=loop.x_mean, x_std=loop.x_std)
     reed_on = c.reed.enabled
     if reed_on:
         hook = reed_lib.REED(LearnerContext(config=c, learner="sac", learned=True, rm=rm, pretrain_end=1))
@@ -160,13 +164,14 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
         row = {"session": s}
         t0 = time.time()
         if reed_on:
-            reward, heads, loss, valid = reed_train(reward, heads, jax.random.fold_in(ks, 7), s == 0)
+            first = s == 0 and not fixed
+            reward, heads, loss, valid = reed_train(reward, heads, jax.random.fold_in(ks, 7), first)
             row |= {"reed_loss": float(loss), "reed_valid_loss": float(valid)}
             row |= {f"post_reed_{k}": v for k, v in probes(rm, reward, flat).items()
                     if k in ("u_abs_mean", "saturated", "h_norm")}
             row["post_reed_acc"] = accuracy(rm, reward, pairs, labels)[0]
         if pools is None:  # --from-state: standardise once on the labelled steps, then keep the statistics
-            if s == 0 and not (args.warm and name != "pebble"):
+            if s == 0 and not (args.warm and name != "pebble") and not fixed:
                 reward = rm.set_normalizer(reward, pairs.reshape(-1, d), jnp.ones(flat.shape[0]),
                                            preserve=jnp.bool_(reed_on))
         else:
@@ -241,6 +246,7 @@ def main():
     p.add_argument("--extra", nargs="*", default=[], help="name=reed.learning_rate=1e-2,reed.epochs=5")
     p.add_argument("--from-state", default="", help="a reed_in_loop.py --state pickle: its labels and buffer")
     p.add_argument("--state-seed", type=int, default=0)
+    p.add_argument("--loop-stats", action="store_true", help="--from-state: the loop's input statistics")
     p.add_argument("--warm", action="store_true", help="--from-state: start from the loop's reward model")
     p.add_argument("--out", default="")
     args = p.parse_args()

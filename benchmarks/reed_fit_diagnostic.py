@@ -136,7 +136,7 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
     reward = rm.init(key_init, hp.reward_lr)
     if args.from_state and args.warm and name != "pebble":  # the loop's own final reward model
         reward = data_reward(args)
-    fixed = bool(args.from_state and args.loop_stats)
+    fixed = bool(args.from_state and (args.loop_stats or args.warm))
     if fixed:  # the loop's last input statistics, kept throughout
         loop = data_reward(args)
         reward = reward._replace(x_mean=loop.x_mean, x_std=loop.x_std)
@@ -145,6 +145,9 @@ def run_variant(args, name: str, overrides: dict, data, seed: int) -> list[dict]
         hook = reed_lib.REED(LearnerContext(config=c, learner="sac", learned=True, rm=rm, pretrain_end=1))
         reed_train = jax.jit(lambda r, h, k, first: hook.train(r, h, buf, hp.extra["reed"], k, first))
         heads = hook._init_heads(key_heads)
+        if args.from_state and args.warm:  # the loop's own self-predictive heads
+            hs = _state(args)["hook_states"][0]
+            heads = jax.tree.map(lambda a: jnp.asarray(a[args.state_seed]), hs.heads)
     e, b = rm.ensemble_size, rm.batch_size
 
     @jax.jit

@@ -314,3 +314,47 @@ def test_prefppo_with_reed_on_its_pool_trains_finite():
     assert np.isfinite(loss).all()
     assert np.isfinite(np.asarray(m["eval_gt_return"])).all()
     assert np.isfinite(np.asarray(m["reward_acc"])).all()
+
+
+@pytest.mark.parametrize("variant", ["distill", "contrast"])
+def test_adam_takes_torch_adams_first_step_on_the_sgd_steps_gradient(variant):
+    """One REED update of one step (12 training transitions, batch 12, one epoch), SGD and Adam
+    on the same keys: SGD moves every weight by −lr·g, so the SGD step gives g; Adam's first step
+    from a fresh state is −lr·g/(|g| + 1e-8) (bias-corrected moments m̂ = g, v̂ = g²), for the
+    reward params and the heads alike; the tanh head, which the objective does not reach, stays put."""
+    kw = dict(variant=variant, transitions=16, holdout=0.25, batch_size=12, epochs=1)
+    buf = ReplayBuffer.create(20, 2, OBS, A)
+    data = (jax.random.normal(jax.random.PRNGKey(n), (20, 2, d)) for n, d in enumerate((OBS, A, OBS)))
+    buf = buf.add(*data, jnp.zeros((20, 2)), jnp.zeros((20, 2), bool), jnp.zeros((20, 2), bool))
+    out = {}
+    for opt, lr in (("sgd", 1.0), ("adam", 5e-5)):  # SGD at lr 1: its step is −g
+        c = _reed_config(optimizer=opt, learning_rate=lr, **kw)
+        pbrl_jax.validate(c)
+        hook, hp = _hook(c), hparams_from_config(c)
+        reward = hook.rm.init(jax.random.PRNGKey(0), 3e-4)
+        heads = hook._init_heads(jax.random.PRNGKey(3))
+        new, new_heads, _, _ = hook.train(reward, heads, buf, hp.extra["reed"], jax.random.PRNGKey(4),
+                                          jnp.bool_(False))
+        out[opt] = (reward.params, heads), (new.params, new_heads), lr
+    (before, sgd_after, _), (before_a, adam_after, adam_lr) = out["sgd"], out["adam"]
+    jax.tree.map(np.testing.assert_array_equal, before, before_a)  # the same start
+    grads = jax.tree.map(lambda a, b: np.asarray(a, np.float64) - np.asarray(b), before, sgd_after)
+
+    def check(w, g, a):  # where g is read to better than 1 % (|g| > 1e-4): the step; elsewhere |step| ≤ lr
+        w, a, clear = np.asarray(w), np.asarray(a), np.abs(g) > 1e-4
+        step = a - w
+        np.testing.assert_allclose(step[clear], -adam_lr * np.sign(g[clear]), rtol=2e-2)
+        assert (np.abs(step) <= adam_lr * 1.001).all()
+
+    jax.tree.map(check, before, grads, adam_after)
+    assert sum(int((np.abs(g) > 1e-4).sum()) for g in jax.tree.leaves(grads)) > 50  # the check has teeth
+    head = f"Dense_{len(_reed_config().reward_model.hidden)}"
+    np.testing.assert_array_equal(adam_after[0]["members"]["params"][head]["kernel"],
+                                  before[0]["members"]["params"][head]["kernel"])
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(b) - np.asarray(a)).max()), before, adam_after)
+    assert max(jax.tree.leaves(moved)) == pytest.approx(adam_lr, rel=1e-3)  # |step| = lr where g ≠ 0
+
+
+def test_reed_optimizer_is_validated():
+    with pytest.raises(ConfigError, match="reed.optimizer"):
+        pbrl_jax.validate(_reed_config(optimizer="rmsprop"))

@@ -39,6 +39,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import optax
 from flax import struct
 
 from pbrl_jax.config import num_sessions
@@ -48,12 +49,14 @@ from pbrl_jax.feedback.reward_model import step_features
 from pbrl_jax.learners.hooks import LearnerHook, register_learner_hook
 
 VARIANTS = ("distill", "contrast")
+OPTIMIZERS = ("sgd", "adam")  # reed.optimizer: REED's DMC scripts take SGD, its Meta-World ones Adam
 _EPS = 1e-8  # torch.nn.CosineSimilarity's
 _BN_EPS = 1e-5  # torch.nn.BatchNorm1d's
 
 
 def _check(c, v) -> None:
     v.choice("reed.variant", VARIANTS)
+    v.choice("reed.optimizer", OPTIMIZERS)
     v.positive("reed.projection_size", "reed.epochs", "reed.train_interval", "reed.batch_size",
                "reed.transitions", "reed.learning_rate", "reed.temperature")
     v.rule("reed.holdout", lambda h: 0.0 <= h < 1.0, "{name} must be in [0, 1), got {v!r}")
@@ -84,6 +87,9 @@ class REEDConfig(Block):
     transitions: int = static(2048)
     holdout: float = static(0.2)  # share kept out for the validation loss (REED: 1 − training_split_size 0.8)
     learning_rate: float = traced(1e-3)  # plain SGD (REED's DMC scripts: SGD, 1e-3)
+    # "sgd" (REED's DMC scripts) | "adam" (its Meta-World scripts: Adam at 5e-5 to 1e-4, a fresh
+    # optimiser state every update, as REED builds a new trainer each time)
+    optimizer: str = static("sgd")
     temperature: float = traced(0.5)  # contrast: the NT-Xent temperature (REED: 0.5 DMC, 0.1 door-open)
 
 
@@ -246,21 +252,32 @@ class REED(LearnerHook):
         grad_fn = jax.value_and_grad(loss_fn, argnums=(0, 1))
         steps = self.n_train // b
 
+        adam = optax.scale_by_adam()  # torch.optim.Adam's defaults (betas 0.9, 0.999, eps 1e-8)
+
+        def step_update(params, hs, gp, gh, opt):
+            """One optimiser step: plain SGD, or Adam (``opt``: its state of (params, heads))."""
+            if self.r.optimizer == "sgd":
+                sgd = lambda w, g: w - hp.learning_rate * g
+                return jax.tree.map(sgd, params, gp), jax.tree.map(sgd, hs, gh), opt
+            direction, opt = adam.update((gp, gh), opt)
+            new = jax.tree.map(lambda w, d: w - hp.learning_rate * d, (params, hs), direction)
+            return new[0], new[1], opt
+
         def epoch(carry, k):
             order = jnp.argsort(jax.random.uniform(k, (e, self.n_train)), axis=-1)[:, :steps * b]
             batches = train_idx[order].reshape(e, steps, b).transpose(1, 0, 2)  # [steps, E, B]
 
             def step(carry, idx):
-                params, hs = carry
+                params, hs, opt = carry
                 loss, (gp, gh) = grad_fn(params, hs, xn[idx], nn_[idx])
-                sgd = lambda w, g: w - hp.learning_rate * g
-                return (jax.tree.map(sgd, params, gp), jax.tree.map(sgd, hs, gh)), loss
+                return step_update(params, hs, gp, gh, opt), loss
 
             carry, losses = jax.lax.scan(step, carry, batches)
             return carry, losses.mean()
 
         epoch_keys = jax.random.split(key_epochs, r.epochs)
-        (params, heads), losses = jax.lax.scan(epoch, (reward.params, heads), epoch_keys)
+        opt = adam.init((reward.params, heads)) if self.r.optimizer == "adam" else ()
+        (params, heads, _), losses = jax.lax.scan(epoch, (reward.params, heads, opt), epoch_keys)
         valid_steps = self.n_valid // b
         if valid_steps:
             vb = valid_idx[:valid_steps * b].reshape(valid_steps, 1, b)

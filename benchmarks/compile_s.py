@@ -215,7 +215,7 @@ def main(argv=None) -> int:
             low = lower()
         lower_s, lower_cpu_s = time.perf_counter() - t, time.process_time() - c
         t, c = time.perf_counter(), time.process_time()
-        exe = low.compile(compiled.compile_options(name) or None)
+        exe = low.compile()
         compile_s, compile_cpu_s = time.perf_counter() - t, time.process_time() - c
         rec = {**common, "program": name, "lower_s": lower_s, "compile_s": compile_s,
                "lower_cpu_s": lower_cpu_s, "compile_cpu_s": compile_cpu_s,

@@ -150,25 +150,6 @@ def _static_key(config: ml_collections.ConfigDict, env: Any, num_padded: int) ->
             tuple(d.id for d in jax.devices()))
 
 
-# The programs a run calls once (``init``) or once a chunk (``evaluate``) are compiled for a short
-# compile on CPU: LLVM at optimisation level 1 instead of XLA's default 3. Default run, 2 CPU cores
-# (benchmarks/results/compile_once_programs_cpu.json): init's compile 14.9 -> 9.0 s, evaluate's
-# 21.6 -> 15.7 s, their results bit for bit the same; an evaluation runs 0.06 -> 0.10 s. The
-# chunk, which runs the training, keeps the default. GPU compiles are left as they are.
-ONCE_PROGRAMS = ("init", "evaluate")
-ONCE_CPU_OPTIONS = {"xla_backend_optimization_level": 1}
-
-
-def compile_options(name: str) -> dict[str, Any]:
-    """XLA compile options of the program ``name`` (``chunk``, ``evaluate``, ``init``) on this
-    process's default backend: ``ONCE_CPU_OPTIONS`` for the once-called programs on CPU (but an
-    option ``XLA_FLAGS`` sets, which stays the caller's), else none."""
-    if name not in ONCE_PROGRAMS or jax.default_backend() != "cpu":
-        return {}
-    flags = os.environ.get("XLA_FLAGS", "")
-    return {k: v for k, v in ONCE_CPU_OPTIONS.items() if f"--{k}=" not in flags}  # XLA_FLAGS' own win
-
-
 def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys: jax.Array,
                       num_padded: int, what: str = "sweep") -> Compiled:
     """The compiled programs for ``config`` at ``num_padded`` runs, from the cache or compiled
@@ -190,8 +171,7 @@ def compiled_programs(config: ml_collections.ConfigDict, env: Any, hp: Any, keys
         # (compile_cache.fresh_compiles says why).
         fresh = compile_cache.fresh_compiles() if disk_key is not None else contextlib.nullcontext()
         with fresh, concurrent.futures.ThreadPoolExecutor(len(lowered)) as pool:
-            futures = {k: pool.submit(low().compile, compile_options(k) or None)
-                       for k, low in lowered.items()}
+            futures = {k: pool.submit(low().compile) for k, low in lowered.items()}
             compiled = {k: f.result() for k, f in futures.items()}
         compile_cache.store_programs(disk_key, compiled, {"state_bytes": int(state_bytes)})
     estimates = {k: v for k, v in ((k, _compiled_bytes(c)) for k, c in compiled.items()) if v is not None}

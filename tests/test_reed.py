@@ -155,6 +155,55 @@ def test_preserving_renormalisation_keeps_the_fusion_rewards():
     np.testing.assert_allclose(rm.apply(b, x[:10]), rm.apply(a, x[:10]), rtol=1e-5, atol=1e-5)
 
 
+def test_per_member_encoders_each_feed_only_their_own_member():
+    """``shared_encoder=False`` (REED's layout): an encoder per member. Member m's rewards are its
+    own encoder then its own trunk (numpy); its REED loss reaches only encoder m; the preserving
+    renormalisation keeps the rewards."""
+    rm = _fusion(shared_encoder=False)
+    state = rm.init(jax.random.PRNGKey(0), 3e-4)
+    shapes = jax.tree.map(lambda a: a.shape, state.params)
+    assert shapes["shared"]["params"]["state"]["kernel"] == (E, OBS, 4)  # a member axis now
+    assert shapes["shared"]["params"]["action"]["kernel"] == (E, A, 2)
+    p = jax.tree.map(np.asarray, state.params)
+    kernels = p["shared"]["params"]["state"]["kernel"]
+    assert not np.allclose(kernels[0], kernels[1])  # drawn apart
+    x = jax.random.normal(jax.random.PRNGKey(5), (7, OBS + A)) * 2.0
+    leaky = lambda v: np.where(v > 0, v, 0.01 * v)
+    xn = np.clip(np.asarray(x), -10, 10)
+    out = []
+    for m in range(E):
+        enc = jax.tree.map(lambda a, m=m: a[m], p["shared"]["params"])
+        h = np.concatenate([leaky(xn[:, :OBS] @ enc["state"]["kernel"] + enc["state"]["bias"]),
+                            leaky(xn[:, OBS:] @ enc["action"]["kernel"] + enc["action"]["bias"])], -1)
+        layers = p["members"]["params"]
+        for i in range(2):
+            h = leaky(h @ layers[f"Dense_{i}"]["kernel"][m] + layers[f"Dense_{i}"]["bias"][m])
+        out.append(np.tanh(h @ layers["Dense_2"]["kernel"][m] + layers["Dense_2"]["bias"][m])[:, 0])
+    np.testing.assert_allclose(rm.apply(state, x), np.stack(out), rtol=1e-5, atol=1e-6)
+
+    _, _, head, heads, xs, nxt = _setup()
+    t = jnp.float32(0.5)
+    for m in range(E):  # member m's loss alone: a gradient on encoder m, none on the others
+        def f(params, m=m):
+            one = {"shared": jax.tree.map(lambda a: a[m], params["shared"]),
+                   "member": jax.tree.map(lambda a: a[m], params["members"])}
+            return reed.member_loss(rm, head, "distill", one, jax.tree.map(lambda a: a[m], heads), xs[m],
+                                    nxt[m], t)
+        g = jax.grad(f)(state.params)["shared"]
+        for leaf in jax.tree.leaves(g):
+            assert float(jnp.abs(leaf[m]).sum()) > 0
+            assert all(float(jnp.abs(leaf[o]).sum()) == 0 for o in range(E) if o != m)
+    total = float(reed.total_loss(rm, head, "distill", state.params, heads, xs, nxt, t))
+    assert np.isfinite(total)
+
+    scales = jnp.array([0.1, 2.0, 5.0, 1.0, 0.5])
+    data = jax.random.normal(jax.random.PRNGKey(6), (50, OBS + A)) * scales + 1.0
+    a = rm.set_normalizer(state, data, jnp.ones(50), preserve=False)
+    b = rm.set_normalizer(a, data * 1.3 - 0.2, jnp.ones(50), preserve=True)
+    assert not np.allclose(a.x_std, b.x_std)
+    np.testing.assert_allclose(rm.apply(b, data[:10]), rm.apply(a, data[:10]), rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("variant", reed.VARIANTS)
 def test_the_target_branch_gets_no_gradient(variant):
     rm, state, head, heads, x, nxt = _setup(variant)

@@ -130,7 +130,8 @@ class RewardModel:
     def __init__(self, input_dim: int, ensemble_size: int = 3, hidden: tuple[int, ...] = (256, 256, 256),
                  activation: str = "leaky_relu", batch_size: int = 128, std_floor: float = STD_FLOOR,
                  input_clip: float = INPUT_CLIP, compute_dtype: str = "float32", architecture: str = "mlp",
-                 obs_dim: int | None = None, state_embed: int = 20, action_embed: int = 10):
+                 obs_dim: int | None = None, state_embed: int = 20, action_embed: int = 10,
+                 shared_encoder: bool = True):
         self.input_dim = input_dim
         self.ensemble_size = ensemble_size
         self.batch_size = batch_size
@@ -140,6 +141,7 @@ class RewardModel:
         if architecture not in ARCHITECTURES:
             raise ValueError(f"architecture must be one of {ARCHITECTURES}, got {architecture!r}")
         self.fusion = architecture == "fusion"
+        self.shared_encoder = shared_encoder  # fusion: one encoder for all members, or one each (REED's)
         self.obs_dim = obs_dim
         act, dtype = ACTIVATIONS[activation], COMPUTE_DTYPES[compute_dtype]
         if self.fusion:
@@ -162,7 +164,8 @@ class RewardModel:
         return cls(input_dim, ensemble_size=c.ensemble_size, hidden=tuple(c.hidden), activation=c.activation,
                    batch_size=c.batch_size, std_floor=c.std_floor, input_clip=c.input_clip,
                    compute_dtype=c.compute_dtype, architecture=c.get("architecture", "mlp"), obs_dim=obs_dim,
-                   state_embed=c.get("state_embed", 20), action_embed=c.get("action_embed", 10))
+                   state_embed=c.get("state_embed", 20), action_embed=c.get("action_embed", 10),
+                   shared_encoder=c.get("shared_encoder", True))
 
     def rewards(self, params: Any, x: jax.Array) -> jax.Array:
         """One member's per-step rewards (float32) of normalised features ``x [N, d]`` → ``[N]``
@@ -185,9 +188,13 @@ class RewardModel:
         """``fn(member params, *args)`` of every member, ``jax.vmap``-ed over the member axis of
         ``params`` and of ``args`` (their leading axis). With the fusion architecture a member's
         params are ``{"shared": …, "member": …}``: the shared encoder is one copy, broadcast (its
-        gradient sums every member's)."""
+        gradient sums every member's), or, with ``shared_encoder=False``, one per member (a member
+        axis, vmapped like the trunks: REED's own layout)."""
         if not self.fusion:
             return jax.vmap(fn)(params, *args)
+        if not self.shared_encoder:
+            return jax.vmap(lambda s, m, *a: fn({"shared": s, "member": m}, *a))(
+                params["shared"], params["members"], *args)
         shared = params["shared"]
         return jax.vmap(lambda m, *a: fn({"shared": shared, "member": m}, *a))(params["members"], *args)
 
@@ -197,7 +204,12 @@ class RewardModel:
             key_shared, key = jax.random.split(key)
             members = jax.vmap(lambda k: self.member.init(k, jnp.zeros((1, self.embed_dim))))(
                 jax.random.split(key, self.ensemble_size))
-            params = {"shared": self.encoder.init(key_shared, dummy), "members": members}
+            if self.shared_encoder:
+                encoder = self.encoder.init(key_shared, dummy)
+            else:
+                encoder = jax.vmap(lambda k: self.encoder.init(k, dummy))(
+                    jax.random.split(key_shared, self.ensemble_size))
+            params = {"shared": encoder, "members": members}
         else:
             keys = jax.random.split(key, self.ensemble_size)
             params = jax.vmap(lambda k: self.net.init(k, dummy))(keys)
@@ -238,7 +250,8 @@ class RewardModel:
 
     def _preserve_fusion(self, state: RewardModelState, mean, std, preserve):
         """``set_normalizer``'s rescaling for the fusion architecture: the shared state and action
-        encoders' kernels ``[o, ·]``, ``[a, ·]`` are the first layer."""
+        encoders' kernels ``[o, ·]``, ``[a, ·]`` (``[E, o, ·]``, ``[E, a, ·]``, one per member) are
+        the first layer."""
         scale, shift, o = std / state.x_std, (mean - state.x_mean) / state.x_std, self.obs_dim
         enc = state.params["shared"]["params"]
         new = {}
@@ -415,6 +428,9 @@ class RewardModelConfig(Block, traced_order=("learning_rate", "stop_accuracy")):
     architecture: str = static("mlp")
     state_embed: int = static(20)  # fusion: the state encoder's width (REED's DMC/Meta-World: 20)
     action_embed: int = static(10)  # fusion: the action encoder's width (REED: 10)
+    # fusion: one state/action encoder shared by every member (True), or one per member (False:
+    # REED's StateActionFusionRewardModel ensemble, each member its own)
+    shared_encoder: bool = static(True)
 
 
 reward_model_config = RewardModelConfig.defaults  # learner -> the block's defaults

@@ -1,5 +1,5 @@
-"""REED (Metcalf et al., 2023): PEBBLE with the fusion reward model (state and action encoders shared
-by the members) and, before every session, 20 epochs of the self-predictive (SimSiam-style
+"""REED (Metcalf et al., 2023): PEBBLE with the fusion reward model (state and action encoders, one
+per member as in REED's ensemble) and, before every session, 20 epochs of the self-predictive (SimSiam-style
 "distill") objective on transitions of the replay buffer (plain SGD, lr 1e-3). The contrastive
 variant: ``--set reed.variant=contrast`` (NT-Xent, temperature 0.5).
 

@@ -30,8 +30,9 @@ precision for the GPU, where the fit's small sequential Adam steps dominate a Pr
 ``architecture`` "fusion" (REED's, ``pbrl_jax.methods.reed``) splits a step's features into the
 observation and the action: a state encoder (one dense layer to ``state_embed`` units) and an
 action encoder (to ``action_embed``), both with the model's activation and **shared by every
-member** (one copy of their parameters, ``params["shared"]``), feed each member's own trunk and
-tanh head (``params["members"]``, leaves ``[E, ...]``). The default "mlp" is the one MLP per
+member** (one copy of their parameters, ``params["shared"]``; with ``shared_encoder=False`` one copy
+per member, leaves ``[E, ...]``: REED's layout), feed each member's own trunk and tanh head
+(``params["members"]``, leaves ``[E, ...]``). The default "mlp" is the one MLP per
 member above, its parameters and outputs unchanged.
 
 Bradley–Terry on segment sums R⁰, R¹:  P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰).

@@ -68,7 +68,10 @@ def _mrn(c):
 
 def _reed(c):
     c.reed.enabled = True
-    c.reward_model.architecture = "fusion"  # REED's shared state and action encoders feed the trunks
+    c.reward_model.architecture = "fusion"  # REED's state and action encoders feed the trunks
+    # one encoder per member, as REED's ensemble has: with one shared by all, the self-predictive
+    # updates pushed whole ensembles into the tanh-saturation trap (results/methods_cpu/reed_fit/)
+    c.reward_model.shared_encoder = False
     return c
 
 

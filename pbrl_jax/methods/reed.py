@@ -2,10 +2,11 @@
 representations learned from unlabelled transitions.
 
 The reward model takes the fusion architecture (``reward_model.architecture = "fusion"``,
-``pbrl_jax.feedback.reward_model``): state and action encoders, shared by every member, feed each
-member's trunk and tanh head. Before every ``train_interval``-th reward session (sessions 0,
+``pbrl_jax.feedback.reward_model``): state and action encoders — one per member, as REED's ensemble
+has (``reward_model.shared_encoder = False``, the preset's), or one shared by every member — feed
+each member's trunk and tanh head. Before every ``train_interval``-th reward session (sessions 0,
 k, 2k, … for k = ``train_interval``), ``epochs`` passes of the self-predictive objective train the
-shared encoders and every member's trunk (with heads of REED's own, kept across sessions in the
+encoders and every member's trunk (with heads of REED's own, kept across sessions in the
 hook's state) on ``transitions`` (s, a, s′) drawn from the learner's unlabelled data — PEBBLE's
 replay buffer (uniform over its written rows), PrefPPO's rollout pool (uniform over the pool's
 valid segments and their steps) — a ``holdout`` share of them kept out for a validation loss.

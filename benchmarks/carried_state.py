@@ -14,7 +14,6 @@ records (device, jax version, command in each).
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -24,6 +23,8 @@ import jax
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from fresh_resets import _best, build, parse_loop_args  # noqa: E402  (this directory's)
+
+from pbrl_jax.report.outputs import write_json  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -57,8 +58,7 @@ def main(argv=None) -> int:
               f"only; per iteration {ms[True]:8.1f} -> {ms[False]:8.1f} ms ({rec['speedup']:.2f}x)",
               flush=True)
         if a.out:
-            with open(a.out, "w") as f:
-                json.dump(records, f, indent=1)
+            write_json(a.out, records)  # after every task: a cut run keeps what it measured
     return 0
 
 

@@ -17,7 +17,6 @@ batch 64) unless ``--gpu-sizes`` (B-Pref's 2 × 1024, batch 1024). Writes a JSON
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -32,6 +31,7 @@ import pbrl_jax  # noqa: E402
 from pbrl_jax.cli import load_config  # noqa: E402
 from pbrl_jax.config import apply_overrides, hparams_from_config  # noqa: E402
 from pbrl_jax.learners import rollout  # noqa: E402
+from pbrl_jax.report.outputs import write_json  # noqa: E402
 
 CONFIGS = {"dmc_cheetah_run": "configs/dmc/cheetah_run_sac.py",
            "dmc_walker_walk": "configs/dmc/walker_walk_sac.py"}
@@ -123,8 +123,7 @@ def main(argv=None) -> int:
               f"episode {ms['s_per_iter_per_episode']:8.1f} ms ({rec['speedup']:.2f}x); one batched reset "
               f"{ms['reset_s']:.1f} ms, one env step {ms['env_step_s']:.2f} ms", flush=True)
         if a.out:
-            with open(a.out, "w") as f:
-                json.dump(records, f, indent=1)
+            write_json(a.out, records)  # after every task: a cut run keeps what it measured
     return 0
 
 

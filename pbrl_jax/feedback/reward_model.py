@@ -250,7 +250,7 @@ class RewardModel:
         return state._replace(params=params, x_mean=mean, x_std=std)
 
     def _preserve_fusion(self, state: RewardModelState, mean, std, preserve):
-        """``set_normalizer``'s rescaling for the fusion architecture: the shared state and action
+        """``set_normalizer``'s rescaling for the fusion architecture: the state and action
         encoders' kernels ``[o, ·]``, ``[a, ·]`` (``[E, o, ·]``, ``[E, a, ·]``, one per member) are
         the first layer."""
         scale, shift, o = std / state.x_std, (mean - state.x_mean) / state.x_std, self.obs_dim

@@ -256,13 +256,12 @@ class REED(LearnerHook):
         adam = optax.scale_by_adam()  # torch.optim.Adam's defaults (betas 0.9, 0.999, eps 1e-8)
 
         def step_update(params, hs, gp, gh, opt):
-            """One optimiser step: plain SGD, or Adam (``opt``: its state of (params, heads))."""
-            if self.r.optimizer == "sgd":
-                sgd = lambda w, g: w - hp.learning_rate * g
-                return jax.tree.map(sgd, params, gp), jax.tree.map(sgd, hs, gh), opt
-            direction, opt = adam.update((gp, gh), opt)
-            new = jax.tree.map(lambda w, d: w - hp.learning_rate * d, (params, hs), direction)
-            return new[0], new[1], opt
+            """One optimiser step along the gradient (SGD) or Adam's direction (``opt``: its state
+            of (params, heads))."""
+            grads = (gp, gh)
+            direction, opt = (grads, opt) if self.r.optimizer == "sgd" else adam.update(grads, opt)
+            params, hs = jax.tree.map(lambda w, d: w - hp.learning_rate * d, (params, hs), direction)
+            return params, hs, opt
 
         def epoch(carry, k):
             order = jnp.argsort(jax.random.uniform(k, (e, self.n_train)), axis=-1)[:, :steps * b]
